@@ -1,0 +1,84 @@
+# violin_lightning: `make help` lists the targets.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+# The stamp is keyed on pyproject.toml's content: setup is a no-op until it changes.
+STAMP := $(VENV)/.stamp-$(shell sha256sum pyproject.toml 2>/dev/null | cut -c1-16)
+# The CPU build of torch, from the local wheel store (see README, "Using your own torch").
+TORCH_SPEC ?= torch==2.13.0
+
+EXPERIMENT ?= demo
+ARGS ?=
+AUDIO ?=
+CKPT ?= runs/m/latest.ckpt
+
+.PHONY: help setup demo data prepare train-a train-m ablate evaluate generate tensorboard \
+        test test-full bench lint format gpu-check clean
+
+help: ## Show this help
+	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-12s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH_SPEC)"
+	$(PY) -m pip install -q -e ".[dev]"
+	@rm -f $(VENV)/.stamp-*
+	@touch $@
+
+setup: $(STAMP) ## Create .venv and install the package (editable, with dev tools); no-op when up to date
+
+demo: setup ## The whole experiment at demo scale on the synthetic violinist (data, A, judge A, M, λ arms, table)
+	$(PY) -m violin_lightning.demo $(ARGS)
+
+data: setup ## Synthesise the default dataset of takes into data/synthetic
+	$(VENV)/bin/violin-synth --out data/synthetic $(ARGS)
+
+prepare: setup ## Prepare the feature cache (mel, rolls, violin-local motion) for data/synthetic
+	$(VENV)/bin/violin-prepare --data-dir data/synthetic --cache-dir cache $(ARGS)
+
+train-a: setup ## Train A (motion -> MIDI) on the demo experiment, then test; links runs/a/latest.ckpt
+	$(VENV)/bin/violin-train-a experiment=$(EXPERIMENT) $(ARGS)
+
+train-m: setup ## Train M (audio -> motion) on the demo experiment; links runs/m/latest.ckpt
+	$(VENV)/bin/violin-train-m experiment=$(EXPERIMENT) $(ARGS)
+
+ablate: setup ## λ_ARD ablation: phase-2 arms branched from one phase-1 checkpoint, one table
+	$(PY) -m violin_lightning.ablate experiment=$(EXPERIMENT) $(ARGS)
+
+evaluate: setup ## Evaluate an M checkpoint on the test split (Table 1 layout): CKPT=...
+	$(VENV)/bin/violin-evaluate experiment=$(EXPERIMENT) ckpt=$(CKPT) $(ARGS)
+
+generate: setup ## Generate motion from an audio file: AUDIO=path.wav [CKPT=...]
+	@test -n "$(AUDIO)" || { echo "usage: make generate AUDIO=path/to/audio.wav [CKPT=runs/m/latest.ckpt]"; exit 2; }
+	$(VENV)/bin/violin-generate audio="$(AUDIO)" ckpt=$(CKPT) $(ARGS)
+
+tensorboard: setup ## Open TensorBoard on runs/
+	$(VENV)/bin/tensorboard --logdir runs --bind_all
+
+test: setup ## Run the default test suite (under ~10 minutes on 2 cores)
+	$(VENV)/bin/pytest -q
+
+test-full: setup ## Run every test, slow ones included
+	$(VENV)/bin/pytest -q -m "slow or not slow"
+
+bench: setup ## Run the benchmarks (speed, memory) and print their tables
+	$(PY) -m benchmarks.run $(ARGS)
+
+lint: setup ## ruff check and format check
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check . || true
+
+format: setup ## Apply ruff's fixes and formatting
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
+
+gpu-check: setup ## The paper config's first steps at full size on a GPU: step time and memory
+	$(PY) -m violin_lightning.gpu_check $(ARGS)
+
+clean: ## Remove caches, runs and build artefacts (keeps .venv and data)
+	rm -rf runs outputs multirun cache .pytest_cache .ruff_cache build *.egg-info
+	find . -name __pycache__ -type d -prune -not -path "./$(VENV)/*" -exec rm -rf {} +

@@ -1,0 +1,5 @@
+defaults:
+  - default
+ema:
+  _target_: lightning.pytorch.callbacks.EMAWeightAveraging
+  decay: 0.999

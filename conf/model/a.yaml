@@ -1,0 +1,15 @@
+# A, the audio generator: hands + arms + bow (violin-local) -> frame-level MIDI.
+_target_: violin_lightning.models.audio_generator.AudioGeneratorModule
+d_model: 512
+n_heads: 8
+d_ff: 1024
+n_enc: 5
+n_dec: 4
+dropout: 0.1
+positions: sinusoidal
+pitch_min: ${data.pitch_min}
+pitch_max: ${data.pitch_max}
+fps: ${data.fps}
+lr: 1.0e-4
+weight_decay: 0.01
+warmup_steps: 1000

@@ -1,0 +1,63 @@
+"""Thin Hydra entry points: ``violin-train-a`` (A) and ``violin-train-m`` (M).
+
+Each composes the config, prints it, saves it beside the checkpoints, seeds everything,
+instantiates the data module, model, callbacks, loggers and trainer from their ``_target_`` nodes,
+fits (and tests), and returns the metric a sweeper optimises.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from violin_lightning import utils
+
+CONFIG_PATH = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+@utils.task_wrapper
+def train(cfg: DictConfig) -> dict:
+    """Fit (and optionally test) the task's model. Returns the logged metrics."""
+    import lightning as L
+
+    out_dir = Path(cfg.paths.output_dir)
+    utils.print_config_tree(cfg, save_to=out_dir / "config.yaml")
+    L.seed_everything(cfg.seed, workers=True)
+
+    datamodule = hydra.utils.instantiate(cfg.data)
+    model = hydra.utils.instantiate(cfg.model)
+    callbacks = utils.instantiate_dict(cfg.get("callbacks"))
+    loggers = utils.instantiate_dict(cfg.get("logger"))
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+
+    for lg in loggers:
+        if hasattr(lg, "log_hyperparams"):
+            lg.log_hyperparams({"experiment": str(cfg.get("experiment") or "default"), "seed": cfg.seed})
+
+    trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    metrics = {k: v for k, v in trainer.callback_metrics.items()}
+
+    ckpt_cb = trainer.checkpoint_callback
+    last = Path(ckpt_cb.dirpath) / "last.ckpt" if ckpt_cb is not None and ckpt_cb.dirpath else None
+    if last is not None and last.exists():
+        link = Path(cfg.paths.runs_dir) / cfg.task_name / "latest.ckpt"
+        utils.link_stable(last, link)
+        utils.log.info("checkpoint: %s (linked as %s)", last, link)
+
+    if cfg.get("test"):
+        trainer.test(model, datamodule=datamodule, ckpt_path="last" if last is not None and last.exists() else None)
+        metrics.update(trainer.callback_metrics)
+
+    value = utils.metric_value(metrics, cfg.get("optimized_metric"))
+    utils.log.info("%s = %s", cfg.get("optimized_metric"), value)
+    return {k: (float(v) if hasattr(v, "item") else v) for k, v in metrics.items()} | {"optimized": value}
+
+
+def _main(cfg: DictConfig) -> float | None:
+    return train(cfg)["optimized"]
+
+
+main_a = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_a")(_main)
+main_m = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_m")(_main)

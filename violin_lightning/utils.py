@@ -1,0 +1,90 @@
+"""Small helpers shared by the entry points: config printing, instantiation, stable links."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger("violin_lightning")
+
+#: Order in which the config tree is printed.
+PRINT_ORDER = ("task_name", "data", "model", "callbacks", "logger", "trainer", "paths")
+
+
+def print_config_tree(cfg: DictConfig, save_to: Path | None = None, resolve: bool = True) -> None:
+    """Print the config as a rich tree and optionally save the resolved YAML."""
+    import rich
+    import rich.syntax
+    import rich.tree
+
+    tree = rich.tree.Tree("CONFIG", style="dim", guide_style="dim")
+    keys = [k for k in PRINT_ORDER if k in cfg] + [k for k in cfg if k not in PRINT_ORDER]
+    for key in keys:
+        branch = tree.add(str(key), style="bold", guide_style="dim")
+        node = cfg[key]
+        text = OmegaConf.to_yaml(node, resolve=resolve) if isinstance(node, DictConfig) else str(node)
+        branch.add(rich.syntax.Syntax(text, "yaml"))
+    rich.print(tree)
+    if save_to is not None:
+        save_to.parent.mkdir(parents=True, exist_ok=True)
+        save_to.write_text(OmegaConf.to_yaml(cfg, resolve=resolve))
+
+
+def instantiate_dict(cfg: DictConfig | None) -> list:
+    """Instantiate every ``_target_`` node of a mapping (callbacks, loggers), skipping nulls."""
+    import hydra
+
+    out = []
+    if not cfg:
+        return out
+    for _, node in cfg.items():
+        if isinstance(node, DictConfig) and "_target_" in node:
+            out.append(hydra.utils.instantiate(node))
+    return out
+
+
+def task_wrapper(fn: Callable[[DictConfig], dict]) -> Callable[[DictConfig], dict]:
+    """Log a failure with the run dir, so that a failed run is always found."""
+
+    @functools.wraps(fn)
+    def wrapped(cfg: DictConfig) -> dict:
+        out_dir = cfg.paths.get("output_dir") if "paths" in cfg else None
+        try:
+            return fn(cfg)
+        except Exception:
+            log.exception("run failed; its output dir is %s", out_dir)
+            raise
+        finally:
+            if out_dir:
+                log.info("output dir: %s", out_dir)
+
+    return wrapped
+
+
+def link_stable(target: Path, link: Path) -> Path:
+    """Point ``link`` at ``target`` atomically (a relative symlink, or a copy where links fail)."""
+    target, link = Path(target).resolve(), Path(link)
+    link.parent.mkdir(parents=True, exist_ok=True)
+    tmp = link.with_name(f".{link.name}.tmp")
+    if tmp.is_symlink() or tmp.exists():
+        tmp.unlink()
+    try:
+        tmp.symlink_to(os.path.relpath(target, link.parent.resolve()))
+    except OSError:
+        import shutil
+
+        shutil.copy2(target, tmp)
+    os.replace(tmp, link)
+    return link
+
+
+def metric_value(metrics: dict, name: str | None) -> float | None:
+    if not name or name not in metrics:
+        return None
+    v = metrics[name]
+    return float(v.item() if hasattr(v, "item") else v)
