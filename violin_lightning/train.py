@@ -42,7 +42,7 @@ def train(cfg: DictConfig) -> dict:
     ckpt_cb = trainer.checkpoint_callback
     last = Path(ckpt_cb.dirpath) / "last.ckpt" if ckpt_cb is not None and ckpt_cb.dirpath else None
     if last is not None and last.exists():
-        link = Path(cfg.paths.runs_dir) / cfg.task_name / "latest.ckpt"
+        link = Path(cfg.paths.runs_dir) / cfg.task_name / f"{cfg.get('link_name') or 'latest'}.ckpt"
         utils.link_stable(last, link)
         utils.log.info("checkpoint: %s (linked as %s)", last, link)
 

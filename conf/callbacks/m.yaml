@@ -3,3 +3,10 @@ defaults:
 ema:
   _target_: lightning.pytorch.callbacks.EMAWeightAveraging
   decay: 0.999
+# The paper's schedule: L_pose until switch_step, then L_pose + λ_ARD·L_ARD (λ from model.lambda_ard).
+two_phase:
+  _target_: violin_lightning.callbacks.two_phase.TwoPhaseFineTuning
+  switch_step: 300000
+  lambda_ard: ${model.lambda_ard}
+  reset_optimizer: false
+  link: ${paths.runs_dir}/m/phase1-end.ckpt

@@ -12,3 +12,6 @@ model:
 trainer:
   max_steps: 3000
   val_check_interval: 500
+callbacks:
+  two_phase:
+    switch_step: 2400

@@ -21,3 +21,5 @@ callbacks:
     every_n_train_steps: 10000
   ema:
     decay: 0.9999     # ours
+  two_phase:
+    switch_step: 300000   # paper: 300k iterations of L_pose, then 100k with L_dual

@@ -11,3 +11,6 @@ model:
   warmup_steps: 1
   val_sampler_steps: 4
   compute_ard: false
+callbacks:
+  two_phase:
+    switch_step: 2
