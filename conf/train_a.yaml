@@ -23,5 +23,5 @@ test: true
 optimized_metric: val/note_f1
 # Resume from a checkpoint ("last" = <run_dir>/checkpoints/last.ckpt of `ckpt_path`'s run).
 ckpt_path: null
-# The last checkpoint is linked as <runs_dir>/<task>/<link_name>.ckpt (e.g. a judge A: link_name=judge).
+# The last checkpoint is linked as <runs_dir>/<task>/<link_name>.ckpt (e.g. a judge A: link_name=judge; null: no link).
 link_name: latest

@@ -19,5 +19,5 @@ seed: 0
 test: false
 optimized_metric: val/ard
 ckpt_path: null
-# The last checkpoint is linked as <runs_dir>/<task>/<link_name>.ckpt (e.g. a judge A: link_name=judge).
+# The last checkpoint is linked as <runs_dir>/<task>/<link_name>.ckpt (e.g. a judge A: link_name=judge; null: no link).
 link_name: latest

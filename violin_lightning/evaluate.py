@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+NOT_YET_AVAILABLE = True
+
 
 def main(argv: list[str] | None = None) -> int:
     print("violin-evaluate: not yet available (the evaluate entry point has not landed)", file=sys.stderr)

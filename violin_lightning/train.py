@@ -32,23 +32,27 @@ def train(cfg: DictConfig) -> dict:
     loggers = utils.instantiate_dict(cfg.get("logger"))
     trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
-    for lg in loggers:
-        if hasattr(lg, "log_hyperparams"):
-            lg.log_hyperparams({"experiment": str(cfg.get("experiment") or "default"), "seed": cfg.seed})
-
     trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
     metrics = {k: v for k, v in trainer.callback_metrics.items()}
 
     ckpt_cb = trainer.checkpoint_callback
     last = Path(ckpt_cb.dirpath) / "last.ckpt" if ckpt_cb is not None and ckpt_cb.dirpath else None
     if last is not None and last.exists():
-        link = Path(cfg.paths.runs_dir) / cfg.task_name / f"{cfg.get('link_name') or 'latest'}.ckpt"
-        utils.link_stable(last, link)
-        utils.log.info("checkpoint: %s (linked as %s)", last, link)
+        utils.log.info("checkpoint: %s", last)
+        if cfg.get("link_name"):
+            link = utils.link_stable(last, Path(cfg.paths.runs_dir) / cfg.task_name / f"{cfg.link_name}.ckpt")
+            utils.log.info("linked as %s", link)
 
     if cfg.get("test"):
         trainer.test(model, datamodule=datamodule, ckpt_path="last" if last is not None and last.exists() else None)
         metrics.update(trainer.callback_metrics)
+
+    # The TensorBoard HParams view compares runs (e.g. the λ_ARD arms) on their final metrics.
+    hparams = utils.hparams_for_logging(cfg)
+    final = {k: float(v) for k, v in metrics.items() if k.startswith(("val/", "test/"))}
+    for lg in loggers:
+        if hasattr(lg, "log_hyperparams"):
+            lg.log_hyperparams(hparams, metrics=final)
 
     value = utils.metric_value(metrics, cfg.get("optimized_metric"))
     utils.log.info("%s = %s", cfg.get("optimized_metric"), value)

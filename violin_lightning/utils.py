@@ -88,3 +88,19 @@ def metric_value(metrics: dict, name: str | None) -> float | None:
         return None
     v = metrics[name]
     return float(v.item() if hasattr(v, "item") else v)
+
+
+def hparams_for_logging(cfg: DictConfig) -> dict:
+    """The flat, scalar hyperparameters of a run (model, data sizes, seed) for the HParams view."""
+    out: dict = {"seed": cfg.get("seed"), "experiment": str(cfg.get("experiment") or "default")}
+    for group in ("model", "data"):
+        node = cfg.get(group)
+        if node is None:
+            continue
+        for k, v in OmegaConf.to_container(node, resolve=True).items():
+            if isinstance(v, (int, float, str, bool)) and not k.startswith("_"):
+                out[f"{group}.{k}"] = v
+    two = cfg.get("callbacks", {}).get("two_phase") if cfg.get("callbacks") else None
+    if two is not None:
+        out["two_phase.switch_step"] = int(two.switch_step)
+    return out
