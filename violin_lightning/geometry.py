@@ -218,11 +218,12 @@ def kabsch(markers: np.ndarray, template: np.ndarray) -> tuple[np.ndarray, np.nd
 def pelvis_frame(joints: np.ndarray) -> np.ndarray:
     """The performer's pelvis frame ``[..., 4, 3]`` from joints ``[..., 73, 3]``.
 
-    Origin at the pelvis joint; x from the right hip to the left hip; z toward ``spine1``
-    (orthogonalised against x), so z is "up the spine"; y = z × x points forward.
+    Origin at the pelvis joint; x from the left hip to the right hip (the performer's right); z
+    toward ``spine1`` (orthogonalised against x), so z is "up the spine"; y = z × x points forward
+    (the direction the performer faces).
     """
     pel = joints[..., sk.JOINT_INDEX["pelvis"], :]
-    x = joints[..., sk.JOINT_INDEX["l_hip"], :] - joints[..., sk.JOINT_INDEX["r_hip"], :]
+    x = joints[..., sk.JOINT_INDEX["r_hip"], :] - joints[..., sk.JOINT_INDEX["l_hip"], :]
     up = joints[..., sk.JOINT_INDEX["spine1"], :] - pel
     return make_pose(frame_from_axes(x, up), pel)
 
@@ -230,7 +231,8 @@ def pelvis_frame(joints: np.ndarray) -> np.ndarray:
 def anchor_violin_pose(x_local: np.ndarray) -> np.ndarray:
     """The violin's world pose for generated motion ``x [F, 77, 3]`` (violin-local), which has no
     recorded violin pose: the performer's pelvis frame is placed at the world origin in every
-    frame, so the violin moves as the performer holds it. Use with :func:`from_model_tensor`."""
+    frame (x to the performer's right, y forward, z up the spine), so the violin moves as the
+    performer holds it. Use with :func:`from_model_tensor`."""
     pel_local = pelvis_frame(np.asarray(x_local, dtype=np.float64)[..., : sk.J, :])
     # world = pelvis^{-1} ∘ violin-local  =>  violin pose in world = inverse of pelvis-in-violin.
     return invert_pose(pel_local)
