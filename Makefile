@@ -35,7 +35,7 @@ demo: setup ## The whole experiment at demo scale on the synthetic violinist (da
 	$(PY) -m violin_lightning.demo $(ARGS)
 
 data: setup ## Synthesise the default dataset of takes into data/synthetic
-	$(VENV)/bin/violin-synth --out data/synthetic $(ARGS)
+	$(VENV)/bin/violin-synth data/synthetic $(ARGS)
 
 prepare: setup ## Prepare the feature cache (mel, rolls, violin-local motion) for data/synthetic
 	$(VENV)/bin/violin-prepare --data-dir data/synthetic --cache-dir cache $(ARGS)

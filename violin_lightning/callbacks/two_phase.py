@@ -114,8 +114,8 @@ class TwoPhaseFineTuning(Callback):
                 trainer.strategy.setup_optimizers(trainer)
                 log.info("optimizer and learning-rate schedule reset for phase 2")
         pl_module.lambda_ard = lam
+        # The module logs train/lambda_ard with its losses; the phase is logged here.
         pl_module.log("train/phase", float(self.phase(step)), on_step=True, on_epoch=False)
-        pl_module.log("train/lambda_ard", lam, on_step=True, on_epoch=False)
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
         if self.save_phase1 and trainer.global_step == self.switch_step and self.switch_step > 0:
