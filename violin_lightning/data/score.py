@@ -63,5 +63,31 @@ class Score:
         return cls(notes, name)
 
     def as_array(self) -> np.ndarray:
-        """``[N, 4]`` float array of (pitch, start, end, velocity)."""
-        return np.array([[n.pitch, n.start, n.end, n.velocity] for n in self.notes], dtype=np.float64).reshape(-1, 4)
+        """``[N, 4]`` float64 array of (onset_s, offset_s, pitch_midi, velocity_1_127), the shared
+        notes-array layout."""
+        return np.array([[n.start, n.end, n.pitch, n.velocity] for n in self.notes], dtype=np.float64).reshape(-1, 4)
+
+    @classmethod
+    def from_array(cls, notes: np.ndarray, name: str = "score", slur: np.ndarray | None = None) -> Score:
+        """Inverse of :meth:`as_array`: ``notes [N, 4]`` (onset_s, offset_s, pitch_midi, velocity);
+        ``slur [N]`` optional group ids (-1 for none)."""
+        a = np.asarray(notes, dtype=np.float64).reshape(-1, 4)
+        groups = np.full(len(a), -1) if slur is None else np.asarray(slur).reshape(-1)
+        return cls(
+            [Note(int(round(p)), float(s), float(e), int(round(v)), int(g)) for (s, e, p, v), g in zip(a, groups)],
+            name,
+        )
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable form: ``{"name", "meta", "notes": [[pitch, start_s, end_s, velocity, slur], ...]}``."""
+        return {
+            "name": self.name,
+            "meta": dict(self.meta),
+            "notes": [[n.pitch, n.start, n.end, n.velocity, n.slur] for n in self.notes],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Score:
+        """Inverse of :meth:`to_dict`."""
+        notes = [Note(int(p), float(s), float(e), int(v), int(g)) for p, s, e, v, g in d["notes"]]
+        return cls(notes, str(d.get("name", "score")), dict(d.get("meta", {})))
