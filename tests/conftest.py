@@ -30,8 +30,9 @@ def compose_config(config_name: str, tmp_path: Path, overrides: list[str] | None
         )
     with open_dict(cfg):
         if "trainer" in cfg:
-            cfg.trainer.enable_progress_bar = False
             cfg.trainer.enable_model_summary = False
+        if cfg.get("callbacks") and "progress_bar" in cfg.callbacks:
+            cfg.callbacks.progress_bar = None
     return cfg
 
 

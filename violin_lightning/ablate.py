@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from violin_lightning.train import CONFIG_PATH
 
@@ -77,7 +78,8 @@ def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retra
     if missing:
         raise FileNotFoundError(f"arms without a last checkpoint: {missing}")
     if evaluate:
-        spec = "{" + ",".join(f'"{k}":"{v.resolve()}"' for k, v in arms.items()) + "}"
+        spec = sweep / "arms.yaml"
+        OmegaConf.save(OmegaConf.create({k: str(v.resolve()) for k, v in arms.items()}), spec)
         run([_bin("violin-evaluate"), *overrides, f"ckpt={spec}", f"out={sweep / 'table'}",
              f"hydra.run.dir={sweep / 'evaluate'}"])  # fmt: skip
     return sweep

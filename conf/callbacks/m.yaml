@@ -3,6 +3,8 @@ defaults:
 ema:
   _target_: lightning.pytorch.callbacks.EMAWeightAveraging
   decay: 0.999
+  # Normalisation statistics and the noise schedule are copied, not averaged.
+  use_buffers: false
 # The paper's schedule: L_pose until switch_step, then L_pose + λ_ARD·L_ARD (λ from model.lambda_ard).
 two_phase:
   _target_: violin_lightning.callbacks.two_phase.TwoPhaseFineTuning

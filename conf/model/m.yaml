@@ -9,6 +9,9 @@ dropout: 0.1
 n_performers: 6
 n_prev: ${data.n_prev}
 n_mels: ${data.n_mels}
+fps: ${data.fps}
+pitch_min: ${data.pitch_min}
+pitch_max: ${data.pitch_max}
 timesteps: 1000
 schedule: cosine
 lambda_ard: 0.0

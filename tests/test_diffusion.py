@@ -1,0 +1,224 @@
+"""GaussianDiffusion: schedule, forward process, posterior and samplers against closed forms."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from violin_lightning.models.diffusion import GaussianDiffusion, make_betas
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """One intra-op thread: on a loaded 2-core machine two contending threads run these small ops
+    ~10-20x slower."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def np_cosine_abar(T: int, s: float = 0.008) -> np.ndarray:
+    f = lambda u: np.cos((u / T + s) / (1 + s) * np.pi / 2) ** 2  # noqa: E731
+    return np.array([f(t + 1) / f(0) for t in range(T)])
+
+
+@pytest.mark.parametrize("schedule", ["cosine", "linear"])
+def test_schedule_buffers(schedule):
+    T = 1000
+    d = GaussianDiffusion(T, schedule)
+    b = make_betas(T, schedule)
+    ab = np.cumprod(1 - b)
+    assert set(dict(d.named_buffers())) >= {"betas", "alphas_cumprod", "posterior_variance"}
+    np.testing.assert_allclose(d.alphas_cumprod.numpy(), ab, rtol=1e-5, atol=1e-9)
+    assert np.all(np.diff(ab) < 0) and 0 < ab[-1] < 1e-3
+    if schedule == "cosine":
+        # Away from the 0.999 clip at the very end, alpha_bar follows the cosine law exactly.
+        np.testing.assert_allclose(ab[:990], np_cosine_abar(T)[:990], rtol=1e-6)
+    else:
+        np.testing.assert_allclose(b[[0, -1]], [1e-4, 2e-2])
+    # The schedule is saved in the state dict.
+    assert "alphas_cumprod" in d.state_dict()
+
+
+def test_q_sample_statistics():
+    torch.manual_seed(0)
+    d = GaussianDiffusion(1000, "cosine")
+    n = 200_000
+    x0 = torch.full((n, 1), 1.5)
+    for ti in (0, 250, 700, 999):
+        t = torch.full((n,), ti, dtype=torch.long)
+        xt = d.q_sample(x0, t)
+        ab = float(np.cumprod(1 - make_betas(1000, "cosine"))[ti])
+        mean, std = 1.5 * math.sqrt(ab), math.sqrt(1 - ab)
+        se = std / math.sqrt(n)
+        assert abs(xt.mean().item() - mean) < 5 * se + 1e-6
+        assert abs(xt.std().item() - std) < 0.01 * std + 1e-5
+    # Explicit noise is used as given.
+    noise = torch.randn(4, 3, 2)
+    x0 = torch.randn(4, 3, 2)
+    t = torch.tensor([0, 10, 500, 999])
+    ab = torch.tensor(np.cumprod(1 - make_betas(1000, "cosine"))[t.numpy()], dtype=torch.float32)
+    ref = ab.sqrt()[:, None, None] * x0 + (1 - ab).sqrt()[:, None, None] * noise
+    torch.testing.assert_close(d.q_sample(x0, t, noise), ref)
+
+
+@pytest.mark.parametrize("schedule", ["cosine", "linear"])
+def test_posterior_matches_numpy_formula(schedule):
+    T = 1000
+    d = GaussianDiffusion(T, schedule)
+    b = make_betas(T, schedule)
+    a = 1 - b
+    ab = np.cumprod(a)
+    ab_prev = np.append(1.0, ab[:-1])
+    rng = np.random.default_rng(0)
+    t = np.array([0, 1, 37, 500, 998, 999])
+    x0 = rng.standard_normal((len(t), 5))
+    xt = rng.standard_normal((len(t), 5))
+    # Closed form (Ho et al. 2020, eq. 7): mean = sqrt(abar_{t-1}) beta_t/(1-abar_t) x0
+    #                                         + sqrt(alpha_t)(1-abar_{t-1})/(1-abar_t) xt
+    c1 = (np.sqrt(ab_prev) * b / (1 - ab))[t][:, None]
+    c2 = (np.sqrt(a) * (1 - ab_prev) / (1 - ab))[t][:, None]
+    var = ((1 - ab_prev) / (1 - ab) * b)[t][:, None]
+    mean, v, lv = d.q_posterior(
+        torch.tensor(x0, dtype=torch.float32), torch.tensor(xt, dtype=torch.float32), torch.tensor(t)
+    )
+    np.testing.assert_allclose(mean.numpy(), c1 * x0 + c2 * xt, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(v.numpy(), np.broadcast_to(var, (len(t), 5)), rtol=1e-4, atol=1e-9)
+    assert v.shape == xt.shape and lv.shape == xt.shape
+    # Clipped log-variance: t=0 (variance 0) takes t=1's value.
+    np.testing.assert_allclose(lv[1:].numpy(), np.log(np.broadcast_to(var[1:], (len(t) - 1, 5))), rtol=1e-4)
+    np.testing.assert_allclose(lv[0].numpy(), np.log(var[1]).repeat(5), rtol=1e-4)
+    # At t=0 the posterior mean is x0 itself.
+    np.testing.assert_allclose(mean[0].numpy(), x0[0], rtol=1e-5, atol=1e-6)
+
+
+def test_sample_timesteps_uniform_and_seeded():
+    d = GaussianDiffusion(10)
+    g = torch.Generator().manual_seed(3)
+    t = d.sample_timesteps(50_000, "cpu", generator=g)
+    assert t.dtype == torch.long and t.min() == 0 and t.max() == 9
+    counts = torch.bincount(t, minlength=10).float() / 50_000
+    assert (counts - 0.1).abs().max() < 0.01
+    t2 = d.sample_timesteps(50_000, "cpu", generator=torch.Generator().manual_seed(3))
+    assert torch.equal(t, t2)
+
+
+def test_ddim_timesteps():
+    d = GaussianDiffusion(1000)
+    ts = d.ddim_timesteps(50)
+    assert len(ts) == 50 and ts[0] == 999 and ts[-1] == 0 and all(a > b for a, b in zip(ts, ts[1:]))
+    assert d.ddim_timesteps(1000) == list(range(999, -1, -1))
+    with pytest.raises(ValueError):
+        d.ddim_timesteps(0)
+
+
+def test_oracle_model_recovers_x0_with_ddpm_and_ddim():
+    """A model that knows x0 exactly gets it back with DDPM and DDIM alike (no clipping)."""
+    d = GaussianDiffusion(200, "cosine")
+    x0 = torch.randn(3, 7, 4) * 3.0 + 2.0  # outside [-1, 1] on purpose: nothing may clip it
+    fn = lambda xt, t: x0  # noqa: E731
+    g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
+    out_ddpm = d.ddpm_sample(fn, x0.shape, generator=g())
+    torch.testing.assert_close(out_ddpm, x0)
+    for steps, eta in ((200, 0.0), (50, 0.0), (10, 1.0), (1, 0.0)):
+        torch.testing.assert_close(d.ddim_sample(fn, x0.shape, steps=steps, eta=eta, generator=g()), x0)
+
+
+def _mixture_x0_predictor(d: GaussianDiffusion, mus, sds, pis):
+    """Analytic E[x0 | x_t] for a 1-D Gaussian mixture x0 ~ sum_k pi_k N(mu_k, sd_k^2)."""
+    mus, sds, pis = (torch.tensor(v, dtype=torch.float64) for v in (mus, sds, pis))
+
+    def fn(xt: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        ab = d.alphas_cumprod.double()[t][:, None]
+        x = xt.double()  # [B, 1]
+        var_k = ab * sds**2 + (1 - ab)  # marginal variance of x_t under component k
+        logw = torch.log(pis) - 0.5 * torch.log(var_k) - 0.5 * (x - ab.sqrt() * mus) ** 2 / var_k
+        w = torch.softmax(logw, dim=-1)
+        post_mean_k = mus + ab.sqrt() * sds**2 / var_k * (x - ab.sqrt() * mus)
+        return (w * post_mean_k).sum(-1, keepdim=True).to(xt.dtype)
+
+    return fn
+
+
+def test_ddim_T_steps_eta1_matches_ddpm_in_distribution():
+    """DDIM with T steps and eta=1 is DDPM: same sample distribution on a 1-D Gaussian mixture."""
+    T, n = 250, 20_000
+    d = GaussianDiffusion(T, "cosine")
+    mus, sds, pis = [-2.0, 1.5], [0.3, 0.5], [0.3, 0.7]
+    fn = _mixture_x0_predictor(d, mus, sds, pis)
+    a = d.ddpm_sample(fn, (n, 1), generator=torch.Generator().manual_seed(0))[:, 0].double()
+    b = d.ddim_sample(fn, (n, 1), steps=T, eta=1.0, generator=torch.Generator().manual_seed(1))[:, 0].double()
+    true_mean = sum(p * m for p, m in zip(pis, mus))
+    true_var = sum(p * (s**2 + m**2) for p, m, s in zip(pis, mus, sds)) - true_mean**2
+    se_mean = math.sqrt(true_var / n)
+    # The two samplers agree with each other ...
+    assert abs(a.mean() - b.mean()) < 5 * se_mean
+    assert abs(a.std() - b.std()) < 0.03
+    assert abs((a > 0).double().mean() - (b > 0).double().mean()) < 0.02
+    q = torch.tensor([0.1, 0.25, 0.5, 0.75, 0.9], dtype=torch.float64)
+    assert (torch.quantile(a, q) - torch.quantile(b, q)).abs().max() < 0.08
+    # ... and with the data distribution (the x0-predictor is the exact posterior mean).
+    assert abs(a.mean() - true_mean) < 5 * se_mean
+    assert abs(a.std() - math.sqrt(true_var)) < 0.05
+    assert abs((a > 0).double().mean() - pis[1]) < 0.02
+    # Same seed, same noise order: DDIM(T, eta=1) reproduces DDPM path by path (up to float32
+    # rounding, which a few paths near the boundary between the modes amplify).
+    c = d.ddim_sample(fn, (n, 1), steps=T, eta=1.0, generator=torch.Generator().manual_seed(0))[:, 0].double()
+    err = (a - c).abs()
+    assert torch.quantile(err, 0.99) < 1e-4 and err.max() < 0.05
+
+
+def test_ddim_eta0_is_the_deterministic_transport_map():
+    """For Gaussian data N(mu, sd^2) and the exact x0-predictor, DDIM with eta=0 integrates the
+    probability-flow ODE, whose exact solution maps x_T to mu + sd * x_T (abar_T is ~0)."""
+    d = GaussianDiffusion(1000, "cosine")
+    mu, sd = 0.5, 2.0
+    fn = _mixture_x0_predictor(d, [mu], [sd], [1.0])
+    x_T = torch.randn(5_000, 1, generator=torch.Generator().manual_seed(5))
+    exact = mu + sd * x_T
+    s1000 = d.ddim_sample(fn, x_T.shape, steps=1000, x_T=x_T)
+    assert (s1000 - exact).abs().quantile(0.99) < 0.02 * sd
+    s50 = d.ddim_sample(fn, x_T.shape, steps=50, x_T=x_T)
+    assert torch.equal(s50, d.ddim_sample(fn, x_T.shape, steps=50, x_T=x_T.clone()))  # deterministic
+    # 50 steps: a few per cent of discretisation error (DDIM slightly under-disperses).
+    assert abs(s50.std().item() / exact.std().item() - 1) < 0.06
+    assert abs(s50.mean().item() - exact.mean().item()) < 0.02
+
+
+def test_constraint_imposed_on_x0_each_step():
+    d = GaussianDiffusion(100)
+    shape = (2, 6, 3)
+    mask = torch.zeros(1, 6, 1, dtype=torch.bool)
+    mask[:, :2] = True
+    value = torch.full(shape, 4.0)
+    seen = []
+
+    def fn(xt, t):
+        seen.append(xt[:, :2].mean().item())
+        return torch.zeros_like(xt)  # the model alone would return 0 everywhere
+
+    for sampler in ("ddpm", "ddim"):
+        out = d.sample(
+            fn,
+            shape,
+            sampler=sampler,
+            steps=20,
+            generator=torch.Generator().manual_seed(0),
+            constraint=(mask, value),
+        )
+        torch.testing.assert_close(out[:, :2], value[:, :2])
+        torch.testing.assert_close(out[:, 2:], torch.zeros(2, 4, 3))
+    # The constrained entries of x_t were pulled toward sqrt(abar_t) * value along the way.
+    assert seen[-2] > 3.0
+
+
+def test_schedule_moves_with_module_and_generator_on_cpu():
+    d = GaussianDiffusion(50).double()
+    assert d.alphas_cumprod.dtype == torch.float64
+    d = GaussianDiffusion(50)
+    x = d.ddim_sample(lambda xt, t: xt * 0, (2, 3), steps=5, generator=torch.Generator().manual_seed(0))
+    assert x.shape == (2, 3) and torch.isfinite(x).all()
