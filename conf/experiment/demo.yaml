@@ -10,3 +10,5 @@ data:
     n_performers: 6
     n_pieces: 12
     piece_seconds: 40.0
+paths:
+  data_dir: ${paths.root_dir}/data/demo

@@ -19,3 +19,5 @@ trainer:
 callbacks:
   model_checkpoint:
     every_n_train_steps: 2
+paths:
+  data_dir: ${paths.root_dir}/data/smoke

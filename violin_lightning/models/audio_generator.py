@@ -1,0 +1,699 @@
+"""A, the audio generator: motion (hands, arms, bow) -> frame-level MIDI rolls.
+
+A maps the hands, the arm joints and the bow pose, in the violin-local frame, to the MIDI vector of
+``PAPER.md``: per frame and pitch an onset probability, a frame (note active) probability and a
+velocity in [0, 1]. It is trained first, then frozen: M backpropagates through
+:meth:`AudioGeneratorModule.midi_from_motion` (L_ARD) and the ARD metric scores motion with it.
+
+Public API (stable)::
+
+    AudioGeneratorModule(d_model=512, n_heads=8, d_ff=1024, n_enc=5, n_dec=4, dropout=0.1, ...)
+        .forward(x_norm [B,F,R,3], mask [B,F] bool | None) -> logits [B,F,3,P]
+        .normalize_input(x [B,F,77,3]) -> x_norm [B,F,R,3]
+        .midi_from_motion(x [B,F,77,3] violin-local metres, mask=None) -> [B,F,3,P] in [0,1]
+        .pitch_min, .pitch_max, .n_pitches, .fps, .input_rows
+        .layout() -> dict            skeleton.layout() + pitch range + fps (+ A's own input rows)
+        .check_compatible(layout)    raises LayoutMismatchError naming the checkpoint file
+    data_layout(fps, pitch_min, pitch_max) -> dict   the layout to check A against
+        AudioGeneratorModule.load_frozen(path, map_location="cpu") -> module (eval, no grad)
+
+Input features: the rows ``input_rows`` (default :data:`skeleton.A_INPUT_ROWS`, 58 rows x 3) are
+normalised per row and coordinate with A's own :class:`Normalizer` (statistics of the training
+split, ``datamodule.stats``). With ``use_velocity_features`` the first differences along time of the
+normalised rows (frame-to-frame velocity, 0 at the first frame and next to masked frames) are
+appended, scaled by their own per-channel RMS estimated on training batches at fit start (stored
+in the ``velocity_normalizer`` buffers). Onsets are bow reversals and finger changes, which are
+clearer in velocities than in positions.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.utils.data import DataLoader
+from torchmetrics import MeanMetric
+from torchmetrics.classification import BinaryF1Score
+
+from violin_lightning import skeleton
+from violin_lightning.models.components.normalizer import Normalizer
+from violin_lightning.models.components.skip_transformer import SkipTransformer
+
+#: Key of A's self-description in its checkpoints.
+CHECKPOINT_KEY = "audio_generator"
+#: Layout keys that must agree between A and the motion it is asked to read.
+LAYOUT_KEYS = ("joints", "n_rows", "pitch_min", "pitch_max", "fps")
+#: Lower bound of the velocity-feature RMS (normalised units per frame).
+VELOCITY_STD_FLOOR = 1e-3
+
+
+class LayoutMismatchError(ValueError):
+    """A's layout (joints, rows, pitch range, fps) does not match the data or model it meets."""
+
+
+def data_layout(fps: float, pitch_min: int, pitch_max: int) -> dict:
+    """The layout of data (or of a model reading it) for :meth:`AudioGeneratorModule.check_compatible`:
+    ``skeleton.layout()`` plus the pitch range and the fps (frames/s)."""
+    lay = skeleton.layout()
+    lay.update(pitch_min=int(pitch_min), pitch_max=int(pitch_max), fps=float(fps))
+    return lay
+
+
+def _plain_rows(rows: Iterable[int]) -> list[int]:
+    out = [int(r) for r in rows]
+    bad = [r for r in out if not 0 <= r < skeleton.N_ROWS]
+    if bad:
+        raise ValueError(f"AudioGeneratorModule: input_rows {bad} outside 0..{skeleton.N_ROWS - 1}")
+    if len(set(out)) != len(out):
+        raise ValueError("AudioGeneratorModule: input_rows has duplicates")
+    return out
+
+
+def first_differences(x: Tensor, mask: Tensor | None = None) -> Tensor:
+    """Frame-to-frame differences along dim 1: ``d[:, t] = x[:, t] - x[:, t-1]``, ``d[:, 0] = 0``.
+
+    ``x [B, F, ...]``; where ``mask [B, F]`` is given, ``d[:, t]`` is 0 unless frames t and t-1 are
+    both valid. Units: those of ``x`` per frame.
+    """
+    d = torch.zeros_like(x)
+    d[:, 1:] = x[:, 1:] - x[:, :-1]
+    if mask is not None:
+        ok = torch.zeros_like(mask)
+        ok[:, 1:] = mask[:, 1:] & mask[:, :-1]
+        d = d * ok.reshape(ok.shape + (1,) * (x.dim() - 2)).to(x.dtype)
+    return d
+
+
+def _in_process(loader: Iterable) -> Iterable:
+    """The same batches as ``loader`` without worker processes (a few batches for statistics)."""
+    if not isinstance(loader, DataLoader) or loader.num_workers == 0:
+        return loader
+    if loader.batch_size is None:
+        return DataLoader(loader.dataset, batch_sampler=loader.batch_sampler, collate_fn=loader.collate_fn)
+    return DataLoader(
+        loader.dataset, batch_size=loader.batch_size, sampler=loader.sampler, drop_last=loader.drop_last,
+        collate_fn=loader.collate_fn,
+    )  # fmt: skip
+
+
+class AudioGeneratorModule(L.LightningModule):
+    """Motion-to-MIDI transformer encoder-decoder with long skips (A).
+
+    Args:
+        d_model, n_heads, d_ff, n_enc, n_dec, dropout, norm_first, positions, max_len: the
+            :class:`SkipTransformer` (no conditioning). ``positions`` is "sinusoidal", "learned" or
+            "none"; ``max_len`` bounds the window length in frames for learned positions.
+        pitch_min, pitch_max: MIDI pitch range of the rolls, inclusive (P = pitch_max - pitch_min + 1).
+        fps: motion frame rate (frames/s) the rolls are rasterised at.
+        input_rows: rows of the 77-row model tensor A reads (default :data:`skeleton.A_INPUT_ROWS`).
+        use_velocity_features: append the normalised first differences of the input rows.
+        input_mlp: Linear -> GELU -> Linear input projection (else a single Linear).
+        gate_velocity: output velocity ``sigmoid(v) * p_frame`` (see :meth:`probabilities`).
+        onset_weight, frame_weight, velocity_weight: weights of the three loss terms.
+        onset_pos_weight: ``pos_weight`` of the onset BCE (onsets are sparse).
+        onset_threshold, frame_threshold: probability thresholds for decoding notes and frame F1.
+        lr, weight_decay, warmup_steps: AdamW; linear warm-up over ``warmup_steps`` optimizer steps,
+            constant after.
+        velocity_stats_batches: training batches used to estimate the velocity-feature RMS.
+        log_media: log a piano-roll image and sonified MIDI of a fixed validation window to
+            TensorBoard (only with a TensorBoardLogger).
+        media_sample_rate: sample rate (Hz) of the sonified audio.
+    """
+
+    def __init__(
+        self,
+        d_model: int = 512,
+        n_heads: int = 8,
+        d_ff: int = 1024,
+        n_enc: int = 5,
+        n_dec: int = 4,
+        dropout: float = 0.1,
+        norm_first: bool = True,
+        positions: str = "sinusoidal",
+        max_len: int = 2048,
+        pitch_min: int = 55,
+        pitch_max: int = 102,
+        fps: float = 60.0,
+        input_rows: Sequence[int] | None = None,
+        use_velocity_features: bool = True,
+        input_mlp: bool = True,
+        gate_velocity: bool = True,
+        onset_weight: float = 1.0,
+        frame_weight: float = 1.0,
+        velocity_weight: float = 1.0,
+        onset_pos_weight: float = 5.0,
+        onset_threshold: float = 0.5,
+        frame_threshold: float = 0.5,
+        lr: float = 1e-4,
+        weight_decay: float = 0.01,
+        warmup_steps: int = 1000,
+        velocity_stats_batches: int = 16,
+        log_media: bool = True,
+        media_sample_rate: int = 16000,
+    ) -> None:
+        super().__init__()
+        rows = _plain_rows(skeleton.A_INPUT_ROWS if input_rows is None else input_rows)
+        if int(pitch_max) < int(pitch_min):
+            raise ValueError(f"AudioGeneratorModule: pitch_max {pitch_max} < pitch_min {pitch_min}")
+        # Plain python types only, so that checkpoints load with torch.load(weights_only=True).
+        hp = dict(
+            d_model=int(d_model), n_heads=int(n_heads), d_ff=int(d_ff), n_enc=int(n_enc), n_dec=int(n_dec),
+            dropout=float(dropout), norm_first=bool(norm_first), positions=str(positions), max_len=int(max_len),
+            pitch_min=int(pitch_min), pitch_max=int(pitch_max), fps=float(fps), input_rows=rows,
+            use_velocity_features=bool(use_velocity_features), input_mlp=bool(input_mlp),
+            gate_velocity=bool(gate_velocity),
+            onset_weight=float(onset_weight), frame_weight=float(frame_weight),
+            velocity_weight=float(velocity_weight), onset_pos_weight=float(onset_pos_weight),
+            onset_threshold=float(onset_threshold), frame_threshold=float(frame_threshold),
+            lr=float(lr), weight_decay=float(weight_decay), warmup_steps=int(warmup_steps),
+            velocity_stats_batches=int(velocity_stats_batches), log_media=bool(log_media),
+            media_sample_rate=int(media_sample_rate),
+        )  # fmt: skip
+        self.save_hyperparameters(hp)
+
+        self.pitch_min = hp["pitch_min"]
+        self.pitch_max = hp["pitch_max"]
+        self.n_pitches = self.pitch_max - self.pitch_min + 1
+        self.fps = hp["fps"]
+        self.input_rows = tuple(rows)
+        self.register_buffer("row_index", torch.tensor(rows, dtype=torch.long), persistent=False)
+        #: Where this module was loaded from (set by :meth:`load_frozen`), for error messages.
+        self.checkpoint_path: str | None = None
+
+        n_rows = len(rows)
+        self.normalizer = Normalizer((n_rows, 3))
+        self.velocity_normalizer = Normalizer((n_rows, 3))
+        d_in = n_rows * 3 * (2 if hp["use_velocity_features"] else 1)
+        d = hp["d_model"]
+        if hp["input_mlp"]:
+            self.input_proj: nn.Module = nn.Sequential(
+                nn.Linear(d_in, d), nn.GELU(), nn.Dropout(hp["dropout"]), nn.Linear(d, d)
+            )
+        else:
+            self.input_proj = nn.Linear(d_in, d)
+        self.transformer = SkipTransformer(
+            d, hp["n_heads"], hp["d_ff"], n_enc=hp["n_enc"], n_dec=hp["n_dec"], dropout=hp["dropout"],
+            norm_first=hp["norm_first"], positions=hp["positions"], max_len=hp["max_len"], cond_dim=None,
+        )  # fmt: skip
+        self.head = nn.Linear(d, 3 * self.n_pitches)
+        with torch.no_grad():
+            # Start at the priors: onsets and active notes are rare per pitch.
+            b = self.head.bias.view(3, self.n_pitches)
+            b[0].fill_(-4.0)
+            b[1].fill_(-3.0)
+            b[2].zero_()
+
+        self.val_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
+        self.test_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
+        self.val_note_f1, self.test_note_f1 = MeanMetric(), MeanMetric()
+        self.val_onset_f1, self.test_onset_f1 = MeanMetric(), MeanMetric()
+        self.val_ard_gt, self.test_ard_gt = MeanMetric(), MeanMetric()
+
+    # ------------------------------------------------------------------ layout and compatibility
+    def layout(self) -> dict:
+        """``skeleton.layout()`` plus ``pitch_min``, ``pitch_max``, ``fps``; ``a_input_rows`` is A's own."""
+        lay = skeleton.layout()
+        lay.update(
+            a_input_rows=list(self.input_rows),
+            pitch_min=self.pitch_min,
+            pitch_max=self.pitch_max,
+            fps=self.fps,
+        )
+        return lay
+
+    def _where(self) -> str:
+        return (
+            f"A checkpoint {self.checkpoint_path}" if self.checkpoint_path else "A (not loaded from a file)"
+        )
+
+    def check_compatible(self, layout: dict, what: str = "the data") -> None:
+        """Raise :class:`LayoutMismatchError` unless ``layout`` agrees with :meth:`layout` on the joint
+        names, the row count, the pitch range and the fps. The message names A's checkpoint file and
+        every mismatch. (A's own input rows may differ from ``layout["a_input_rows"]``: A selects them
+        from the full model tensor itself.)"""
+        mine = self.layout()
+        problems = []
+        missing = [k for k in LAYOUT_KEYS if k not in layout]
+        if missing:
+            problems.append(f"{what} gives no {', '.join(missing)}")
+        for k in LAYOUT_KEYS:
+            if k not in layout:
+                continue
+            a, b = mine[k], layout[k]
+            if k == "fps":
+                same = abs(float(a) - float(b)) < 1e-6
+            elif k == "joints":
+                same = list(a) == list(b)
+            else:
+                same = int(a) == int(b)
+            if not same:
+                if k == "joints":
+                    diff = [i for i, (p, q) in enumerate(zip(a, b)) if p != q]
+                    detail = f"{len(a)} joints vs {len(b)}" + (
+                        f", first difference at row {diff[0]}: {a[diff[0]]!r} vs {b[diff[0]]!r}"
+                        if diff
+                        else ""
+                    )
+                    problems.append(f"joint set differs ({detail})")
+                else:
+                    problems.append(f"{k} is {a} in A but {b} in {what}")
+        if problems:
+            raise LayoutMismatchError(f"{self._where()} is incompatible with {what}: " + "; ".join(problems))
+
+    # ------------------------------------------------------------------ statistics
+    def set_input_stats(self, motion_mean: np.ndarray | Tensor, motion_std: np.ndarray | Tensor) -> None:
+        """Set A's normaliser from full-tensor statistics ``[77, 3]`` (the input rows are taken)."""
+        m = torch.as_tensor(np.asarray(motion_mean) if not isinstance(motion_mean, Tensor) else motion_mean)
+        s = torch.as_tensor(np.asarray(motion_std) if not isinstance(motion_std, Tensor) else motion_std)
+        if tuple(m.shape) != (skeleton.N_ROWS, 3) or tuple(s.shape) != (skeleton.N_ROWS, 3):
+            raise ValueError(
+                f"AudioGeneratorModule.set_input_stats: expected [{skeleton.N_ROWS}, 3] statistics, "
+                f"got mean {tuple(m.shape)} and std {tuple(s.shape)}"
+            )
+        idx = torch.tensor(self.input_rows, dtype=torch.long)
+        self.normalizer.set_stats(m[idx].float(), s[idx].float())
+
+    @torch.no_grad()
+    def estimate_velocity_stats(self, batches: Iterable[dict], max_batches: int | None = None) -> int:
+        """Set the velocity-feature scale to the per-channel RMS of the first differences of the
+        normalised input rows, over the valid frame pairs of ``batches`` (mean fixed at 0; RMS
+        floored at :data:`VELOCITY_STD_FLOOR`). Returns the number of frame pairs used."""
+        self.normalizer.require_initialized("AudioGeneratorModule input normaliser")
+        max_batches = self.hparams.velocity_stats_batches if max_batches is None else max_batches
+        n_rows = len(self.input_rows)
+        ssq = torch.zeros(n_rows, 3, dtype=torch.float64)
+        count = 0
+        for i, batch in enumerate(batches):
+            if i >= max_batches:
+                break
+            x = batch["motion"].to(self.normalizer.mean.device)
+            mask = batch.get("mask")
+            mask = (
+                torch.ones(x.shape[:2], dtype=torch.bool, device=x.device)
+                if mask is None
+                else mask.to(x.device)
+            )
+            d = first_differences(self.normalize_input(x), mask)
+            pair = mask.clone()
+            pair[:, 0] = False
+            pair[:, 1:] &= mask[:, :-1]
+            ssq += (d.double() ** 2).sum(dim=(0, 1)).cpu()
+            count += int(pair.sum())
+        if count == 0:
+            raise RuntimeError(
+                "AudioGeneratorModule.estimate_velocity_stats: no valid frame pairs in the batches"
+            )
+        rms = (ssq / count).sqrt().float()
+        self.velocity_normalizer.set_stats(torch.zeros_like(rms), rms, eps=VELOCITY_STD_FLOOR)
+        return count
+
+    def setup(self, stage: str) -> None:
+        """At fit start, copy the input-row statistics from ``trainer.datamodule.stats`` and estimate
+        the velocity-feature scale on training batches."""
+        if stage != "fit":
+            return
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        stats = getattr(dm, "stats", None)
+        if stats is not None:
+            self.set_input_stats(stats["motion_mean"], stats["motion_std"])
+            for key in ("fps", "pitch_min", "pitch_max"):
+                if hasattr(dm, key) and getattr(dm, key) is not None:
+                    theirs = getattr(dm, key)
+                    if abs(float(theirs) - float(getattr(self, key))) > 1e-6:
+                        raise LayoutMismatchError(
+                            f"AudioGeneratorModule: {key} is {getattr(self, key)} in the model config but "
+                            f"{theirs} in the data module"
+                        )
+        elif not bool(self.normalizer.initialized):
+            raise RuntimeError(
+                "AudioGeneratorModule: no normalisation statistics; fit with a datamodule that has "
+                "`.stats` (motion_mean, motion_std) or call set_input_stats() first"
+            )
+        if self.hparams.use_velocity_features and (
+            stats is not None or not bool(self.velocity_normalizer.initialized)
+        ):
+            if dm is None:
+                raise RuntimeError(
+                    "AudioGeneratorModule: velocity features need training batches to estimate their "
+                    "scale; fit with a datamodule or call estimate_velocity_stats() first"
+                )
+            self.estimate_velocity_stats(_in_process(dm.train_dataloader()))
+
+    # ------------------------------------------------------------------ network
+    def normalize_input(self, x: Tensor) -> Tensor:
+        """``x [B, F, 77, 3]`` violin-local (metres) -> A's normalised input rows ``[B, F, R, 3]``."""
+        if x.dim() != 4 or x.shape[-2:] != (skeleton.N_ROWS, 3):
+            raise ValueError(
+                f"AudioGeneratorModule: expected motion [B, F, {skeleton.N_ROWS}, 3], got {tuple(x.shape)}"
+            )
+        return self.normalizer.normalize(x.index_select(2, self.row_index.to(x.device)))
+
+    def forward(self, x_norm: Tensor, mask: Tensor | None = None) -> Tensor:
+        """Logits ``[B, F, 3, P]`` (onset logit, frame logit, velocity logit) from the normalised
+        input rows ``x_norm [B, F, R, 3]``; ``mask [B, F]`` (True = valid) masks attention keys."""
+        B, Fr = x_norm.shape[:2]
+        feats = [x_norm.reshape(B, Fr, -1)]
+        if self.hparams.use_velocity_features:
+            d = self.velocity_normalizer.normalize(first_differences(x_norm, mask))
+            feats.append(d.reshape(B, Fr, -1))
+        h = self.input_proj(torch.cat(feats, dim=-1))
+        kpm = None if mask is None else ~mask.bool()
+        h = self.transformer(h, key_padding_mask=kpm)
+        # The trunk ends in a LayerNorm (pre-norm) or in a post-norm block.
+        return self.head(h).view(B, Fr, 3, self.n_pitches)
+
+    def probabilities(self, logits: Tensor) -> Tensor:
+        """Logits ``[..., 3, P]`` -> the MIDI vector: onset and frame probabilities (sigmoid) and the
+        velocity in [0, 1]. With ``gate_velocity`` the velocity is ``sigmoid(v) * p_frame``, so that it
+        goes to 0 where no note sounds, as in the true rolls (the velocity loss is trained on active
+        frames only and would leave inactive pitches at an arbitrary value, which L_ARD and ARD,
+        summing over all 3·P entries, would count)."""
+        p = torch.sigmoid(logits)
+        if self.hparams.gate_velocity:
+            p = torch.stack([p[..., 0, :], p[..., 1, :], p[..., 2, :] * p[..., 1, :]], dim=-2)
+        return p
+
+    def midi_from_motion(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
+        """The MIDI vector ``[B, F, 3, P]`` (onset prob, frame prob, velocity in [0, 1]) of the
+        denormalised violin-local motion ``x [B, F, 77, 3]`` (metres). Differentiable w.r.t. ``x``."""
+        self.normalizer.require_initialized("AudioGeneratorModule input normaliser")
+        return self.probabilities(self(self.normalize_input(x), mask))
+
+    # ------------------------------------------------------------------ losses
+    def compute_losses(self, logits: Tensor, midi: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
+        """Loss terms for ``logits [B,F,3,P]`` against the rolls ``midi [B,F,3,P]``.
+
+        * ``loss_onset``: BCE-with-logits (``pos_weight = onset_pos_weight``), mean over valid frames
+          and pitches;
+        * ``loss_frame``: BCE-with-logits, mean over valid frames and pitches;
+        * ``loss_velocity``: squared error of ``sigmoid(velocity logit)`` against velocity/127, mean
+          over the valid (frame, pitch) entries where the note is active (0 if there are none);
+        * ``loss``: the weighted sum.
+        """
+        if mask is None:
+            mask = torch.ones(midi.shape[:2], dtype=torch.bool, device=midi.device)
+        m = mask.to(logits.dtype)[..., None].expand(-1, -1, self.n_pitches)  # [B,F,P]
+        n = m.sum().clamp_min(1.0)
+        pw = torch.tensor(self.hparams.onset_pos_weight, dtype=logits.dtype, device=logits.device)
+        bce_on = F.binary_cross_entropy_with_logits(
+            logits[:, :, 0], midi[:, :, 0], pos_weight=pw, reduction="none"
+        )
+        bce_fr = F.binary_cross_entropy_with_logits(logits[:, :, 1], midi[:, :, 1], reduction="none")
+        active = m * (midi[:, :, 1] > 0.5).to(logits.dtype)
+        se_vel = (torch.sigmoid(logits[:, :, 2]) - midi[:, :, 2]) ** 2
+        out = {
+            "loss_onset": (bce_on * m).sum() / n,
+            "loss_frame": (bce_fr * m).sum() / n,
+            "loss_velocity": (se_vel * active).sum() / active.sum().clamp_min(1.0),
+        }
+        hp = self.hparams
+        out["loss"] = (
+            hp.onset_weight * out["loss_onset"]
+            + hp.frame_weight * out["loss_frame"]
+            + hp.velocity_weight * out["loss_velocity"]
+        )
+        return out
+
+    def _step(self, batch: dict) -> tuple[Tensor, dict[str, Tensor]]:
+        mask = batch.get("mask")
+        logits = self(self.normalize_input(batch["motion"]), mask)
+        return logits, self.compute_losses(logits, batch["midi"], mask)
+
+    def training_step(self, batch: dict, batch_idx: int) -> Tensor:
+        _, losses = self._step(batch)
+        bs = batch["motion"].shape[0]
+        self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs)
+        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs)
+        return losses["loss"]
+
+    # ------------------------------------------------------------------ evaluation
+    def _eval_step(self, batch: dict, batch_idx: int, prefix: str) -> None:
+        logits, losses = self._step(batch)
+        bs = batch["motion"].shape[0]
+        self.log_dict({f"{prefix}/{k}": v for k, v in losses.items()}, batch_size=bs, sync_dist=True)
+        probs = self.probabilities(logits)
+        midi = batch["midi"]
+        mask = batch.get("mask")
+        if mask is None:
+            mask = torch.ones(midi.shape[:2], dtype=torch.bool, device=midi.device)
+        from violin_lightning.metrics.functional import ard_from_rolls
+
+        frame_f1 = self.val_frame_f1 if prefix == "val" else self.test_frame_f1
+        frame_f1.update(probs[:, :, 1][mask].reshape(-1), (midi[:, :, 1][mask] > 0.5).reshape(-1).long())
+        # A's ARD on ground-truth motion (the "GT ARD" floor), weighted by valid frames.
+        ard = self.val_ard_gt if prefix == "val" else self.test_ard_gt
+        n_valid = mask.sum()
+        if n_valid > 0:
+            ard.update(ard_from_rolls(midi, probs, mask), weight=n_valid.to(probs.dtype))
+        nf, of = self.window_note_scores(probs, midi, mask)
+        note_m = self.val_note_f1 if prefix == "val" else self.test_note_f1
+        onset_m = self.val_onset_f1 if prefix == "val" else self.test_onset_f1
+        for f in nf:
+            note_m.update(torch.tensor(f, dtype=torch.float32, device=probs.device))
+        for f in of:
+            onset_m.update(torch.tensor(f, dtype=torch.float32, device=probs.device))
+        if prefix == "val" and batch_idx == 0:
+            self._log_media(probs[0], midi[0], mask[0])
+
+    def window_note_scores(
+        self, probs: Tensor, midi: Tensor, mask: Tensor
+    ) -> tuple[list[float], list[float]]:
+        """Note F1 and onset F1 (``PAPER.md``: mir_eval, 50 ms) per window, from notes decoded from
+        ``probs [B,F,3,P]`` against notes decoded from the true rolls ``midi``; masked frames are
+        zeroed in both before decoding. Every window with a valid frame counts (a window without true
+        notes scores 1 if nothing is predicted, else 0: the convention of :func:`note_f1`)."""
+        from violin_lightning.metrics.notes import note_f1, onset_f1, rolls_to_notes
+
+        hp = self.hparams
+        keep = mask[..., None, None].to(probs.dtype)
+        pr = (probs.detach() * keep).float().cpu().numpy()
+        gt = (midi.detach() * keep).float().cpu().numpy()
+        nf, of = [], []
+        for b in range(pr.shape[0]):
+            if not bool(mask[b].any()):
+                continue
+            ref = rolls_to_notes(gt[b], self.fps, self.pitch_min)
+            est = rolls_to_notes(
+                pr[b],
+                self.fps,
+                self.pitch_min,
+                onset_threshold=hp.onset_threshold,
+                frame_threshold=hp.frame_threshold,
+            )
+            nf.append(float(note_f1(ref, est)))
+            of.append(float(onset_f1(ref, est)))
+        return nf, of
+
+    def _log_eval_epoch(self, prefix: str) -> None:
+        frame_f1 = self.val_frame_f1 if prefix == "val" else self.test_frame_f1
+        pairs = {
+            "frame_f1": frame_f1,
+            "note_f1": self.val_note_f1 if prefix == "val" else self.test_note_f1,
+            "onset_f1": self.val_onset_f1 if prefix == "val" else self.test_onset_f1,
+            "ard_gt": self.val_ard_gt if prefix == "val" else self.test_ard_gt,
+        }
+        for name, metric in pairs.items():
+            if metric.update_count > 0:
+                self.log(f"{prefix}/{name}", metric.compute(), prog_bar=name == "note_f1")
+            metric.reset()
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        self._eval_step(batch, batch_idx, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_eval_epoch("val")
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        self._eval_step(batch, batch_idx, "test")
+
+    def on_test_epoch_end(self) -> None:
+        self._log_eval_epoch("test")
+
+    # ------------------------------------------------------------------ media
+    def _tensorboard(self):
+        from lightning.pytorch.loggers import TensorBoardLogger
+
+        if self._trainer is None:
+            return None
+        for lg in self.trainer.loggers:
+            if isinstance(lg, TensorBoardLogger):
+                return lg.experiment
+        return None
+
+    def _log_media(self, probs: Tensor, midi: Tensor, mask: Tensor) -> None:
+        """Piano roll (truth above, prediction below) and sonified predicted MIDI of one window."""
+        if not self.hparams.log_media or self.trainer.sanity_checking or not self.trainer.is_global_zero:
+            return
+        tb = self._tensorboard()
+        if tb is None:
+            return
+        from violin_lightning.metrics.notes import rolls_to_notes
+
+        keep = mask[:, None, None].to(probs.dtype)
+        pr = (probs.detach() * keep).float().cpu().numpy()
+        gt = (midi.detach() * keep).float().cpu().numpy()
+        step = self.global_step
+        tb.add_image(
+            "val/pianoroll", pianoroll_image(gt, pr, self.fps, self.pitch_min), step, dataformats="HWC"
+        )
+        hp = self.hparams
+        est = rolls_to_notes(pr, self.fps, self.pitch_min, onset_threshold=hp.onset_threshold,
+                             frame_threshold=hp.frame_threshold)  # fmt: skip
+        sr = hp.media_sample_rate
+        audio = sonify_notes(est, sr, duration=gt.shape[0] / self.fps)
+        tb.add_audio("val/audio_pred", torch.from_numpy(audio)[None], step, sample_rate=sr)
+        ref = rolls_to_notes(gt, self.fps, self.pitch_min)
+        tb.add_audio("val/audio_true", torch.from_numpy(sonify_notes(ref, sr, gt.shape[0] / self.fps))[None], step,
+                     sample_rate=sr)  # fmt: skip
+
+    # ------------------------------------------------------------------ optimisation
+    def configure_optimizers(self):
+        hp = self.hparams
+        opt = torch.optim.AdamW(self.parameters(), lr=hp.lr, weight_decay=hp.weight_decay)
+        warm = max(int(hp.warmup_steps), 0)
+
+        def factor(step: int) -> float:
+            return 1.0 if warm == 0 else min(1.0, (step + 1) / warm)
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
+
+    # ------------------------------------------------------------------ checkpoints
+    def describe(self) -> dict:
+        """A's self-description stored in checkpoints (plain python types and tensors only)."""
+        return {
+            "hparams": dict(self.hparams),
+            "layout": self.layout(),
+            "input_rows": list(self.input_rows),
+            "pitch_min": self.pitch_min,
+            "pitch_max": self.pitch_max,
+            "fps": self.fps,
+            "normalizer": {"mean": self.normalizer.mean.detach().cpu().clone(),
+                           "std": self.normalizer.std.detach().cpu().clone()},
+            "velocity_normalizer": {"mean": self.velocity_normalizer.mean.detach().cpu().clone(),
+                                    "std": self.velocity_normalizer.std.detach().cpu().clone()},
+        }  # fmt: skip
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        if not bool(self.normalizer.initialized):
+            warnings.warn(
+                "AudioGeneratorModule: saving a checkpoint without normalisation statistics", stacklevel=2
+            )
+        checkpoint[CHECKPOINT_KEY] = self.describe()
+
+    @classmethod
+    def load_frozen(
+        cls,
+        path: str | Path,
+        map_location: str | torch.device = "cpu",
+        weights_only: bool | None = None,
+        layout: dict | None = None,
+    ) -> AudioGeneratorModule:
+        """Load A from ``path`` in eval mode with ``requires_grad=False`` on every parameter.
+
+        ``weights_only``: True loads with ``torch.load(weights_only=True)`` only; None (default) tries
+        that and falls back to a full unpickling with a warning (for checkpoints that carry foreign
+        objects, e.g. a data module's hyperparameters); False unpickles fully (trusted files only).
+        The stored layout is checked against the current :mod:`skeleton`, and against ``layout`` if
+        given; a mismatch raises :class:`LayoutMismatchError` naming the file.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"A checkpoint {path} does not exist")
+        try:
+            ckpt = torch.load(path, map_location=map_location, weights_only=weights_only is not False)
+        except Exception as err:  # unpickling of a non-allowlisted global
+            if weights_only:
+                raise RuntimeError(
+                    f"A checkpoint {path} does not load with weights_only=True: {err}"
+                ) from err
+            warnings.warn(
+                f"A checkpoint {path}: weights_only load failed ({err}); unpickling fully", stacklevel=2
+            )
+            ckpt = torch.load(path, map_location=map_location, weights_only=False)
+        if CHECKPOINT_KEY not in ckpt or "state_dict" not in ckpt:
+            raise ValueError(
+                f"{path} is not an AudioGeneratorModule checkpoint (no '{CHECKPOINT_KEY}' entry)"
+            )
+        desc = ckpt[CHECKPOINT_KEY]
+        model = cls(**desc["hparams"])
+        model.checkpoint_path = str(path)
+        current = skeleton.layout()
+        stored = desc["layout"]
+        if list(stored["joints"]) != list(current["joints"]) or int(stored["n_rows"]) != int(
+            current["n_rows"]
+        ):
+            raise LayoutMismatchError(
+                f"A checkpoint {path} was trained on another skeleton layout ({len(stored['joints'])} joints, "
+                f"{stored['n_rows']} rows) than the current one ({len(current['joints'])} joints, "
+                f"{current['n_rows']} rows)"
+            )
+        model.load_state_dict(ckpt["state_dict"], strict=True)
+        if not bool(model.normalizer.initialized):
+            raise ValueError(f"A checkpoint {path} holds no normalisation statistics")
+        if layout is not None:
+            model.check_compatible(layout)
+        return model.freeze_()
+
+    def freeze_(self) -> AudioGeneratorModule:
+        """Eval mode and ``requires_grad=False`` on every parameter; returns ``self``."""
+        self.eval()
+        for p in self.parameters():
+            p.requires_grad_(False)
+        return self
+
+
+# ---------------------------------------------------------------------- media helpers
+def pianoroll_image(true_rolls: np.ndarray, pred_rolls: np.ndarray, fps: float, pitch_min: int) -> np.ndarray:
+    """RGB ``uint8 [H, W, 3]`` image: the true frame roll (onsets marked) above the predicted frame
+    probabilities (predicted onset probabilities overlaid); rolls ``[F, 3, P]``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    n_frames, _, n_p = true_rolls.shape
+    fig = Figure(figsize=(8, 4.5), dpi=80)
+    axes = fig.subplots(2, 1, sharex=True)
+    extent = (0, n_frames / fps, pitch_min - 0.5, pitch_min + n_p - 0.5)
+    for ax, rolls, title in ((axes[0], true_rolls, "truth"), (axes[1], pred_rolls, "A")):
+        ax.imshow(rolls[:, 1].T, origin="lower", aspect="auto", extent=extent, cmap="Greys", vmin=0, vmax=1)
+        on = rolls[:, 0].T
+        ax.imshow(np.ma.masked_less(on, 0.1), origin="lower", aspect="auto", extent=extent, cmap="autumn_r",
+                  vmin=0, vmax=1, alpha=0.8)  # fmt: skip
+        ax.set_ylabel(f"{title}: MIDI pitch")
+    axes[1].set_xlabel("time (s)")
+    fig.tight_layout()
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
+
+
+def sonify_notes(notes: np.ndarray, sample_rate: int, duration: float) -> np.ndarray:
+    """Sine-wave rendering (pretty_midi, no soundfont) of notes ``[N, 4]`` (onset_s, offset_s,
+    pitch, velocity 1..127): float32 ``[round(duration * sample_rate)]`` with peak <= 0.9."""
+    import pretty_midi
+
+    n = int(round(duration * sample_rate))
+    pm = pretty_midi.PrettyMIDI()
+    inst = pretty_midi.Instrument(program=40)
+    for on, off, pitch, vel in np.asarray(notes, dtype=np.float64).reshape(-1, 4):
+        if off > on:
+            inst.notes.append(
+                pretty_midi.Note(int(np.clip(round(vel), 1, 127)), int(pitch), float(on), float(off))
+            )
+    pm.instruments.append(inst)
+    audio = np.zeros(n, dtype=np.float32)
+    if inst.notes:
+        y = pm.synthesize(fs=sample_rate).astype(np.float32)[:n]
+        audio[: len(y)] = y
+        peak = float(np.abs(audio).max())
+        if peak > 0 and math.isfinite(peak):
+            audio *= 0.9 / peak
+    return audio
