@@ -1,0 +1,340 @@
+"""generate: long-form windowing (stand-in sampler with an analytic answer), seams, and the command end
+to end with a real tiny M checkpoint (trained 2 steps by a real Trainer), outputs and bad input."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import pytest
+import soundfile as sf
+import torch
+from torch.utils.data import DataLoader
+
+from violin_lightning import generate as gen
+from violin_lightning import geometry
+from violin_lightning import skeleton as sk
+from violin_lightning.data import features
+from violin_lightning.models.audio_generator import CHECKPOINT_KEY, AudioGeneratorModule
+from violin_lightning.models.motion_diffusion import MotionDiffusionModule
+
+FPS, WINDOW, N_MELS, N_PREV = 30.0, 24, 16, 4
+FEATURES = {"sample_rate": 24000, "n_fft": 512, "fmin": 50.0, "fmax": None}
+
+
+# ------------------------------------------------------------------------------ stand-in sampler
+
+
+def g(f: np.ndarray | torch.Tensor):
+    """The stand-in's smooth "motion" of absolute frame f."""
+    return 0.1 * torch.sin(0.1 * f) if torch.is_tensor(f) else 0.1 * np.sin(0.1 * f)
+
+
+class StandIn:
+    """Same call as :class:`generate.MotionSampler`. Mel channel 0 carries the absolute frame index;
+    window b's free prediction is ``g(f) + c_b`` with ``c_b = 0.001 · (first frame of b)``."""
+
+    n_prev = N_PREV
+    evaluations = 1
+
+    def __init__(self) -> None:
+        self.calls: list[dict] = []
+        self.on_step = None
+
+    def __call__(self, mel, performer, prev=None, prev_mask=None, mask=None, constraint=None, chain=0, generator=None):
+        self.calls.append({"mel": mel.clone(), "prev": None if prev is None else prev.clone(),
+                           "prev_mask": prev_mask, "mask": mask.clone(), "constraint": constraint, "chain": chain})  # fmt: skip
+        f = mel[..., 0].double()
+        c = 0.001 * f[:, :1]
+        free = (g(f) + c)[..., None, None].expand(*f.shape, sk.N_ROWS, 3).float().clone()
+        x0 = free.clone()
+        if constraint is not None:
+            x0 = torch.where(constraint[0], constraint[1], x0)
+        if chain:
+            W = mel.shape[1]
+            x0[1:, :chain] = x0[:-1, W - chain :]
+        if self.on_step:
+            self.on_step()
+        return x0, free
+
+
+def frame_mel(n: int) -> np.ndarray:
+    mel = np.zeros((n, N_MELS), np.float32)
+    mel[:, 0] = np.arange(n)
+    return mel
+
+
+@pytest.mark.parametrize("n_frames", [10, 24, 75])
+def test_autoregressive_windows_prev_and_padding(n_frames):
+    s = StandIn()
+    lf = gen.generate_autoregressive(s, frame_mel(n_frames), 0, WINDOW, progress=False)
+    starts = list(range(0, n_frames, WINDOW))
+    assert lf.starts == starts and lf.x.shape == (n_frames, sk.N_ROWS, 3) and lf.junctions == starts[1:]
+    f = np.arange(n_frames)
+    ref = g(f.astype(np.float64)) + 0.001 * (f // WINDOW * WINDOW)
+    np.testing.assert_allclose(lf.x[:, 5, 1], ref, atol=1e-6)
+    assert s.calls[0]["prev"] is None
+    for k, st in enumerate(starts[1:], 1):
+        np.testing.assert_allclose(s.calls[k]["prev"][0].numpy(), lf.x[st - N_PREV : st], atol=1e-7)
+        assert s.calls[k]["prev_mask"].all()
+    last = s.calls[-1]["mask"][0].numpy()
+    assert last.sum() == n_frames - starts[-1] and not last[n_frames - starts[-1] :].any()
+    # padded mel frames are silence
+    assert (s.calls[-1]["mel"][0, last.sum() :, 1] == features.SILENCE_LOG_MEL).all()
+
+
+@pytest.mark.parametrize("batch_windows", [1, 2, 16])
+def test_inpaint_cross_fade_matches_analytic_reference(batch_windows):
+    n, ov = 75, 12
+    s = StandIn()
+    lf = gen.generate_inpaint(s, frame_mel(n), 0, WINDOW, ov, batch_windows=batch_windows, progress=False)
+    H = WINDOW - ov
+    starts = gen.inpaint_starts(n, WINDOW, ov)
+    assert lf.starts == starts and starts[-1] + WINDOW >= n and starts[-1] < n
+    assert lf.rounds == -(-len(starts) // batch_windows)
+    w = gen.raised_cosine(ov)
+    ref = np.zeros(n)
+    for f in range(n):
+        k = min(f // H, len(starts) - 1)  # window whose pure part, or blend head, holds f
+        c_k = 0.001 * starts[k]
+        i = f - starts[k]
+        if k > 0 and i < ov:
+            c_prev = 0.001 * starts[k - 1]
+            ref[f] = g(np.float64(f)) + c_prev + w[i] * (c_k - c_prev)
+        else:
+            ref[f] = g(np.float64(f)) + c_k
+    np.testing.assert_allclose(lf.x[:, 0, 0], ref, atol=1e-6)
+    assert lf.blends == [(st, min(st + ov, n)) for st in starts[1:]]
+    # A later round's first window is constrained to, and prefixed by, the finished output.
+    for call in s.calls[1:]:
+        s0 = int(call["mel"][0, 0, 0])
+        cm, cv = call["constraint"]
+        assert cm[0, :ov].all() and not cm[0, ov:].any() and not cm[1:].any()
+        k = starts.index(s0)
+        tail = g(np.arange(s0, s0 + ov, dtype=np.float64)) + 0.001 * starts[k - 1]  # window k-1's own frames
+        np.testing.assert_allclose(cv[0, :ov, 0, 0].numpy(), tail, atol=1e-6)
+        np.testing.assert_allclose(call["prev"][0, :, 0, 0].numpy(), ref[s0 - N_PREV : s0], atol=1e-6)
+
+
+def test_raised_cosine_is_a_partition_of_unity():
+    w = gen.raised_cosine(16)
+    np.testing.assert_allclose(w + w[::-1], 1.0, atol=1e-12)
+    assert 0 < w[0] < 0.01 and 0.99 < w[-1] < 1 and np.all(np.diff(w) > 0)
+
+
+def test_seam_jerk_against_hand_computed_values():
+    t = np.arange(40, dtype=np.float64)
+    a, h, j = 1e-4, 0.01, 20
+    cubic = a * t**3
+    x = np.zeros((40, 1, 1))
+    x[:, 0, 0] = cubic
+    r = gen.seam_jerk(x, [j])
+    assert r["ratio"] == pytest.approx(1.0) and r["inside"] == pytest.approx(6 * a)
+    x[j:, 0, 0] += h  # a step at the junction: Δ³ gets +h, -2h, +h on the three differences crossing it
+    r = gen.seam_jerk(x, [j])
+    seam = (abs(6 * a + h) + abs(6 * a - 2 * h) + abs(6 * a + h)) / 3
+    assert r["n_seam"] == 3 and r["seam"] == pytest.approx(seam) and r["ratio"] == pytest.approx(seam / (6 * a))
+    sm = gen.smooth_seams(x, [j])
+    assert gen.seam_jerk(sm, [j])["seam"] < 0.5 * r["seam"]
+    np.testing.assert_allclose(sm[:10], x[:10], atol=1e-7)  # unchanged away from the seam
+
+
+# ------------------------------------------------------------------------------ a real tiny M
+
+
+class _Toy(L.LightningDataModule):
+    def __init__(self) -> None:
+        super().__init__()
+        rng = np.random.default_rng(0)
+        rest = rng.normal(0, 0.2, (sk.N_ROWS, 3))
+        items = []
+        for i in range(4):
+            tt = np.arange(-N_PREV, WINDOW)[:, None, None] / FPS
+            x = rest + 0.03 * np.sin(2 * np.pi * (1 + i) * tt + rng.uniform(0, 6, (1, sk.N_ROWS, 3)))
+            items.append({
+                "motion": torch.tensor(x[N_PREV:], dtype=torch.float32),
+                "prev": torch.tensor(x[:N_PREV], dtype=torch.float32),
+                "prev_mask": torch.ones(N_PREV, dtype=torch.bool),
+                "mel": torch.tensor(rng.normal(-6, 2, (WINDOW, N_MELS)), dtype=torch.float32),
+                "midi": torch.zeros(WINDOW, 3, 48),
+                "performer": torch.tensor(i % 2),
+                "mask": torch.ones(WINDOW, dtype=torch.bool),
+                "take": torch.tensor(i),
+            })  # fmt: skip
+        self.items = items
+        m = torch.cat([it["motion"] for it in items]).numpy()
+        mel = torch.cat([it["mel"] for it in items]).numpy()
+        self.stats = {"motion_mean": m.mean(0), "motion_std": m.std(0) + 1e-3, "mel_mean": mel.mean(0),
+                      "mel_std": mel.std(0)}  # fmt: skip
+        self.fps, self.pitch_min, self.pitch_max, self.n_prev, self.n_mels, self.n_performers = FPS, 55, 102, 4, N_MELS, 2
+
+    def train_dataloader(self):
+        return DataLoader(self.items, batch_size=2, collate_fn=lambda b: {k: torch.stack([x[k] for x in b]) for k in b[0]})
+
+
+@pytest.fixture(scope="module")
+def m_ckpt(tmp_path_factory) -> Path:
+    """A real M trained 2 steps, saved by the Trainer in a run layout: <run>/checkpoints/last.ckpt and
+    <run>/config.yaml holding the data config (as train.py writes it)."""
+    torch.manual_seed(0)
+    run = tmp_path_factory.mktemp("run m")
+    m = MotionDiffusionModule(
+        d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, n_performers=2, n_prev=N_PREV, n_mels=N_MELS,
+        fps=FPS, timesteps=40, warmup_steps=1, lr=5e-2, compute_ard=False, oracle_measures=False,
+    )  # fmt: skip
+    tr = L.Trainer(accelerator="cpu", devices=1, max_steps=2, logger=False, enable_checkpointing=False,
+                   enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)  # fmt: skip
+    tr.fit(m, datamodule=_Toy())
+    path = run / "checkpoints" / "last.ckpt"
+    path.parent.mkdir()
+    tr.save_checkpoint(path)
+    (run / "config.yaml").write_text(
+        "data:\n  fps: 30\n  window: 24\n  n_mels: 16\n  sample_rate: 24000\n  n_fft: 512\n  fmin: 50.0\n  fmax: null\n"
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def a_ckpt(tmp_path_factory) -> Path:
+    torch.manual_seed(1)
+    a = AudioGeneratorModule(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, fps=FPS,
+                             use_velocity_features=False, log_media=False, warmup_steps=1)  # fmt: skip
+    st = _Toy().stats
+    a.set_input_stats(st["motion_mean"], st["motion_std"])
+    path = tmp_path_factory.mktemp("a") / "a.ckpt"
+    torch.save({"state_dict": a.state_dict(), CHECKPOINT_KEY: a.describe()}, path)
+    return path
+
+
+def write_audio(path: Path, seconds: float, sr: int = 44100, stereo: bool = True, amp: float = 0.2) -> Path:
+    t = np.arange(int(round(seconds * sr))) / sr
+    y = amp * np.sin(2 * np.pi * 440 * t) * (0.6 + 0.4 * np.sin(2 * np.pi * 1.3 * t))
+    sf.write(str(path), np.stack([y, 0.5 * y], 1) if stereo else y, sr)
+    return path
+
+
+def test_model_spec_and_mel_follow_the_training_config(m_ckpt, tmp_path):
+    model, spec = gen.load_model(m_ckpt)
+    assert (spec.window, spec.fps, spec.n_prev, spec.n_mels) == (WINDOW, FPS, N_PREV, N_MELS)
+    assert spec.features == FEATURES and "config.yaml" in spec.source
+    y = np.random.default_rng(0).normal(0, 0.1, 44100).astype(np.float32)
+    mel = gen.audio_mel(y, 44100, spec)
+    ref = features.mel_spectrogram(y, 44100, FPS, n_mels=N_MELS, target_sr=24000, n_fft=512, fmin=50.0)
+    np.testing.assert_array_equal(mel, ref)
+    assert not np.allclose(mel, features.mel_spectrogram(y, 44100, FPS, n_mels=N_MELS))
+
+
+def test_chained_sampler_ties_windows_and_constraint_holds(m_ckpt):
+    model, spec = gen.load_model(m_ckpt)
+    smp = gen.MotionSampler(model, steps=5)
+    B, ov = 3, 8
+    mel = torch.randn(B, WINDOW, N_MELS) - 6
+    cm = torch.zeros(B, WINDOW, 1, 1, dtype=torch.bool)
+    cm[0, :ov] = True
+    cv = torch.full((B, WINDOW, sk.N_ROWS, 3), 0.123)
+    x0, free = smp(mel, torch.zeros(B, dtype=torch.long), mask=torch.ones(B, WINDOW, dtype=torch.bool),
+                   constraint=(cm, cv), chain=ov, generator=torch.Generator().manual_seed(0))  # fmt: skip
+    torch.testing.assert_close(x0[1:, :ov], x0[:-1, WINDOW - ov :], rtol=0, atol=1e-6)
+    torch.testing.assert_close(x0[0, :ov], cv[0, :ov], rtol=0, atol=1e-6)
+    torch.testing.assert_close(x0[:, ov:], free[:, ov:], rtol=0, atol=1e-6)  # free where nothing is imposed
+    assert (free[:, :ov] - x0[:, :ov]).abs().max() > 1e-4
+
+
+@pytest.mark.parametrize("mode", ["autoregressive", "inpaint"])
+def test_generate_end_to_end_with_odd_path(m_ckpt, a_ckpt, tmp_path, mode, monkeypatch):
+    monkeypatch.setattr(gen.shutil, "which", lambda name: None)  # the no-ffmpeg path (CI)
+    audio = write_audio(tmp_path / "my täke ♪.wav", 2.5)
+    out = tmp_path / "out dir é" / mode
+    r = gen.generate(audio, m_ckpt, out, performer=1, steps=4, mode=mode, overlap=0.5, a_ckpt=a_ckpt, progress=False)
+    F = 75
+    assert r["n_frames"] == F and r["window"] == WINDOW
+    assert sorted(p.name for p in out.iterdir()) == ["motion.bvh", "motion.npz", "preview.png", "replay.mid", "replay.wav"]
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]
+    d = np.load(out / "motion.npz")
+    assert d["x_local"].shape == (F, sk.N_ROWS, 3) and d["joints"].shape == (F, sk.J, 3)
+    j, b, v = geometry.anchor_to_world(d["x_local"].astype(np.float64))
+    np.testing.assert_allclose(d["joints"], j, atol=1e-5)
+    np.testing.assert_allclose(d["bow"], b, atol=1e-5)
+    assert str(d["mode"]) == mode and int(d["performer"]) == 1 and float(d["fps"]) == FPS
+    assert np.isfinite(r["bvh_error_mm"]["mean_mm"])
+    y, sr = sf.read(out / "replay.wav")
+    assert sr == gen.REPLAY_SAMPLE_RATE and len(y) == round(F / FPS * sr)
+    assert any("ffmpeg" in m for m in r["messages"])
+    assert r["windows"] == (4 if mode == "autoregressive" else 6) and r["rtf"] > 0
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not installed")
+def test_preview_mp4_has_video_and_audio(m_ckpt, tmp_path):
+    import subprocess
+
+    audio = write_audio(tmp_path / "in.wav", 1.5, stereo=False)
+    r = gen.generate(audio, m_ckpt, tmp_path / "o", steps=2, progress=False)
+    mp4 = r["files"]["preview.mp4"]
+    probe = subprocess.run(["ffprobe", "-v", "error", "-show_entries", "stream=codec_type,nb_frames", "-of", "csv=p=0",
+                            str(mp4)], capture_output=True, text=True).stdout  # fmt: skip
+    assert "video" in probe and "audio" in probe
+    assert (tmp_path / "o" / "preview_frame.png").is_file()
+
+
+def test_no_a_is_reported_and_replay_skipped(m_ckpt, tmp_path, monkeypatch):
+    monkeypatch.setattr(gen.shutil, "which", lambda name: None)
+    audio = write_audio(tmp_path / "s.wav", 0.5, amp=0.0)  # silence works
+    r = gen.generate(audio, m_ckpt, tmp_path / "o", steps=2, video=False, progress=False)
+    assert any("silent" in m for m in r["messages"]) and any("replay.wav skipped" in m for m in r["messages"])
+    assert not (tmp_path / "o" / "replay.wav").exists() and (tmp_path / "o" / "motion.npz").exists()
+
+
+def _no_partial(parent: Path, out: Path) -> None:
+    assert not out.exists()
+    assert not [p for p in parent.iterdir() if p.name.startswith(f".{out.name}.")]
+
+
+def test_bad_inputs_give_clear_errors_and_no_folder(m_ckpt, a_ckpt, tmp_path):
+    out = tmp_path / "o"
+    with pytest.raises(gen.GenerateError, match="does not exist"):
+        gen.generate(tmp_path / "missing.wav", m_ckpt, out, progress=False)
+    bad = tmp_path / "not audio.wav"
+    bad.write_text("hello")
+    with pytest.raises(gen.GenerateError, match="could not be read"):
+        gen.generate(bad, m_ckpt, out, progress=False)
+    short = write_audio(tmp_path / "short.wav", 2.5 / FPS)  # 2-3 frames
+    with pytest.raises(gen.GenerateError, match="at least 4 frames"):
+        gen.generate(short, m_ckpt, out, progress=False)
+    ok = write_audio(tmp_path / "ok.wav", 0.5)
+    with pytest.raises(gen.GenerateError, match=r"a\.ckpt is an A .*not an M checkpoint"):
+        gen.generate(ok, a_ckpt, out, progress=False)
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"\x00not a checkpoint")
+    with pytest.raises(gen.GenerateError, match="junk.ckpt"):
+        gen.generate(ok, junk, out, progress=False)
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {"w": torch.zeros(1)}, "hyper_parameters": {"lr": 1.0}}, other)
+    with pytest.raises(gen.GenerateError, match=r"other\.ckpt is not an M"):
+        gen.generate(ok, other, out, progress=False)
+    with pytest.raises(gen.GenerateError, match="performer 5"):
+        gen.generate(ok, m_ckpt, out, performer=5, progress=False)
+    _no_partial(tmp_path, out)
+
+
+def test_failure_midway_leaves_no_folder(m_ckpt, tmp_path, monkeypatch):
+    from violin_lightning import export
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(export, "write_bvh", boom)
+    out = tmp_path / "o"
+    with pytest.raises(RuntimeError, match="disk full"):
+        gen.generate(write_audio(tmp_path / "a.wav", 0.5), m_ckpt, out, steps=2, video=False, progress=False)
+    _no_partial(tmp_path, out)
+
+
+def test_existing_output_folder_is_refused(m_ckpt, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    with pytest.raises(gen.GenerateError, match="not empty"):
+        gen.generate(write_audio(tmp_path / "a.wav", 0.5), m_ckpt, out, steps=2, video=False, progress=False)
+    assert (out / "keep.txt").exists()
