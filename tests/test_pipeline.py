@@ -78,3 +78,14 @@ def test_evaluate_writes_table_1(pipeline):
         assert float(r["DTW"]) <= float(r["L1"]) + 1e-9
     assert protocol["n_windows"] == 6 and protocol["sampler"].startswith("DDIM")
     assert protocol["ard_model"].endswith("latest.ckpt")
+
+
+def test_checkpoints_load_with_weights_only(pipeline):
+    import torch
+
+    root: Path = pipeline["root"]
+    for ckpt in (root / "runs" / "a" / "latest.ckpt", root / "runs" / "m" / "latest.ckpt",
+                 root / "runs" / "m" / "phase1-end.ckpt"):  # fmt: skip
+        state = torch.load(ckpt, weights_only=True)
+        assert state["global_step"] > 0
+        assert not any(k.startswith("_audio_generator") for k in state["state_dict"])

@@ -65,15 +65,13 @@ def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retra
     sweep = runs / "m" / "ablate" / time.strftime("%Y-%m-%d_%H-%M-%S")
     run([
         _bin("violin-train-m"), "-m", *overrides, f"model.lambda_ard={lambdas}", f"ckpt_path={phase1.resolve()}",
-        "link_name=null", f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=lambda_ard=${model.lambda_ard}",
+        "link_name=null", f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=lambda_ard_${model.lambda_ard}",
     ])  # fmt: skip
     arms = {}
+    done = {float(c.parent.parent.name.removeprefix("lambda_ard_")): c
+            for c in sweep.glob("lambda_ard_*/checkpoints/last.ckpt")}  # fmt: skip
     for lam in lambdas.split(","):
-        ckpt = sweep / f"lambda_ard={float(lam) if '.' in lam else lam}" / "checkpoints" / "last.ckpt"
-        if not ckpt.exists():
-            cands = sorted(sweep.glob("lambda_ard=*/checkpoints/last.ckpt"))
-            ckpt = next((c for c in cands if float(c.parent.parent.name.split("=")[1]) == float(lam)), ckpt)
-        arms[arm_name(lam)] = ckpt
+        arms[arm_name(lam)] = done.get(float(lam), sweep / f"lambda_ard_{lam}" / "checkpoints" / "last.ckpt")
     missing = [str(p) for p in arms.values() if not p.exists()]
     if missing:
         raise FileNotFoundError(f"arms without a last checkpoint: {missing}")

@@ -12,3 +12,9 @@ two_phase:
   lambda_ard: ${model.lambda_ard}
   reset_optimizer: false
   link: ${paths.runs_dir}/m/phase1-end.ckpt
+# Skeleton frames (ground truth vs sampled) and piano rolls (ground truth vs A(x̂0)) in TensorBoard.
+media:
+  _target_: violin_lightning.callbacks.media.MotionMediaCallback
+  every_n_val: 1
+  n_frames: 4
+  camera: side

@@ -17,6 +17,8 @@ schedule: cosine
 lambda_ard: 0.0
 a_checkpoint: ${paths.runs_dir}/a/latest.ckpt
 compute_ard: true
+# Each training step's timesteps and noise are seeded by (noise_seed, global_step, rank): resumes are exact.
+noise_seed: ${seed}
 lr: 1.0e-4
 weight_decay: 0.01
 warmup_steps: 1000

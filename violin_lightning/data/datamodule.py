@@ -311,6 +311,13 @@ class ViolinDataModule(L.LightningDataModule):
         on_error: str = "raise",
     ) -> None:
         super().__init__()
+        # Plain containers (Hydra passes DictConfig/ListConfig), so that checkpoints stay loadable
+        # with torch.load(weights_only=True).
+        synthesize = _plain(synthesize)
+        performers = _plain(performers)
+        # Stored in every checkpoint (datamodule_hyper_parameters): generation recomputes the mel
+        # exactly as training did without the dataset.
+        self.save_hyperparameters(logger=False)
         if window < 1 or n_prev < 0 or batch_size < 1:
             raise ValueError(f"window ({window}) and batch_size ({batch_size}) must be >= 1, n_prev ({n_prev}) >= 0")
         if not 0 <= max_masked_fraction <= 1:
@@ -544,6 +551,16 @@ class ViolinDataModule(L.LightningDataModule):
             n = ds.n_windows if isinstance(ds, TrainWindows) else (len(ds) if ds is not None else 0)
             lines.append(f"{s}: {len(names)} takes, {n} windows, {self.dropped_windows.get(s, 0)} dropped")
         return "\n".join(lines)
+
+
+def _plain(value):
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+    except ImportError:  # pragma: no cover
+        return value
+    if isinstance(value, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(value, resolve=True)
+    return value
 
 
 def write_split_file(path: os.PathLike | str, splits: dict[str, list[str]]) -> Path:

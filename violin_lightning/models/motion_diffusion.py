@@ -274,6 +274,8 @@ class MotionDiffusionModule(L.LightningModule):
         val_sampler_steps: DDIM steps for validation sampling (eta 0). val_seed: seed of the val noise.
         test_sampler_steps: DDIM steps in ``test`` (default ``val_sampler_steps``).
         oracle_measures: score sampled windows with the oracle's note measures when available.
+        noise_seed: seeds each training step's timesteps and noise by ``(noise_seed, global_step,
+            rank)`` so that a resume continues exactly (None: the global RNG).
     """
 
     def __init__(
@@ -315,6 +317,7 @@ class MotionDiffusionModule(L.LightningModule):
         val_seed: int = 0,
         test_sampler_steps: int | None = None,
         oracle_measures: bool = True,
+        noise_seed: int | None = 0,
     ) -> None:
         super().__init__()
         if ard_weighting not in ARD_WEIGHTINGS:
@@ -336,6 +339,7 @@ class MotionDiffusionModule(L.LightningModule):
             val_sampler_steps=int(val_sampler_steps), val_seed=int(val_seed),
             test_sampler_steps=None if test_sampler_steps is None else int(test_sampler_steps),
             oracle_measures=bool(oracle_measures),
+            noise_seed=None if noise_seed is None else int(noise_seed),
         )  # fmt: skip
         self.save_hyperparameters(hp)
         self.fps = hp["fps"]
@@ -617,8 +621,20 @@ class MotionDiffusionModule(L.LightningModule):
             d2 = d2 * w[:, None]
         return _masked_mean(d2, mask, 1)
 
+    def step_generator(self) -> torch.Generator | None:
+        """The generator of this training step's timesteps and noise: seeded by
+        ``(noise_seed, global_step, rank)``, so that a resumed run draws exactly the noise an
+        uninterrupted run would (Lightning does not checkpoint the global RNG). None: global RNG."""
+        seed = self.hparams.get("noise_seed")
+        if seed is None:
+            return None
+        rank = self.global_rank if self._trainer is not None else 0
+        g = torch.Generator(device=self.device)
+        g.manual_seed((int(seed) * 1_000_003 + int(self.global_step) * 7_919 + rank * 104_729) % (2**63))
+        return g
+
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
-        losses = self.compute_losses(batch)
+        losses = self.compute_losses(batch, generator=self.step_generator())
         bs = batch["motion"].shape[0]
         self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs)
         self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs)
