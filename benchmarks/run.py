@@ -15,6 +15,9 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+#: Arguments for benchmarks that need an input; a benchmark whose input is missing is skipped.
+DEFAULT_ARGS = {"bench_generate": ["--ckpt", "runs/m/latest.ckpt", "--a-ckpt", "runs/a/latest.ckpt"]}
+NEEDS = {"bench_generate": ["runs/m/latest.ckpt"]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,8 +33,13 @@ def main(argv: list[str] | None = None) -> int:
     failed = []
     for script in scripts:
         print(f"=== {script.stem} ===", flush=True)
+        missing = [p for p in NEEDS.get(script.stem, []) if not (HERE.parent / p).exists()]
+        if missing:
+            print(f"=== {script.stem}: skipped, it needs {missing} (run `make demo` or `make train-m` first) ===\n")
+            continue
         t = time.time()
-        proc = subprocess.run([sys.executable, "-m", f"benchmarks.{script.stem}"], cwd=HERE.parent,
+        proc = subprocess.run([sys.executable, "-m", f"benchmarks.{script.stem}", *DEFAULT_ARGS.get(script.stem, [])],
+                              cwd=HERE.parent,
                               capture_output=True, text=True)  # fmt: skip
         text = proc.stdout + (f"\n[stderr]\n{proc.stderr[-4000:]}" if proc.returncode else "")
         print(text, flush=True)

@@ -23,6 +23,7 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from violin_lightning import utils
 from violin_lightning.train import CONFIG_PATH
 
 PAPER_LAMBDAS = "0,1.0"
@@ -75,6 +76,12 @@ def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retra
     missing = [str(p) for p in arms.values() if not p.exists()]
     if missing:
         raise FileNotFoundError(f"arms without a last checkpoint: {missing}")
+    # The experiment's own λ is "the" two-phase M: link it where train-m's runs go, for
+    # `make generate` and `make evaluate`.
+    main_arm = arm_name(next((lam for lam in lambdas.split(",") if float(lam) == float(cfg.model.lambda_ard)),
+                             lambdas.split(",")[-1]))  # fmt: skip
+    link = utils.link_stable(arms[main_arm], runs / "m" / "latest.ckpt")
+    print(f"{main_arm}: {arms[main_arm]} (linked as {link})", flush=True)
     if evaluate:
         spec = sweep / "arms.yaml"
         OmegaConf.save(OmegaConf.create({k: str(v.resolve()) for k, v in arms.items()}), spec)
