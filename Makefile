@@ -68,9 +68,8 @@ test-full: setup ## Run every test, slow ones included
 bench: setup ## Run the benchmarks (speed, memory) and print their tables
 	$(PY) -m benchmarks.run $(ARGS)
 
-lint: setup ## ruff check and format check
+lint: setup ## ruff check (the rules in pyproject.toml)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/ruff format --check . || true
 
 format: setup ## Apply ruff's fixes and formatting
 	$(VENV)/bin/ruff check --fix .
