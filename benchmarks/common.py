@@ -45,7 +45,7 @@ def measure(fn: Callable[[], object], max_other_share: float = 0.15, tries: int 
             best.other_cpu_share > max_other_share and cur.other_cpu_share < best.other_cpu_share
         ):
             best = cur
-        if cur.other_cpu_share <= max_other_share and i >= 1:
+        if cur.other_cpu_share <= max_other_share:
             break
     assert best is not None
     best.tries = i
