@@ -2,15 +2,21 @@
 # Optuna over λ_ARD (needs the [optuna] extra: hydra-optuna-sweeper).
 defaults:
   - override /hydra/sweeper: optuna
+  - override /hydra/sweeper/sampler: tpe
 optimized_metric: val/ard
 hydra:
   mode: MULTIRUN
+  # One directory per trial (two trials may draw the same λ).
+  sweep:
+    subdir: trial_${hydra.job.num}
   sweeper:
     direction: minimize
     n_trials: 8
     n_jobs: 1
+    # A failed trial (an exception, or a metric that is not a number) is recorded as FAIL in the
+    # study and the sweep goes on; the best of the completed trials is reported at the end.
+    max_failure_rate: 1.0
     sampler:
-      _target_: optuna.samplers.TPESampler
       seed: ${seed}
     params:
       model.lambda_ard: interval(0.0, 3.0)

@@ -51,6 +51,8 @@ class TwoPhaseFineTuning(Callback):
     ) -> None:
         if switch_step < 0:
             raise ValueError(f"switch_step must be >= 0, got {switch_step}")
+        if not float(lambda_ard) >= 0.0:  # also refuses NaN
+            raise ValueError(f"TwoPhaseFineTuning: lambda_ard must be >= 0, got {lambda_ard}")
         self.switch_step = int(switch_step)
         self.lambda_ard = float(lambda_ard)
         self.reset_optimizer = bool(reset_optimizer)

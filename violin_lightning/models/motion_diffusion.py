@@ -322,6 +322,8 @@ class MotionDiffusionModule(L.LightningModule):
         super().__init__()
         if ard_weighting not in ARD_WEIGHTINGS:
             raise ValueError(f"ard_weighting must be one of {ARD_WEIGHTINGS}, got {ard_weighting!r}")
+        if not float(lambda_ard) >= 0.0:  # also refuses NaN
+            raise ValueError(f"MotionDiffusionModule: lambda_ard must be >= 0, got {lambda_ard}")
         # Plain python types only, so that checkpoints load with torch.load(weights_only=True).
         hp = dict(
             d_model=int(d_model), n_heads=int(n_heads), d_ff=int(d_ff), n_enc=int(n_enc), n_dec=int(n_dec),
