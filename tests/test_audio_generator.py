@@ -168,7 +168,7 @@ def test_overfit_one_batch_loss_falls():
     dm = TinyDataModule(n_train=4, batch_size=4)
     model = AudioGeneratorModule(**TINY)
     model.set_input_stats(dm.stats["motion_mean"], dm.stats["motion_std"])
-    model.estimate_velocity_stats(dm.train_dataloader())
+    model.estimate_feature_stats(dm.train_dataloader())
     batch = next(iter(dm.train_dataloader()))
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.0)
     losses = []
@@ -206,7 +206,7 @@ def test_midi_from_motion_is_differentiable_wrt_motion():
     dm = TinyDataModule(n_train=2, batch_size=2)
     model = AudioGeneratorModule(**TINY).double()
     model.set_input_stats(dm.stats["motion_mean"], dm.stats["motion_std"])
-    model.estimate_velocity_stats(dm.train_dataloader())
+    model.estimate_feature_stats(dm.train_dataloader())
     model.eval()
     x = dm.train_items[0]["motion"][None, :4].double().clone().requires_grad_(True)
     assert torch.autograd.gradcheck(
@@ -392,3 +392,35 @@ def test_pianoroll_image_is_rgb():
     img = pianoroll_image(rolls, rolls * 0.7, FPS, PMIN)
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
     assert img.shape[0] > 100 and img.shape[1] > 100 and img.std() > 0
+
+
+# ---------------------------------------------------------------------------------------- string features
+def test_string_features_stats_round_trip_and_row_check(tmp_path):
+    """``string_features`` + ``attn_window``: the fingertip-to-string statistics are estimated at fit
+    start (against a NumPy reference of the same geometry), travel in the checkpoint, and the
+    frozen copy reproduces the outputs exactly."""
+    from tests.test_string_features import _numpy_reference
+
+    torch.manual_seed(0)
+    dm = TinyDataModule()
+    model = AudioGeneratorModule(**TINY, string_features=True, attn_window=4, log_media=False)
+    trainer = _trainer(tmp_path, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        trainer.fit(model, datamodule=dm)
+    tips = np.concatenate([w["motion"].numpy()[:, list(skeleton.FINGERTIPS_LEFT)] for w in dm.train_items])
+    ref = np.stack([_numpy_reference(t.astype(np.float64)) for t in tips])  # [N, 4, 4, 4]
+    np.testing.assert_allclose(model.string_normalizer.mean.numpy(), ref.mean(0), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(model.string_normalizer.std.numpy(), np.maximum(ref.std(0), 1e-3), rtol=1e-3, atol=1e-5)
+    path = tmp_path / "a_sf.ckpt"
+    trainer.save_checkpoint(str(path))
+    loaded = AudioGeneratorModule.load_frozen(path, weights_only=True)
+    assert loaded.hparams.string_features and loaded.hparams.attn_window == 4
+    assert loaded.transformer.attn_window == 4
+    x = torch.stack([w["motion"] for w in dm.val_items])
+    mask = torch.stack([w["mask"] for w in dm.val_items])
+    with torch.no_grad():
+        assert torch.equal(model.eval().midi_from_motion(x, mask), loaded.midi_from_motion(x, mask))
+    no_tips = [r for r in ROWS if r not in skeleton.FINGERTIPS_LEFT]
+    with pytest.raises(ValueError, match="l_index_tip"):
+        AudioGeneratorModule(**TINY, input_rows=no_tips, string_features=True)

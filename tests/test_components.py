@@ -210,3 +210,38 @@ def test_every_parameter_gets_gradient():
     m(torch.randn(2, 6, 16), torch.randn(2, 4)).pow(2).sum().backward()
     missing = [n for n, p in m.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
     assert not missing, missing
+
+
+def test_attn_window_limits_the_receptive_field():
+    """Band attention: with one block a token sees only tokens within ``w``; with ``n`` blocks within
+    ``n·w``. A window covering the whole sequence is full attention."""
+    torch.manual_seed(0)
+    L, w = 24, 3
+    one = SkipTransformer(16, 2, 32, n_enc=1, n_dec=0, dropout=0.0, attn_window=w).eval()
+    h = torch.randn(1, L, 16)
+    out = one(h)
+    for j, inside in ((10 + w, True), (10 + w + 1, False), (10 - w - 1, False)):
+        h2 = h.clone()
+        h2[:, j] += 5.0 * torch.randn(16)
+        change = float((one(h2) - out)[0, 10].abs().max())
+        assert (change > 1e-4) if inside else (change < 1e-6), (j, change)
+    three = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.0, attn_window=w).eval()
+    h2 = h.clone()
+    h2[:, 10 + 3 * w + 1] += 5.0 * torch.randn(16)
+    torch.testing.assert_close(three(h2)[0, 10], three(h)[0, 10])
+    h2 = h.clone()
+    h2[:, 10 + 3 * w] += 5.0 * torch.randn(16)  # not a constant: LayerNorm would remove it
+    assert float((three(h2) - three(h))[0, 10].abs().max()) > 1e-5
+    full = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.0).eval()
+    wide = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.0, attn_window=L).eval()
+    wide.load_state_dict(full.state_dict())
+    torch.testing.assert_close(wide(h), full(h))
+    # With padding: padded keys stay invisible, and a query whose band is all padding stays finite.
+    kpm = torch.zeros(1, L, dtype=torch.bool)
+    kpm[:, 12:] = True
+    h2 = h.clone()
+    h2[:, 12:] = 10 * torch.randn(L - 12, 16)
+    torch.testing.assert_close(one(h, key_padding_mask=kpm)[:, :12], one(h2, key_padding_mask=kpm)[:, :12])
+    assert torch.isfinite(one(h, key_padding_mask=kpm)).all()
+    with pytest.raises(ValueError, match="attn_window"):
+        SkipTransformer(16, 2, 32, attn_window=-1)

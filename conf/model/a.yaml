@@ -7,6 +7,10 @@ n_enc: 5
 n_dec: 4
 dropout: 0.1
 positions: sinusoidal
+# Local attention: each frame attends to the frames within this many of it (null: the whole window).
+attn_window: null
+# Append each left fingertip's coordinates along and across every string (semitones, metres).
+string_features: false
 pitch_min: ${data.pitch_min}
 pitch_max: ${data.pitch_max}
 fps: ${data.fps}

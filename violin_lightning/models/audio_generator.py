@@ -23,7 +23,13 @@ split, ``datamodule.stats``). With ``use_velocity_features`` the first differenc
 normalised rows (frame-to-frame velocity, 0 at the first frame and next to masked frames) are
 appended, scaled by their own per-channel RMS estimated on training batches at fit start (stored
 in the ``velocity_normalizer`` buffers). Onsets are bow reversals and finger changes, which are
-clearer in velocities than in positions.
+clearer in velocities than in positions. With ``string_features`` the fingertip-to-string
+coordinates of :class:`~violin_lightning.models.components.string_features.StringCoordinates`
+(each left fingertip's position along every string in semitones and its distance to it) are
+appended too, standardised with their own statistics estimated at fit start
+(``string_normalizer``). Pitch is set by where a finger stops a string; in raw coordinates that is
+a centimetre-scale nonlinear function A must learn first, and A's pitch errors without these
+features are mostly ±1 semitone.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ from torchmetrics.classification import BinaryF1Score
 from violin_lightning import skeleton
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.skip_transformer import SkipTransformer
+from violin_lightning.models.components.string_features import N_STRING_FEATURES, StringCoordinates
 
 #: Key of A's self-description in its checkpoints.
 CHECKPOINT_KEY = "audio_generator"
@@ -111,10 +118,14 @@ class AudioGeneratorModule(L.LightningModule):
         d_model, n_heads, d_ff, n_enc, n_dec, dropout, norm_first, positions, max_len: the
             :class:`SkipTransformer` (no conditioning). ``positions`` is "sinusoidal", "learned" or
             "none"; ``max_len`` bounds the window length in frames for learned positions.
+        attn_window: local attention, each frame attends to the frames within this many frames of
+            it (None: the whole window); see :class:`SkipTransformer`.
         pitch_min, pitch_max: MIDI pitch range of the rolls, inclusive (P = pitch_max - pitch_min + 1).
         fps: motion frame rate (frames/s) the rolls are rasterised at.
         input_rows: rows of the 77-row model tensor A reads (default :data:`skeleton.A_INPUT_ROWS`).
         use_velocity_features: append the normalised first differences of the input rows.
+        string_features: append the standardised fingertip-to-string coordinates (the left
+            fingertips must be among ``input_rows``).
         input_mlp: Linear -> GELU -> Linear input projection (else a single Linear).
         gate_velocity: output velocity ``sigmoid(v) * p_frame`` (see :meth:`probabilities`).
         onset_weight, frame_weight, velocity_weight: weights of the three loss terms.
@@ -122,7 +133,8 @@ class AudioGeneratorModule(L.LightningModule):
         onset_threshold, frame_threshold: probability thresholds for decoding notes and frame F1.
         lr, weight_decay, warmup_steps: AdamW; linear warm-up over ``warmup_steps`` optimizer steps,
             constant after.
-        velocity_stats_batches: training batches used to estimate the velocity-feature RMS.
+        velocity_stats_batches: training batches used to estimate the velocity-feature RMS and the
+            string-feature statistics.
         log_media: log a piano-roll image and sonified MIDI of a fixed validation window to
             TensorBoard (only with a TensorBoardLogger).
         media_sample_rate: sample rate (Hz) of the sonified audio.
@@ -139,11 +151,13 @@ class AudioGeneratorModule(L.LightningModule):
         norm_first: bool = True,
         positions: str = "sinusoidal",
         max_len: int = 2048,
+        attn_window: int | None = None,
         pitch_min: int = 55,
         pitch_max: int = 102,
         fps: float = 60.0,
         input_rows: Sequence[int] | None = None,
         use_velocity_features: bool = True,
+        string_features: bool = False,
         input_mlp: bool = True,
         gate_velocity: bool = True,
         onset_weight: float = 1.0,
@@ -167,8 +181,10 @@ class AudioGeneratorModule(L.LightningModule):
         hp = dict(
             d_model=int(d_model), n_heads=int(n_heads), d_ff=int(d_ff), n_enc=int(n_enc), n_dec=int(n_dec),
             dropout=float(dropout), norm_first=bool(norm_first), positions=str(positions), max_len=int(max_len),
+            attn_window=None if attn_window is None else int(attn_window),
             pitch_min=int(pitch_min), pitch_max=int(pitch_max), fps=float(fps), input_rows=rows,
-            use_velocity_features=bool(use_velocity_features), input_mlp=bool(input_mlp),
+            use_velocity_features=bool(use_velocity_features), string_features=bool(string_features),
+            input_mlp=bool(input_mlp),
             gate_velocity=bool(gate_velocity),
             onset_weight=float(onset_weight), frame_weight=float(frame_weight),
             velocity_weight=float(velocity_weight), onset_pos_weight=float(onset_pos_weight),
@@ -192,6 +208,16 @@ class AudioGeneratorModule(L.LightningModule):
         self.normalizer = Normalizer((n_rows, 3))
         self.velocity_normalizer = Normalizer((n_rows, 3))
         d_in = n_rows * 3 * (2 if hp["use_velocity_features"] else 1)
+        if hp["string_features"]:
+            missing = [skeleton.JOINTS[r] for r in skeleton.FINGERTIPS_LEFT if r not in rows]
+            if missing:
+                raise ValueError(f"AudioGeneratorModule: string_features needs the left fingertips in input_rows; missing {missing}")
+            tips = [rows.index(r) for r in skeleton.FINGERTIPS_LEFT]
+            self.register_buffer("tip_index", torch.tensor(tips, dtype=torch.long), persistent=False)
+            self.string_coords = StringCoordinates()
+            shape = (len(tips), 4, N_STRING_FEATURES)
+            self.string_normalizer = Normalizer(shape)
+            d_in += int(np.prod(shape))
         d = hp["d_model"]
         if hp["input_mlp"]:
             self.input_proj: nn.Module = nn.Sequential(
@@ -202,6 +228,7 @@ class AudioGeneratorModule(L.LightningModule):
         self.transformer = SkipTransformer(
             d, hp["n_heads"], hp["d_ff"], n_enc=hp["n_enc"], n_dec=hp["n_dec"], dropout=hp["dropout"],
             norm_first=hp["norm_first"], positions=hp["positions"], max_len=hp["max_len"], cond_dim=None,
+            attn_window=hp["attn_window"],
         )  # fmt: skip
         self.head = nn.Linear(d, 3 * self.n_pitches)
         with torch.no_grad():
@@ -281,16 +308,29 @@ class AudioGeneratorModule(L.LightningModule):
         idx = torch.tensor(self.input_rows, dtype=torch.long)
         self.normalizer.set_stats(m[idx].float(), s[idx].float())
 
+    def string_coordinates(self, x_norm: Tensor) -> Tensor:
+        """Raw fingertip-to-string coordinates ``[B, F, 4, 4, 4]`` from the normalised input rows
+        ``x_norm [B, F, R, 3]`` (only with ``string_features``)."""
+        tips = self.normalizer.denormalize(x_norm).index_select(2, self.tip_index.to(x_norm.device))
+        return self.string_coords(tips)
+
     @torch.no_grad()
-    def estimate_velocity_stats(self, batches: Iterable[dict], max_batches: int | None = None) -> int:
-        """Set the velocity-feature scale to the per-channel RMS of the first differences of the
-        normalised input rows, over the valid frame pairs of ``batches`` (mean fixed at 0; RMS
-        floored at :data:`VELOCITY_STD_FLOOR`). Returns the number of frame pairs used."""
+    def estimate_feature_stats(self, batches: Iterable[dict], max_batches: int | None = None) -> int:
+        """Statistics of the derived input features over the valid frames of ``batches``:
+
+        * velocity features: per-channel RMS of the first differences of the normalised input rows
+          over the valid frame pairs (mean fixed at 0; RMS floored at :data:`VELOCITY_STD_FLOOR`);
+        * string features: per-feature mean and standard deviation over the valid frames.
+
+        Returns the number of frame pairs used (0 if only string features are used)."""
         self.normalizer.require_initialized("AudioGeneratorModule input normaliser")
         max_batches = self.hparams.velocity_stats_batches if max_batches is None else max_batches
         n_rows = len(self.input_rows)
         ssq = torch.zeros(n_rows, 3, dtype=torch.float64)
         count = 0
+        use_strings = bool(self.hparams.string_features)
+        s_sum = s_ssq = None
+        s_count = 0
         for i, batch in enumerate(batches):
             if i >= max_batches:
                 break
@@ -301,18 +341,31 @@ class AudioGeneratorModule(L.LightningModule):
                 if mask is None
                 else mask.to(x.device)
             )
-            d = first_differences(self.normalize_input(x), mask)
+            xn = self.normalize_input(x)
+            d = first_differences(xn, mask)
             pair = mask.clone()
             pair[:, 0] = False
             pair[:, 1:] &= mask[:, :-1]
             ssq += (d.double() ** 2).sum(dim=(0, 1)).cpu()
             count += int(pair.sum())
-        if count == 0:
-            raise RuntimeError(
-                "AudioGeneratorModule.estimate_velocity_stats: no valid frame pairs in the batches"
-            )
-        rms = (ssq / count).sqrt().float()
-        self.velocity_normalizer.set_stats(torch.zeros_like(rms), rms, eps=VELOCITY_STD_FLOOR)
+            if use_strings:
+                f = self.string_coordinates(xn)[mask].double().cpu()  # [N, 4, 4, 4]
+                s_sum = f.sum(0) if s_sum is None else s_sum + f.sum(0)
+                s_ssq = (f**2).sum(0) if s_ssq is None else s_ssq + (f**2).sum(0)
+                s_count += len(f)
+        if self.hparams.use_velocity_features:
+            if count == 0:
+                raise RuntimeError(
+                    "AudioGeneratorModule.estimate_feature_stats: no valid frame pairs in the batches"
+                )
+            rms = (ssq / count).sqrt().float()
+            self.velocity_normalizer.set_stats(torch.zeros_like(rms), rms, eps=VELOCITY_STD_FLOOR)
+        if use_strings:
+            if s_count < 2:
+                raise RuntimeError("AudioGeneratorModule.estimate_feature_stats: no valid frames in the batches")
+            mean = s_sum / s_count
+            std = (s_ssq / s_count - mean**2).clamp_min(0).sqrt()
+            self.string_normalizer.set_stats(mean.float(), std.float(), eps=1e-3)
         return count
 
     def setup(self, stage: str) -> None:
@@ -337,15 +390,15 @@ class AudioGeneratorModule(L.LightningModule):
                 "AudioGeneratorModule: no normalisation statistics; fit with a datamodule that has "
                 "`.stats` (motion_mean, motion_std) or call set_input_stats() first"
             )
-        if self.hparams.use_velocity_features and (
-            stats is not None or not bool(self.velocity_normalizer.initialized)
-        ):
+        derived = [n for n, on in (("velocity_normalizer", self.hparams.use_velocity_features),
+                                   ("string_normalizer", self.hparams.string_features)) if on]
+        if derived and (stats is not None or not all(bool(getattr(self, n).initialized) for n in derived)):
             if dm is None:
                 raise RuntimeError(
-                    "AudioGeneratorModule: velocity features need training batches to estimate their "
-                    "scale; fit with a datamodule or call estimate_velocity_stats() first"
+                    "AudioGeneratorModule: velocity and string features need training batches to estimate "
+                    "their scale; fit with a datamodule or call estimate_feature_stats() first"
                 )
-            self.estimate_velocity_stats(_in_process(dm.train_dataloader()))
+            self.estimate_feature_stats(_in_process(dm.train_dataloader()))
 
     # ------------------------------------------------------------------ network
     def normalize_input(self, x: Tensor) -> Tensor:
@@ -364,6 +417,8 @@ class AudioGeneratorModule(L.LightningModule):
         if self.hparams.use_velocity_features:
             d = self.velocity_normalizer.normalize(first_differences(x_norm, mask))
             feats.append(d.reshape(B, Fr, -1))
+        if self.hparams.string_features:
+            feats.append(self.string_normalizer.normalize(self.string_coordinates(x_norm)).reshape(B, Fr, -1))
         h = self.input_proj(torch.cat(feats, dim=-1))
         kpm = None if mask is None else ~mask.bool()
         h = self.transformer(h, key_padding_mask=kpm)
@@ -569,7 +624,7 @@ class AudioGeneratorModule(L.LightningModule):
     # ------------------------------------------------------------------ checkpoints
     def describe(self) -> dict:
         """A's self-description stored in checkpoints (plain python types and tensors only)."""
-        return {
+        out = {
             "hparams": dict(self.hparams),
             "layout": self.layout(),
             "input_rows": list(self.input_rows),
@@ -581,6 +636,10 @@ class AudioGeneratorModule(L.LightningModule):
             "velocity_normalizer": {"mean": self.velocity_normalizer.mean.detach().cpu().clone(),
                                     "std": self.velocity_normalizer.std.detach().cpu().clone()},
         }  # fmt: skip
+        if self.hparams.string_features:
+            out["string_normalizer"] = {"mean": self.string_normalizer.mean.detach().cpu().clone(),
+                                        "std": self.string_normalizer.std.detach().cpu().clone()}
+        return out
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         if not bool(self.normalizer.initialized):

@@ -9,6 +9,8 @@ model:
   lr: 1.0e-4          # ours
   weight_decay: 0.01  # ours
   warmup_steps: 1000  # ours
+  attn_window: null       # paper: a transformer over the whole window
+  string_features: false  # paper: joints only
 trainer:
   max_steps: 100000   # ours: the paper does not give A's schedule
   val_check_interval: 2000

@@ -7,3 +7,5 @@ model:
   n_dec: 1
   dropout: 0.0
   warmup_steps: 1
+  attn_window: 4
+  string_features: true

@@ -5,14 +5,15 @@ Public API (stable)::
     SkipTransformer(
         d_model: int, n_heads: int, d_ff: int, n_enc: int = 5, n_dec: int = 4, dropout: float = 0.1,
         norm_first: bool = True, positions: str = "sinusoidal",   # "sinusoidal" | "learned" | "none"
-        max_len: int = 2048, cond_dim: int | None = None,
+        max_len: int = 2048, cond_dim: int | None = None, attn_window: int | None = None,
     )
         forward(h: Tensor [B, L, d_model], cond: Tensor [B, cond_dim] | None = None,
                 key_padding_mask: Tensor [B, L] bool (True = padding) | None = None) -> Tensor [B, L, d_model]
         .skip_sources: tuple[int, ...]   # skip_sources[i] = encoder layer whose output feeds decoder layer i
 
     SkipBlock(d_model, n_heads, d_ff, dropout=0.1, norm_first=True, cond_dim=None)
-        forward(h [B, L, d], cond [B, cond_dim] | None, key_padding_mask [B, L] | None) -> [B, L, d]
+        forward(h [B, L, d], cond [B, cond_dim] | None, key_padding_mask [B, L] | None,
+                band [L, L] bool | None) -> [B, L, d]
 
 The input projection and the output layer belong to the models that use this trunk (A and M each
 have their own); this module maps ``d_model`` tokens to ``d_model`` tokens.
@@ -45,6 +46,12 @@ so a deep trunk starts as a well-conditioned shallow map and the long skips carr
 training. The LayerNorms inside conditioned blocks have no affine parameters (the modulation replaces
 them). With ``norm_first=False`` (post-norm) the modulation is applied after each LayerNorm and the
 identity-at-init property does not hold.
+
+**Local attention.** With ``attn_window = w`` every token attends only to the tokens within ``w``
+positions of it (a band mask, ``|i - j| <= w``, in every block); ``None`` (the default) attends to
+the whole sequence. A reads notes from motion that is local in time (a note's pitch is where the
+finger stops the string, its onset a bow change or a finger landing), and a band keeps it from
+learning the long-range melodic context of its few training pieces instead.
 
 Attention uses ``torch.nn.functional.scaled_dot_product_attention`` (flash/efficient kernels on GPU).
 Padded keys (``key_padding_mask`` True) are never attended to; outputs at padded query positions are
@@ -79,15 +86,19 @@ class MultiHeadSelfAttention(nn.Module):
         self.out = nn.Linear(d_model, d_model)
         self.dropout = dropout
 
-    def forward(self, x: Tensor, key_padding_mask: Tensor | None = None) -> Tensor:
+    def forward(self, x: Tensor, key_padding_mask: Tensor | None = None, band: Tensor | None = None) -> Tensor:
+        """``band [L, L]`` bool (True = may attend), or None for full attention."""
         B, L, d = x.shape
         q, k, v = self.qkv(x).view(B, L, 3, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)
-        attn_mask = None
+        attn_mask = None if band is None else band[None, None]
         if key_padding_mask is not None:
             keep = ~key_padding_mask.to(torch.bool)  # [B, L], True = attend
             # A sequence that is entirely padding would give NaN; let it attend everywhere instead.
             keep = keep | ~keep.any(dim=1, keepdim=True)
-            attn_mask = keep[:, None, None, :]
+            attn_mask = keep[:, None, None, :] if band is None else keep[:, None, None, :] & band[None, None]
+            if band is not None:
+                # A query whose band holds only padding attends to its own position.
+                attn_mask = attn_mask | torch.eye(L, dtype=torch.bool, device=x.device)[None, None]
         y = F.scaled_dot_product_attention(
             q, k, v, attn_mask=attn_mask, dropout_p=self.dropout if self.training else 0.0
         )
@@ -124,23 +135,24 @@ class SkipBlock(nn.Module):
             nn.init.zeros_(self.ada[1].bias)
 
     def forward(
-        self, h: Tensor, cond: Tensor | None = None, key_padding_mask: Tensor | None = None
+        self, h: Tensor, cond: Tensor | None = None, key_padding_mask: Tensor | None = None,
+        band: Tensor | None = None,
     ) -> Tensor:
         if self.cond_dim is None:
             if self.norm_first:
-                h = h + self.drop1(self.attn(self.norm1(h), key_padding_mask))
+                h = h + self.drop1(self.attn(self.norm1(h), key_padding_mask, band))
                 return h + self.drop2(self.ff(self.norm2(h)))
-            h = self.norm1(h + self.drop1(self.attn(h, key_padding_mask)))
+            h = self.norm1(h + self.drop1(self.attn(h, key_padding_mask, band)))
             return self.norm2(h + self.drop2(self.ff(h)))
         if cond is None:
             raise ValueError("SkipBlock was built with cond_dim but called without cond")
         s1, c1, g1, s2, c2, g2 = self.ada(cond).chunk(6, dim=-1)
         if self.norm_first:
-            a = self.attn(_modulate(self.norm1(h), s1, c1), key_padding_mask)
+            a = self.attn(_modulate(self.norm1(h), s1, c1), key_padding_mask, band)
             h = h + g1[:, None, :] * self.drop1(a)
             f = self.ff(_modulate(self.norm2(h), s2, c2))
             return h + g2[:, None, :] * self.drop2(f)
-        h = _modulate(self.norm1(h + g1[:, None, :] * self.drop1(self.attn(h, key_padding_mask))), s1, c1)
+        h = _modulate(self.norm1(h + g1[:, None, :] * self.drop1(self.attn(h, key_padding_mask, band))), s1, c1)
         return _modulate(self.norm2(h + g2[:, None, :] * self.drop2(self.ff(h))), s2, c2)
 
 
@@ -164,8 +176,12 @@ class SkipTransformer(nn.Module):
         positions: str = "sinusoidal",
         max_len: int = 2048,
         cond_dim: int | None = None,
+        attn_window: int | None = None,
     ) -> None:
         super().__init__()
+        if attn_window is not None and int(attn_window) < 0:
+            raise ValueError(f"attn_window must be >= 0 or None, got {attn_window}")
+        self.attn_window = None if attn_window is None else int(attn_window)
         if positions not in POSITIONS:
             raise ValueError(f"positions must be one of {POSITIONS}, got {positions!r}")
         if n_enc < 1 or n_dec < 0 or n_dec > n_enc:
@@ -219,14 +235,18 @@ class SkipTransformer(nn.Module):
                 raise ValueError(f"sequence length {L} exceeds max_len {self.max_len} of learned positions")
             h = h + self.pos[:L].to(h.dtype)
         h = self.input_dropout(h)
+        band = None
+        if self.attn_window is not None:
+            pos = torch.arange(L, device=h.device)
+            band = (pos[:, None] - pos[None, :]).abs() <= self.attn_window
 
         saved: list[Tensor] = []
         for blk in self.encoder:
-            h = blk(h, cond, key_padding_mask)
+            h = blk(h, cond, key_padding_mask, band)
             saved.append(h)
         for i, (blk, proj) in enumerate(zip(self.decoder, self.skip_proj)):
             h = proj(torch.cat([h, saved[self.skip_sources[i]]], dim=-1))
-            h = blk(h, cond, key_padding_mask)
+            h = blk(h, cond, key_padding_mask, band)
         if self.final_norm is not None:
             h = self.final_norm(h)
             if cond is not None:
