@@ -6,6 +6,11 @@ Prints, over the test windows of the experiment (default ``experiment=demo``): n
 of A, of the judge A and of the oracle's decode of the ground-truth motion (all against the true
 MIDI), the two A's agreement (note F1 of one's notes against the other's, and frame-level agreement
 of their thresholded frame rolls), and each A's ARD on ground-truth motion.
+
+Two protocols: per 4 s window (the one A's ``test/note_f1`` uses; notes cut by a window edge count
+against the oracle, which reads motion, not rolls) and per whole test take, with the consecutive
+test windows (hop = window) stitched back together: A reads each window as in training, the
+oracle decodes the whole take, and notes are scored once per take.
 """
 
 from __future__ import annotations
@@ -58,14 +63,43 @@ def main(argv: list[str] | None = None) -> int:
             fa = outs["A"][i, :n, 1].numpy() >= 0.5
             fb = outs["judge A"][i, :n, 1].numpy() >= 0.5
             agree_frames.append(float((fa == fb).all(axis=-1).mean()))
+    take_scores = whole_takes(dm, models, fps, pmin)
     print(f"{len(agree_notes)} test windows of {dm.window} frames at {dm.fps} fps")
     for k, v in scores.items():
-        print(f"{k:32s} {np.mean(v):.3f}")
-    print(f"{'A vs judge A: note F1':32s} {np.mean(agree_notes):.3f}")
-    print(f"{'A vs judge A: frames identical':32s} {np.mean(agree_frames):.3f}")
+        print(f"{k:36s} {np.mean(v):.3f}")
+    print(f"{'A vs judge A: note F1':36s} {np.mean(agree_notes):.3f}")
+    print(f"{'A vs judge A: frames identical':36s} {np.mean(agree_frames):.3f}")
     for k, v in ards.items():
-        print(f"{k + ' ARD on GT motion':32s} {np.mean(v):.4f}")
+        print(f"{k + ' ARD on GT motion':36s} {np.mean(v):.4f}")
+    n_takes = len(next(iter(take_scores.values())))
+    print(f"{n_takes} whole test takes (stitched windows)")
+    for k, v in take_scores.items():
+        print(f"{k:36s} {np.mean(v):.3f}")
     return 0
+
+
+def whole_takes(dm, models: dict, fps: float, pmin: int) -> dict[str, list[float]]:
+    """Note and onset F1 per whole test take: A's outputs on the take's consecutive windows and the
+    true rolls concatenated, the oracle's decode of the whole take's motion."""
+    ds = dm._dataset("test")
+    by_take: dict[int, list[tuple[int, int]]] = {}
+    for j, (take, start) in enumerate(ds.items.tolist()):
+        by_take.setdefault(int(take), []).append((int(start), j))
+    scores: dict[str, list[float]] = {}
+    for _, windows in sorted(by_take.items()):
+        items = [ds[j] for _, j in sorted(windows)]
+        motion = torch.cat([it["motion"][it["mask"]] for it in items])
+        ref = rolls_to_notes(torch.cat([it["midi"][it["mask"]] for it in items]).numpy(), fps, pmin)
+        est = {}
+        with torch.no_grad():
+            for k, m in models.items():
+                rolls = [m.midi_from_motion(it["motion"][None], it["mask"][None])[0][it["mask"]] for it in items]
+                est[k] = rolls_to_notes(torch.cat(rolls).numpy(), fps, pmin)
+        est["oracle (GT motion)"] = instrument.decode(motion.double().numpy(), fps).notes
+        for k, e in est.items():
+            scores.setdefault(f"{k} note F1 (take)", []).append(note_f1(ref, e))
+            scores.setdefault(f"{k} onset F1 (take)", []).append(onset_f1(ref, e))
+    return scores
 
 
 if __name__ == "__main__":
