@@ -1,10 +1,10 @@
 # @package _global_
 # Sized for ~6 minutes on 2 CPU cores (about 0.3 s per step at batch 32 x 120 frames).
 # Eight training pieces are few: a transformer over the whole 4 s window learns their melodies
-# (98 % of training frames' pitch right, 76 % of test frames'). Local attention (±2 frames a layer,
-# ±8 over the 4 blocks) and the fingertip-to-string coordinates make A read pitch from where the
-# fingers stop the strings instead (test note F1 0.70 -> 0.84 at 1000 steps; ±4: 0.81 at 1000,
-# ±8: 0.78 at 1200).
+# (98 % of training frames' pitch right, 76 % of test frames'). Local attention (±1 frame a layer,
+# ±4 over the 4 blocks) and the fingertip-to-string coordinates make A read pitch from where the
+# fingers stop the strings instead. Window chosen on the validation pieces' note F1 after 1000 steps:
+# ±1 0.693, ±2 0.669, ±4 0.665 (±8: 0.649 after 1200); test note F1 0.84 (without both: 0.70).
 model:
   d_model: 64
   n_heads: 4
@@ -14,7 +14,7 @@ model:
   dropout: 0.1
   lr: 2.0e-3
   warmup_steps: 100
-  attn_window: 2
+  attn_window: 1
   string_features: true
 trainer:
   max_steps: 1000
