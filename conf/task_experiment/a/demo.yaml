@@ -1,10 +1,11 @@
 # @package _global_
-# Sized for ~6 minutes on 2 CPU cores (about 0.3 s per step at batch 32 x 120 frames).
+# Sized for ~5 minutes on 2 CPU cores (about 0.35 s per step at batch 32 x 120 frames): the demo
+# trains this A and the judge A, and must stay under 30 minutes with M.
 # Eight training pieces are few: a transformer over the whole 4 s window learns their melodies
 # (98 % of training frames' pitch right, 76 % of test frames'). Local attention (±1 frame a layer,
 # ±4 over the 4 blocks) and the fingertip-to-string coordinates make A read pitch from where the
 # fingers stop the strings instead. Window chosen on the validation pieces' note F1 after 1000 steps:
-# ±1 0.693, ±2 0.669, ±4 0.665 (±8: 0.649 after 1200); test note F1 0.84 (without both: 0.70).
+# ±1 0.693, ±2 0.669, ±4 0.665 (±8: 0.649 after 1200); at ±1, 0.679 after 750 steps.
 model:
   d_model: 64
   n_heads: 4
@@ -17,8 +18,8 @@ model:
   attn_window: 1
   string_features: true
 trainer:
-  max_steps: 1000
-  val_check_interval: 250
+  max_steps: 800
+  val_check_interval: 200
 callbacks:
   model_checkpoint:
-    every_n_train_steps: 250
+    every_n_train_steps: 200
