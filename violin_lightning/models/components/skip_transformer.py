@@ -95,10 +95,10 @@ class MultiHeadSelfAttention(nn.Module):
             keep = ~key_padding_mask.to(torch.bool)  # [B, L], True = attend
             # A sequence that is entirely padding would give NaN; let it attend everywhere instead.
             keep = keep | ~keep.any(dim=1, keepdim=True)
-            attn_mask = keep[:, None, None, :] if band is None else keep[:, None, None, :] & band[None, None]
+            attn_mask = keep[:, None, None, :]
             if band is not None:
-                # A query whose band holds only padding attends to its own position.
-                attn_mask = attn_mask | torch.eye(L, dtype=torch.bool, device=x.device)[None, None]
+                # A padded query whose band holds only padding attends to its own position (no NaN).
+                attn_mask = (attn_mask & band) | torch.eye(L, dtype=torch.bool, device=x.device)
         y = F.scaled_dot_product_attention(
             q, k, v, attn_mask=attn_mask, dropout_p=self.dropout if self.training else 0.0
         )
