@@ -424,3 +424,51 @@ def test_string_features_stats_round_trip_and_row_check(tmp_path):
     no_tips = [r for r in ROWS if r not in skeleton.FINGERTIPS_LEFT]
     with pytest.raises(ValueError, match="l_index_tip"):
         AudioGeneratorModule(**TINY, input_rows=no_tips, string_features=True)
+
+
+def test_pitch_candidates_start_neutral_round_trip_and_reach_the_fingertips(tmp_path):
+    """``pitch_candidates``: zero gates at initialisation (the logits equal the plain head's), the
+    frozen copy reproduces the outputs, the onset and frame logits (not the velocity) depend on the
+    gates, and the gradient of the output reaches the left fingertips through the kernels."""
+    torch.manual_seed(0)
+    dm = TinyDataModule()
+    model = AudioGeneratorModule(**TINY, string_features=True, pitch_candidates=True, log_media=False)
+    x = torch.stack([w["motion"] for w in dm.val_items])
+    mask = torch.stack([w["mask"] for w in dm.val_items])
+    model.set_input_stats(x.flatten(0, 1).mean(0), x.flatten(0, 1).std(0) + 1e-3)
+    model.estimate_feature_stats([{"motion": x, "mask": mask}])
+    xn = model.normalize_input(x)
+    with torch.no_grad():
+        coords = model.string_coordinates(xn)
+        h = model.input_proj(torch.cat([xn.flatten(2), model.velocity_normalizer.normalize(first_differences(xn, mask)).flatten(2),
+                                        model.string_normalizer.normalize(coords).flatten(2)], -1))
+        plain = model.head(model.transformer(h, key_padding_mask=~mask)).view(*x.shape[:2], 3, P)
+        torch.testing.assert_close(model(xn, mask), plain)
+        torch.nn.init.normal_(model.candidate_gate.weight, std=0.5)
+        moved = model(xn, mask) - plain
+    assert moved[:, :, :2].abs().amax() > 0.1 and torch.all(moved[:, :, 2] == 0)
+    trainer = _trainer(tmp_path, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        trainer.fit(model, datamodule=dm)
+    path = tmp_path / "a_pc.ckpt"
+    trainer.save_checkpoint(str(path))
+    loaded = AudioGeneratorModule.load_frozen(path, weights_only=True)
+    assert loaded.hparams.pitch_candidates and loaded.hparams.candidate_sigma == pytest.approx(0.35)
+    with torch.no_grad():
+        assert torch.equal(model.eval().midi_from_motion(x, mask), loaded.midi_from_motion(x, mask))
+    # Constant gates and a constant plain head: the onset and frame outputs depend on the motion only
+    # through the kernels, so the gradient reaches the left fingertips and no other row.
+    bare = AudioGeneratorModule(**TINY, pitch_candidates=True, log_media=False, use_velocity_features=False)
+    bare.set_input_stats(x.flatten(0, 1).mean(0), x.flatten(0, 1).std(0) + 1e-3)
+    torch.nn.init.zeros_(bare.head.weight)
+    torch.nn.init.normal_(bare.candidate_gate.bias, std=1.0)
+    xg = x[:1].clone().requires_grad_(True)
+    bare.midi_from_motion(xg, mask[:1])[..., :2, :].sum().backward()
+    g = xg.grad.abs().sum(dim=(0, 1, 3))
+    assert torch.all(g[list(skeleton.FINGERTIPS_LEFT)] > 0)
+    others = [r for r in range(skeleton.N_ROWS) if r not in skeleton.FINGERTIPS_LEFT]
+    assert torch.all(g[others] == 0)
+    no_tips = [r for r in ROWS if r not in skeleton.FINGERTIPS_LEFT]
+    with pytest.raises(ValueError, match="pitch_candidates needs the left fingertips"):
+        AudioGeneratorModule(**TINY, input_rows=no_tips, pitch_candidates=True)

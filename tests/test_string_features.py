@@ -8,7 +8,12 @@ import pytest
 import torch
 
 from violin_lightning import instrument, skeleton
-from violin_lightning.models.components.string_features import LOG_DISTANCE_FLOOR, StringCoordinates
+from violin_lightning.models.components.string_features import (
+    LOG_DISTANCE_FLOOR,
+    N_CANDIDATES,
+    PitchCandidates,
+    StringCoordinates,
+)
 
 
 def _numpy_reference(tips: np.ndarray) -> np.ndarray:
@@ -68,3 +73,44 @@ def test_from_motion_picks_the_left_fingertips_and_is_differentiable():
     assert torch.all(g[others] == 0)
     with pytest.raises(ValueError, match="77"):
         sc.from_motion(torch.zeros(3, 10, 3))
+
+
+# ---------------------------------------------------------------------------------------- pitch candidates
+def test_pitch_candidates_match_numpy_kernels():
+    rng = np.random.default_rng(1)
+    n = rng.uniform(-2.0, 30.0, (3, 4, 4))
+    pc = PitchCandidates(55, 102, sigma=0.35).double()
+    got = pc(torch.as_tensor(n)).numpy()
+    assert got.shape == (3, N_CANDIDATES, 48)
+    open_ = np.array(instrument.OPEN_STRINGS, dtype=np.float64)
+    pitches = np.arange(55, 103)
+    for b in range(3):
+        cands = [open_[s] + n[b, k, s] for k in range(4) for s in range(4)] + list(open_)
+        ref = np.exp(-0.5 * ((pitches[None] - np.array(cands)[:, None]) / 0.35) ** 2)
+        np.testing.assert_allclose(got[b], ref, atol=1e-12)
+    with pytest.raises(ValueError, match="sigma"):
+        PitchCandidates(55, 102, sigma=0.0)
+
+
+def test_a_finger_on_its_stop_point_peaks_at_the_played_pitch():
+    """Fingertips placed at ``instrument.stop_point(s, n)``: the (fingertip, string) candidate's
+    kernel peaks at ``OPEN[s] + n`` and gives the neighbouring semitones about 0.017 of that."""
+    sc, pc = StringCoordinates().double(), PitchCandidates(55, 102).double()
+    for s, stops in ((0, (1, 3, 5, 7)), (1, (2, 4, 5, 7)), (2, (0, 2, 3, 5)), (3, (7, 9, 10, 12))):
+        tips = torch.as_tensor(np.stack([instrument.stop_point(s, n) for n in stops]))
+        k = pc(sc(tips)[..., 0])  # [C, P]
+        for finger, n in enumerate(stops):
+            row = k[finger * 4 + s]
+            p = instrument.OPEN_STRINGS[s] + n
+            assert int(row.argmax()) + 55 == p
+            assert float(row[p - 55]) == pytest.approx(1.0, abs=1e-9)
+            if p > 55:
+                assert float(row[p - 56]) == pytest.approx(np.exp(-0.5 / 0.35**2), rel=1e-6)
+        for o in range(4):  # the open strings do not depend on the fingers
+            assert int(k[16 + o].argmax()) + 55 == instrument.OPEN_STRINGS[o]
+
+
+def test_pitch_candidates_pass_gradients_to_the_stops():
+    n = torch.full((2, 4, 4), 3.2, dtype=torch.float64, requires_grad=True)
+    (PitchCandidates(55, 102).double()(n)[..., :16, :] * torch.arange(48.0, dtype=torch.float64)).sum().backward()
+    assert torch.all(n.grad != 0)

@@ -11,6 +11,10 @@ positions: sinusoidal
 attn_window: null
 # Append each left fingertip's coordinates along and across every string (semitones, metres).
 string_features: false
+# Add gated kernels at the candidate pitches (each fingertip's stop on each string, the open strings)
+# to the onset and frame logits; needs the left fingertips in the input rows.
+pitch_candidates: false
+candidate_sigma: 0.35
 pitch_min: ${data.pitch_min}
 pitch_max: ${data.pitch_max}
 fps: ${data.fps}

@@ -29,7 +29,11 @@ coordinates of :class:`~violin_lightning.models.components.string_features.Strin
 appended too, standardised with their own statistics estimated at fit start
 (``string_normalizer``). Pitch is set by where a finger stops a string; in raw coordinates that is
 a centimetre-scale nonlinear function A must learn first, and A's pitch errors without these
-features are mostly ±1 semitone.
+features are mostly ±1 semitone. With ``pitch_candidates`` the onset and frame logits also get
+per-frame gated kernels at the candidate pitches of
+:class:`~violin_lightning.models.components.string_features.PitchCandidates` (each fingertip's
+stop on each string, and the open strings): the network then decides which fingertip on which
+string sounds, and the pitch follows from the geometry instead of being learned bin by bin.
 """
 
 from __future__ import annotations
@@ -52,7 +56,12 @@ from torchmetrics.classification import BinaryF1Score
 from violin_lightning import skeleton
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.skip_transformer import SkipTransformer
-from violin_lightning.models.components.string_features import N_STRING_FEATURES, StringCoordinates
+from violin_lightning.models.components.string_features import (
+    N_CANDIDATES,
+    N_STRING_FEATURES,
+    PitchCandidates,
+    StringCoordinates,
+)
 
 #: Key of A's self-description in its checkpoints.
 CHECKPOINT_KEY = "audio_generator"
@@ -126,6 +135,11 @@ class AudioGeneratorModule(L.LightningModule):
         use_velocity_features: append the normalised first differences of the input rows.
         string_features: append the standardised fingertip-to-string coordinates (the left
             fingertips must be among ``input_rows``).
+        pitch_candidates: add to the onset and frame logits the per-frame candidate pitches of
+            :class:`PitchCandidates` (each fingertip's stop on each string, and the open strings),
+            weighted by gates the network predicts per frame and candidate (zero at
+            initialisation); the left fingertips must be among ``input_rows``.
+        candidate_sigma: width of the candidate kernels in semitones.
         input_mlp: Linear -> GELU -> Linear input projection (else a single Linear).
         gate_velocity: output velocity ``sigmoid(v) * p_frame`` (see :meth:`probabilities`).
         onset_weight, frame_weight, velocity_weight: weights of the three loss terms.
@@ -158,6 +172,8 @@ class AudioGeneratorModule(L.LightningModule):
         input_rows: Sequence[int] | None = None,
         use_velocity_features: bool = True,
         string_features: bool = False,
+        pitch_candidates: bool = False,
+        candidate_sigma: float = 0.35,
         input_mlp: bool = True,
         gate_velocity: bool = True,
         onset_weight: float = 1.0,
@@ -184,6 +200,7 @@ class AudioGeneratorModule(L.LightningModule):
             attn_window=None if attn_window is None else int(attn_window),
             pitch_min=int(pitch_min), pitch_max=int(pitch_max), fps=float(fps), input_rows=rows,
             use_velocity_features=bool(use_velocity_features), string_features=bool(string_features),
+            pitch_candidates=bool(pitch_candidates), candidate_sigma=float(candidate_sigma),
             input_mlp=bool(input_mlp),
             gate_velocity=bool(gate_velocity),
             onset_weight=float(onset_weight), frame_weight=float(frame_weight),
@@ -208,13 +225,15 @@ class AudioGeneratorModule(L.LightningModule):
         self.normalizer = Normalizer((n_rows, 3))
         self.velocity_normalizer = Normalizer((n_rows, 3))
         d_in = n_rows * 3 * (2 if hp["use_velocity_features"] else 1)
-        if hp["string_features"]:
+        if hp["string_features"] or hp["pitch_candidates"]:
             missing = [skeleton.JOINTS[r] for r in skeleton.FINGERTIPS_LEFT if r not in rows]
             if missing:
-                raise ValueError(f"AudioGeneratorModule: string_features needs the left fingertips in input_rows; missing {missing}")
+                which = "string_features" if hp["string_features"] else "pitch_candidates"
+                raise ValueError(f"AudioGeneratorModule: {which} needs the left fingertips in input_rows; missing {missing}")
             tips = [rows.index(r) for r in skeleton.FINGERTIPS_LEFT]
             self.register_buffer("tip_index", torch.tensor(tips, dtype=torch.long), persistent=False)
             self.string_coords = StringCoordinates()
+        if hp["string_features"]:
             shape = (len(tips), 4, N_STRING_FEATURES)
             self.string_normalizer = Normalizer(shape)
             d_in += int(np.prod(shape))
@@ -237,6 +256,12 @@ class AudioGeneratorModule(L.LightningModule):
             b[0].fill_(-4.0)
             b[1].fill_(-3.0)
             b[2].zero_()
+        if hp["pitch_candidates"]:
+            self.candidates = PitchCandidates(self.pitch_min, self.pitch_max, hp["candidate_sigma"])
+            # Gates for the onset and the frame logits; zero at first, so A starts as without them.
+            self.candidate_gate = nn.Linear(d, 2 * N_CANDIDATES)
+            nn.init.zeros_(self.candidate_gate.weight)
+            nn.init.zeros_(self.candidate_gate.bias)
 
         self.val_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
         self.test_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
@@ -417,13 +442,24 @@ class AudioGeneratorModule(L.LightningModule):
         if self.hparams.use_velocity_features:
             d = self.velocity_normalizer.normalize(first_differences(x_norm, mask))
             feats.append(d.reshape(B, Fr, -1))
+        coords = (
+            self.string_coordinates(x_norm)
+            if self.hparams.string_features or self.hparams.pitch_candidates
+            else None
+        )
         if self.hparams.string_features:
-            feats.append(self.string_normalizer.normalize(self.string_coordinates(x_norm)).reshape(B, Fr, -1))
+            feats.append(self.string_normalizer.normalize(coords).reshape(B, Fr, -1))
         h = self.input_proj(torch.cat(feats, dim=-1))
         kpm = None if mask is None else ~mask.bool()
         h = self.transformer(h, key_padding_mask=kpm)
         # The trunk ends in a LayerNorm (pre-norm) or in a post-norm block.
-        return self.head(h).view(B, Fr, 3, self.n_pitches)
+        out = self.head(h).view(B, Fr, 3, self.n_pitches)
+        if self.hparams.pitch_candidates:
+            kernels = self.candidates(coords[..., 0].to(h.dtype))  # [B, F, C, P]
+            gates = self.candidate_gate(h).view(B, Fr, 2, N_CANDIDATES)
+            extra = torch.einsum("bfgc,bfcp->bfgp", gates, kernels)
+            out = out + torch.cat([extra, torch.zeros_like(out[:, :, :1])], dim=2)
+        return out
 
     def probabilities(self, logits: Tensor) -> Tensor:
         """Logits ``[..., 3, P]`` -> the MIDI vector: onset and frame probabilities (sigmoid) and the

@@ -11,6 +11,7 @@ model:
   warmup_steps: 1000  # ours
   attn_window: null       # paper: a transformer over the whole window
   string_features: false  # paper: joints only
+  pitch_candidates: false # paper: one linear head
 trainer:
   max_steps: 100000   # ours: the paper does not give A's schedule
   val_check_interval: 2000

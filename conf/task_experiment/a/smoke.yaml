@@ -9,3 +9,4 @@ model:
   warmup_steps: 1
   attn_window: 4
   string_features: true
+  pitch_candidates: true

@@ -73,3 +73,46 @@ class StringCoordinates(nn.Module):
         n = -12.0 * torch.log2(1.0 - frac)
         logh = torch.log(torch.sqrt(lat * lat + up * up + 1e-12) + LOG_DISTANCE_FLOOR)
         return torch.stack([n, lat, up, logh], dim=-1)
+
+
+#: Candidates per frame: every (left fingertip, string) stop plus the four open strings.
+N_CANDIDATES = 4 * 4 + 4
+
+
+class PitchCandidates(nn.Module):
+    """Where the pitches a violinist could be playing lie on the pitch axis, as kernels.
+
+    A frame offers :data:`N_CANDIDATES` candidate pitches: for each left fingertip ``k`` and string
+    ``s`` the open pitch of ``s`` plus the fingertip's (continuous) position along ``s`` in
+    semitones, ``OPEN[s] + n[k, s]``, and the four open strings. :meth:`forward` spreads each over
+    the pitch bins ``pitch_min..pitch_max`` with a Gaussian of width ``sigma`` semitones, giving
+    ``[..., C, P]``. A head that weighs these kernels with per-frame gates (which fingertip on
+    which string sounds, a question about the hand's shape and the bow, not about the melody)
+    reads the pitch from the geometry and so generalises to pitches and pieces the training data
+    rarely plays. With ``sigma = 0.35`` a candidate exactly on a semitone gives the neighbouring bins
+    ``exp(-1 / (2 sigma²))`` ≈ 0.017 of its own bin's weight. Differentiable in the semitone
+    positions, so L_ARD's gradient reaches the fingertips through it.
+    """
+
+    def __init__(self, pitch_min: int, pitch_max: int, sigma: float = 0.35) -> None:
+        super().__init__()
+        if not sigma > 0:
+            raise ValueError(f"PitchCandidates: sigma must be > 0 semitones, got {sigma}")
+        self.sigma = float(sigma)
+        self.register_buffer("open", torch.tensor(instrument.OPEN_STRINGS, dtype=torch.float32), persistent=False)
+        self.register_buffer(
+            "pitches", torch.arange(int(pitch_min), int(pitch_max) + 1, dtype=torch.float32), persistent=False
+        )
+
+    def candidates(self, n: Tensor) -> Tensor:
+        """Stop semitones ``n [..., K, 4]`` (fingertip × string, from :class:`StringCoordinates`) ->
+        candidate MIDI pitches ``[..., K*4 + 4]`` (fingertip-major, then the open strings)."""
+        open_ = self.open.to(n.dtype)
+        stops = (open_ + n).flatten(-2)
+        return torch.cat([stops, open_.expand(*n.shape[:-2], 4)], dim=-1)
+
+    def forward(self, n: Tensor) -> Tensor:
+        """``n [..., K, 4]`` -> kernels ``[..., K*4 + 4, P]`` in [0, 1]."""
+        c = self.candidates(n)
+        delta = self.pitches.to(n.dtype) - c[..., None]
+        return torch.exp(-0.5 * (delta / self.sigma) ** 2)
