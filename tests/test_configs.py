@@ -91,3 +91,20 @@ def test_cpu_defaults_to_no_workers_and_fp32(tmp_path):
     cfg = compose_config("train_m", tmp_path, ["experiment=demo"])
     assert cfg.data.num_workers == 0
     assert cfg.trainer.precision == "32-true"
+
+
+def test_missing_optimized_metric_is_reported(caplog):
+    """A run that did not log its ``optimized_metric`` returns None (a sweeper fails the trial) and
+    warns with the metrics that were logged."""
+    import logging
+
+    import torch
+
+    from violin_lightning.utils import metric_value
+
+    metrics = {"val/l1": torch.tensor(0.25), "val/oracle_note_f1": 0.5}
+    assert metric_value(metrics, "val/l1") == pytest.approx(0.25)
+    assert metric_value(metrics, None) is None
+    with caplog.at_level(logging.WARNING, logger="violin_lightning"):
+        assert metric_value(metrics, "val/ard") is None
+    assert "val/ard was not logged" in caplog.text and "val/l1, val/oracle_note_f1" in caplog.text

@@ -30,7 +30,7 @@ def pipeline(tmp_path_factory):
     cfg_arm = compose_config(
         "train_m", root,
         [f"paths.output_dir={root}/arm", "model.compute_ard=true", "model.lambda_ard=0.3", f"ckpt_path={phase1}",
-         "link_name=null"],
+         "link_name=null", "optimized_metric=val/oracle_note_f1"],
     )  # fmt: skip
     out["arm"] = train(cfg_arm)
     arms = root / "arms.yaml"
@@ -62,6 +62,9 @@ def test_train_m_two_phases_with_ard(pipeline):
 def test_branch_keeps_its_own_lambda_and_leaves_latest_alone(pipeline):
     root: Path = pipeline["root"]
     assert pipeline["arm"]["train/lambda_ard"] == pytest.approx(0.3)
+    # The metric hparams_search=lambda_optuna maximises is logged by a real M run.
+    arm = pipeline["arm"]
+    assert 0.0 <= arm["val/oracle_note_f1"] <= 1.0 and arm["optimized"] == pytest.approx(arm["val/oracle_note_f1"])
     assert (root / "runs" / "m" / "latest.ckpt").resolve().parent.parent == root / "run_m"
 
 

@@ -84,7 +84,12 @@ def link_stable(target: Path, link: Path) -> Path:
 
 
 def metric_value(metrics: dict, name: str | None) -> float | None:
-    if not name or name not in metrics:
+    """``metrics[name]`` as a float; None when ``name`` is empty or was not logged (with a warning
+    that lists the logged metrics: a sweeper records such a trial as failed)."""
+    if not name:
+        return None
+    if name not in metrics:
+        log.warning("optimized_metric %s was not logged by this run; logged: %s", name, ", ".join(sorted(metrics)) or "nothing")
         return None
     v = metrics[name]
     return float(v.item() if hasattr(v, "item") else v)
