@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
 def whole_takes(dm, models: dict, fps: float, pmin: int) -> dict[str, list[float]]:
     """Note and onset F1 per whole test take: A's outputs on the take's consecutive windows and the
     true rolls concatenated, the oracle's decode of the whole take's motion."""
-    ds = dm._dataset("test")
+    ds = dm.dataset("test")
     by_take: dict[int, list[tuple[int, int]]] = {}
     for j, (take, start) in enumerate(ds.items.tolist()):
         by_take.setdefault(int(take), []).append((int(start), j))

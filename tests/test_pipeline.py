@@ -92,3 +92,23 @@ def test_checkpoints_load_with_weights_only(pipeline):
         state = torch.load(ckpt, weights_only=True)
         assert state["global_step"] > 0
         assert not any(k.startswith("_audio_generator") for k in state["state_dict"])
+
+
+def test_compare_a_script_scores_windows_and_whole_takes(pipeline, capsys):
+    """scripts/compare_a.py on the smoke data with A as its own judge: the two A's agree on every
+    note and frame, and the per-window and whole-take scores are F1 values."""
+    import importlib.util
+
+    root: Path = pipeline["root"]
+    spec = importlib.util.spec_from_file_location("compare_a", Path(__file__).parent.parent / "scripts" / "compare_a.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    a = str(root / "runs" / "a" / "latest.ckpt")
+    assert mod.main(["--a", a, "--judge", a, "experiment=smoke", f"paths.root_dir={root}"]) == 0
+    lines = dict(line.rsplit(None, 1) for line in capsys.readouterr().out.splitlines() if line[-1:].isdigit() and "  " in line)
+    vals = {k.strip(): float(v) for k, v in lines.items()}
+    assert vals["A vs judge A: note F1"] == 1.0 and vals["A vs judge A: frames identical"] == 1.0
+    assert vals["A note F1"] == vals["judge A note F1"] and vals["A note F1 (take)"] == vals["judge A note F1 (take)"]
+    for k in ("A note F1", "A onset F1", "oracle (GT motion) note F1", "A note F1 (take)", "oracle (GT motion) note F1 (take)"):
+        assert 0.0 <= vals[k] <= 1.0, k
+    assert vals["A ARD on GT motion"] > 0
