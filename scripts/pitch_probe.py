@@ -21,7 +21,11 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from violin_lightning import skeleton as sk
-from violin_lightning.models.components.string_features import N_CANDIDATES, PitchCandidates, StringCoordinates
+from violin_lightning.models.components.string_features import (
+    N_CANDIDATES,
+    PitchCandidates,
+    StringCoordinates,
+)
 from violin_lightning.train import CONFIG_PATH
 
 

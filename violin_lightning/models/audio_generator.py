@@ -335,7 +335,7 @@ class AudioGeneratorModule(L.LightningModule):
 
     def string_coordinates(self, x_norm: Tensor) -> Tensor:
         """Raw fingertip-to-string coordinates ``[B, F, 4, 4, 4]`` from the normalised input rows
-        ``x_norm [B, F, R, 3]`` (only with ``string_features``)."""
+        ``x_norm [B, F, R, 3]`` (only with ``string_features`` or ``pitch_candidates``)."""
         tips = self.normalizer.denormalize(x_norm).index_select(2, self.tip_index.to(x_norm.device))
         return self.string_coords(tips)
 
@@ -457,8 +457,8 @@ class AudioGeneratorModule(L.LightningModule):
         if self.hparams.pitch_candidates:
             kernels = self.candidates(coords[..., 0].to(h.dtype))  # [B, F, C, P]
             gates = self.candidate_gate(h).view(B, Fr, 2, N_CANDIDATES)
-            extra = torch.einsum("bfgc,bfcp->bfgp", gates, kernels)
-            out = out + torch.cat([extra, torch.zeros_like(out[:, :, :1])], dim=2)
+            extra = torch.einsum("bfgc,bfcp->bfgp", gates, kernels)  # onset and frame; not velocity
+            out = torch.cat([out[:, :, :2] + extra, out[:, :, 2:]], dim=2)
         return out
 
     def probabilities(self, logits: Tensor) -> Tensor:
