@@ -52,9 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None, help="write the results to this JSON file")
     args = ap.parse_args(argv)
 
-    from violin_lightning.generate import generate, load_model
+    from violin_lightning import checkpoints
+    from violin_lightning.generate import generate
 
-    _, spec = load_model(args.ckpt)
+    spec = checkpoints.data_spec(checkpoints.load_m(args.ckpt))
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_generate-"))
     root.mkdir(parents=True, exist_ok=True)
     wav = make_piece(root / "piece.wav", args.seconds, int(spec.fps), int(spec.features["sample_rate"]))

@@ -22,10 +22,9 @@ import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
 
-from violin_lightning import instrument
-from violin_lightning.metrics.functional import ard
+from violin_lightning import checkpoints, instrument
+from violin_lightning.metrics.classes import ARD, OracleMeasures, TranscriptionMeasures
 from violin_lightning.metrics.notes import note_f1, onset_f1, rolls_to_notes
-from violin_lightning.models.audio_generator import AudioGeneratorModule
 from violin_lightning.train import CONFIG_PATH
 
 
@@ -40,37 +39,39 @@ def main(argv: list[str] | None = None) -> int:
     dm = hydra.utils.instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("test")
-    models = {"A": AudioGeneratorModule.load_frozen(a.a), "judge A": AudioGeneratorModule.load_frozen(a.judge)}
+    models = {"A": checkpoints.load_a(a.a), "judge A": checkpoints.load_a(a.judge)}
     fps, pmin = float(dm.fps), int(dm.pitch_min)
-    scores: dict[str, list[float]] = {}
-    agree_notes, agree_frames, ards = [], [], {k: [] for k in models}
+    notes = {k: TranscriptionMeasures(fps, pmin) for k in models}
+    agree = TranscriptionMeasures(fps, pmin)  # A's notes scored against the judge's
+    oracle = OracleMeasures(fps, pmin)
+    ards = {k: ARD(m) for k, m in models.items()}
+    agree_frames, n_windows = [], 0
     for batch in dm.test_dataloader():
+        mask = batch["mask"]
         with torch.no_grad():
-            outs = {k: m.midi_from_motion(batch["motion"], batch["mask"]) for k, m in models.items()}
-            for k, m in models.items():
-                ards[k].append(float(ard(batch["motion"], batch["midi"], m, batch["mask"])))
+            outs = {k: m.midi_from_motion(batch["motion"], mask) for k, m in models.items()}
+        for k in models:
+            notes[k].update(outs[k], batch["midi"], mask)
+            ards[k].update(batch["motion"], batch["midi"], mask)
+        agree.update(outs["A"], outs["judge A"], mask)
+        oracle.update(batch["motion"], batch["motion"], batch["midi"], mask)
         for i in range(batch["motion"].shape[0]):
-            n = int(batch["mask"][i].sum())
-            if n < 8:
-                continue
-            ref = rolls_to_notes(batch["midi"][i, :n].numpy(), fps, pmin)
-            est = {k: rolls_to_notes(v[i, :n].numpy(), fps, pmin) for k, v in outs.items()}
-            est["oracle (GT motion)"] = instrument.decode(batch["motion"][i, :n].double().numpy(), fps).notes
-            for k, e in est.items():
-                scores.setdefault(f"{k} note F1", []).append(note_f1(ref, e))
-                scores.setdefault(f"{k} onset F1", []).append(onset_f1(ref, e))
-            agree_notes.append(note_f1(est["A"], est["judge A"]))
-            fa = outs["A"][i, :n, 1].numpy() >= 0.5
-            fb = outs["judge A"][i, :n, 1].numpy() >= 0.5
-            agree_frames.append(float((fa == fb).all(axis=-1).mean()))
+            n = int(mask[i].sum())
+            if n >= 8:
+                fa, fb = outs["A"][i, :n, 1].numpy() >= 0.5, outs["judge A"][i, :n, 1].numpy() >= 0.5
+                agree_frames.append(float((fa == fb).all(axis=-1).mean()))
+                n_windows += 1
     take_scores = whole_takes(dm, models, fps, pmin)
-    print(f"{len(agree_notes)} test windows of {dm.window} frames at {dm.fps} fps")
+    print(f"{n_windows} test windows of {dm.window} frames at {dm.fps} fps")
+    scores = {f"{k} {m} F1": v for k, met in notes.items() for m, v in zip(("note", "onset"), met.compute().values())}
+    om = oracle.compute()
+    scores |= {"oracle (GT motion) note F1": om["note_f1"], "oracle (GT motion) onset F1": om["onset_f1"]}
     for k, v in scores.items():
-        print(f"{k:36s} {np.mean(v):.3f}")
-    print(f"{'A vs judge A: note F1':36s} {np.mean(agree_notes):.3f}")
+        print(f"{k:36s} {float(v):.3f}")
+    print(f"{'A vs judge A: note F1':36s} {float(agree.compute()['note_f1']):.3f}")
     print(f"{'A vs judge A: frames identical':36s} {np.mean(agree_frames):.3f}")
     for k, v in ards.items():
-        print(f"{k + ' ARD on GT motion':36s} {np.mean(v):.4f}")
+        print(f"{k + ' ARD on GT motion':36s} {float(v.compute()):.4f}")
     n_takes = len(next(iter(take_scores.values())))
     print(f"{n_takes} whole test takes (stitched windows)")
     for k, v in take_scores.items():

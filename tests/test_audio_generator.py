@@ -252,7 +252,7 @@ def test_checkpoint_loads_weights_only_and_holds_stats(fitted):
 
 def test_round_trip_gives_identical_outputs(fitted):
     model = fitted["model"].eval()
-    loaded = AudioGeneratorModule.load_frozen(fitted["path"], weights_only=True)
+    loaded = AudioGeneratorModule.load_frozen(fitted["path"])
     x = torch.stack([w["motion"] for w in fitted["dm"].val_items])
     mask = torch.stack([w["mask"] for w in fitted["dm"].val_items])
     with torch.no_grad():
@@ -414,7 +414,7 @@ def test_string_features_stats_round_trip_and_row_check(tmp_path):
     np.testing.assert_allclose(model.string_normalizer.std.numpy(), np.maximum(ref.std(0), 1e-3), rtol=1e-3, atol=1e-5)
     path = tmp_path / "a_sf.ckpt"
     trainer.save_checkpoint(str(path))
-    loaded = AudioGeneratorModule.load_frozen(path, weights_only=True)
+    loaded = AudioGeneratorModule.load_frozen(path)
     assert loaded.hparams.string_features and loaded.hparams.attn_window == 4
     assert loaded.transformer.attn_window == 4
     x = torch.stack([w["motion"] for w in dm.val_items])
@@ -453,7 +453,7 @@ def test_pitch_candidates_start_neutral_round_trip_and_reach_the_fingertips(tmp_
         trainer.fit(model, datamodule=dm)
     path = tmp_path / "a_pc.ckpt"
     trainer.save_checkpoint(str(path))
-    loaded = AudioGeneratorModule.load_frozen(path, weights_only=True)
+    loaded = AudioGeneratorModule.load_frozen(path)
     assert loaded.hparams.pitch_candidates and loaded.hparams.candidate_sigma == pytest.approx(0.35)
     with torch.no_grad():
         assert torch.equal(model.eval().midi_from_motion(x, mask), loaded.midi_from_motion(x, mask))

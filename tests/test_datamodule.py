@@ -45,7 +45,8 @@ def test_batch_contract(data):
             "motion": ((B, 128, 77, 3), torch.float32), "prev": ((B, 4, 77, 3), torch.float32),
             "prev_mask": ((B, 4), torch.bool), "mel": ((B, 128, 128), torch.float32),
             "midi": ((B, 128, 3, 48), torch.float32), "performer": ((B,), torch.long),
-            "mask": ((B, 128), torch.bool), "take": ((B,), torch.long),
+            "mask": ((B, 128), torch.bool), "take": ((B,), torch.long), "index": ((B,), torch.long),
+            "start": ((B,), torch.long),
         }  # fmt: skip
         assert {k: (tuple(v.shape), v.dtype) for k, v in b.items()} == want
     st = dm.stats
@@ -70,6 +71,10 @@ def test_windows_equal_the_cache_slices(data):
         assert int(item["performer"]) == dm.performers.index(dm.manifest.takes[ti].performer)
         assert dm.take_names[int(item["take"])] == dm.manifest.takes[ti].name
         assert dm.manifest.takes[ti].split == "train"
+        assert (int(item["index"]), int(item["start"])) == (g, s)
+    test = dm.dataset("test")
+    for i in range(len(test)):
+        assert (int(test[i]["index"]), int(test[i]["start"])) == (i, test.locate(i)[1])
 
 
 def test_eval_windows_deterministic_padding_and_prev_mask(data):

@@ -13,10 +13,12 @@ import soundfile as sf
 import torch
 from torch.utils.data import DataLoader
 
+from violin_lightning import checkpoints, export, geometry
 from violin_lightning import generate as gen
-from violin_lightning import geometry
 from violin_lightning import skeleton as sk
 from violin_lightning.data import features
+from violin_lightning.metrics.seams import seam_jerk, smooth_seams
+from violin_lightning.models import longform
 from violin_lightning.models.audio_generator import CHECKPOINT_KEY, AudioGeneratorModule
 from violin_lightning.models.motion_diffusion import MotionDiffusionModule
 
@@ -33,18 +35,21 @@ def g(f: np.ndarray | torch.Tensor):
 
 
 class StandIn:
-    """Same call as :class:`generate.MotionSampler`. Mel channel 0 carries the absolute frame index;
-    window b's free prediction is ``g(f) + c_b`` with ``c_b = 0.001 · (first frame of b)``."""
+    """Stands in for M in :mod:`longform` (the same ``sample`` call). Mel channel 0 carries the absolute
+    frame index; window b's free prediction is ``g(f) + c_b`` with ``c_b = 0.001 · (first frame of b)``."""
 
-    n_prev = N_PREV
-    evaluations = 1
+    class hparams:  # noqa: N801 - mimics a LightningModule's hparams
+        n_prev = N_PREV
 
     def __init__(self) -> None:
         self.calls: list[dict] = []
-        self.on_step = None
 
-    def __call__(self, mel, performer, prev=None, prev_mask=None, mask=None, constraint=None, chain=0, generator=None):
-        self.calls.append({"mel": mel.clone(), "prev": None if prev is None else prev.clone(),
+    def sampling_evaluations(self, sampler, steps) -> int:
+        return 1
+
+    def sample(self, mel, performer, prev=None, prev_mask=None, steps=50, sampler="ddim", eta=0.0, generator=None,
+               constraint=None, mask=None, progress=False, *, chain=0, on_step=None, return_free=False):  # fmt: skip
+        self.calls.append({"mel": mel.clone(), "prev": None if prev is None else prev.clone(), "generator": generator,
                            "prev_mask": prev_mask, "mask": mask.clone(), "constraint": constraint, "chain": chain})  # fmt: skip
         f = mel[..., 0].double()
         c = 0.001 * f[:, :1]
@@ -55,9 +60,12 @@ class StandIn:
         if chain:
             W = mel.shape[1]
             x0[1:, :chain] = x0[:-1, W - chain :]
-        if self.on_step:
-            self.on_step()
-        return x0, free
+        if on_step:
+            on_step()
+        return (x0, free) if return_free else x0
+
+
+SETTINGS = longform.SamplerSettings(progress=False)
 
 
 def frame_mel(n: int) -> np.ndarray:
@@ -69,7 +77,7 @@ def frame_mel(n: int) -> np.ndarray:
 @pytest.mark.parametrize("n_frames", [10, 24, 75])
 def test_autoregressive_windows_prev_and_padding(n_frames):
     s = StandIn()
-    lf = gen.generate_autoregressive(s, frame_mel(n_frames), 0, WINDOW, progress=False)
+    lf = longform.generate_autoregressive(s, frame_mel(n_frames), 0, WINDOW, SETTINGS)
     starts = list(range(0, n_frames, WINDOW))
     assert lf.starts == starts and lf.x.shape == (n_frames, sk.N_ROWS, 3) and lf.junctions == starts[1:]
     f = np.arange(n_frames)
@@ -89,12 +97,12 @@ def test_autoregressive_windows_prev_and_padding(n_frames):
 def test_inpaint_cross_fade_matches_analytic_reference(batch_windows):
     n, ov = 75, 12
     s = StandIn()
-    lf = gen.generate_inpaint(s, frame_mel(n), 0, WINDOW, ov, batch_windows=batch_windows, progress=False)
+    lf = longform.generate_inpaint(s, frame_mel(n), 0, WINDOW, ov, SETTINGS, batch_windows=batch_windows)
     H = WINDOW - ov
-    starts = gen.inpaint_starts(n, WINDOW, ov)
+    starts = longform.inpaint_starts(n, WINDOW, ov)
     assert lf.starts == starts and starts[-1] + WINDOW >= n and starts[-1] < n
     assert lf.rounds == -(-len(starts) // batch_windows)
-    w = gen.raised_cosine(ov)
+    w = longform.raised_cosine(ov)
     ref = np.zeros(n)
     for f in range(n):
         k = min(f // H, len(starts) - 1)  # window whose pure part, or blend head, holds f
@@ -119,7 +127,7 @@ def test_inpaint_cross_fade_matches_analytic_reference(batch_windows):
 
 
 def test_raised_cosine_is_a_partition_of_unity():
-    w = gen.raised_cosine(16)
+    w = longform.raised_cosine(16)
     np.testing.assert_allclose(w + w[::-1], 1.0, atol=1e-12)
     assert 0 < w[0] < 0.01 and 0.99 < w[-1] < 1 and np.all(np.diff(w) > 0)
 
@@ -130,14 +138,14 @@ def test_seam_jerk_against_hand_computed_values():
     cubic = a * t**3
     x = np.zeros((40, 1, 1))
     x[:, 0, 0] = cubic
-    r = gen.seam_jerk(x, [j])
+    r = seam_jerk(x, [j])
     assert r["ratio"] == pytest.approx(1.0) and r["inside"] == pytest.approx(6 * a)
     x[j:, 0, 0] += h  # a step at the junction: Δ³ gets +h, -2h, +h on the three differences crossing it
-    r = gen.seam_jerk(x, [j])
+    r = seam_jerk(x, [j])
     seam = (abs(6 * a + h) + abs(6 * a - 2 * h) + abs(6 * a + h)) / 3
     assert r["n_seam"] == 3 and r["seam"] == pytest.approx(seam) and r["ratio"] == pytest.approx(seam / (6 * a))
-    sm = gen.smooth_seams(x, [j])
-    assert gen.seam_jerk(sm, [j])["seam"] < 0.5 * r["seam"]
+    sm = smooth_seams(x, [j])
+    assert seam_jerk(sm, [j])["seam"] < 0.5 * r["seam"]
     np.testing.assert_allclose(sm[:10], x[:10], atol=1e-7)  # unchanged away from the seam
 
 
@@ -147,6 +155,8 @@ def test_seam_jerk_against_hand_computed_values():
 class _Toy(L.LightningDataModule):
     def __init__(self) -> None:
         super().__init__()
+        # The data settings every checkpoint carries (``datamodule_hyper_parameters``).
+        self.save_hyperparameters({"fps": FPS, "window": WINDOW, "n_mels": N_MELS} | FEATURES)
         rng = np.random.default_rng(0)
         rest = rng.normal(0, 0.2, (sk.N_ROWS, 3))
         items = []
@@ -176,8 +186,8 @@ class _Toy(L.LightningDataModule):
 
 @pytest.fixture(scope="module")
 def m_ckpt(tmp_path_factory) -> Path:
-    """A real M trained 2 steps, saved by the Trainer in a run layout: <run>/checkpoints/last.ckpt and
-    <run>/config.yaml holding the data config (as train.py writes it)."""
+    """A real M trained 2 steps, saved by the Trainer in a run layout: <run>/checkpoints/last.ckpt, with
+    the data module's settings in it."""
     torch.manual_seed(0)
     run = tmp_path_factory.mktemp("run m")
     m = MotionDiffusionModule(
@@ -190,9 +200,6 @@ def m_ckpt(tmp_path_factory) -> Path:
     path = run / "checkpoints" / "last.ckpt"
     path.parent.mkdir()
     tr.save_checkpoint(path)
-    (run / "config.yaml").write_text(
-        "data:\n  fps: 30\n  window: 24\n  n_mels: 16\n  sample_rate: 24000\n  n_fft: 512\n  fmin: 50.0\n  fmax: null\n"
-    )
     return path
 
 
@@ -216,35 +223,52 @@ def write_audio(path: Path, seconds: float, sr: int = 44100, stereo: bool = True
 
 
 def test_model_spec_and_mel_follow_the_training_config(m_ckpt, tmp_path):
-    model, spec = gen.load_model(m_ckpt)
+    spec = checkpoints.data_spec(checkpoints.load_m(m_ckpt))
     assert (spec.window, spec.fps, spec.n_prev, spec.n_mels) == (WINDOW, FPS, N_PREV, N_MELS)
-    assert spec.features == FEATURES and "config.yaml" in spec.source
+    assert spec.features == FEATURES and str(m_ckpt) in spec.source
     y = np.random.default_rng(0).normal(0, 0.1, 44100).astype(np.float32)
-    mel = gen.audio_mel(y, 44100, spec)
+    mel = gen.audio_mel(y, 44100, spec, "noise")
     ref = features.mel_spectrogram(y, 44100, FPS, n_mels=N_MELS, target_sr=24000, n_fft=512, fmin=50.0)
     np.testing.assert_array_equal(mel, ref)
     assert not np.allclose(mel, features.mel_spectrogram(y, 44100, FPS, n_mels=N_MELS))
 
 
 def test_chained_sampler_ties_windows_and_constraint_holds(m_ckpt):
-    model, spec = gen.load_model(m_ckpt)
-    smp = gen.MotionSampler(model, steps=5)
+    model = checkpoints.load_m(m_ckpt)
     B, ov = 3, 8
     mel = torch.randn(B, WINDOW, N_MELS) - 6
     cm = torch.zeros(B, WINDOW, 1, 1, dtype=torch.bool)
     cm[0, :ov] = True
     cv = torch.full((B, WINDOW, sk.N_ROWS, 3), 0.123)
-    x0, free = smp(mel, torch.zeros(B, dtype=torch.long), mask=torch.ones(B, WINDOW, dtype=torch.bool),
-                   constraint=(cm, cv), chain=ov, generator=torch.Generator().manual_seed(0))  # fmt: skip
+    x0, free = model.sample(mel, torch.zeros(B, dtype=torch.long), steps=5, mask=torch.ones(B, WINDOW, dtype=torch.bool),
+                            constraint=(cm, cv), chain=ov, generator=torch.Generator().manual_seed(0),
+                            return_free=True)  # fmt: skip
     torch.testing.assert_close(x0[1:, :ov], x0[:-1, WINDOW - ov :], rtol=0, atol=1e-6)
     torch.testing.assert_close(x0[0, :ov], cv[0, :ov], rtol=0, atol=1e-6)
     torch.testing.assert_close(x0[:, ov:], free[:, ov:], rtol=0, atol=1e-6)  # free where nothing is imposed
     assert (free[:, :ov] - x0[:, :ov]).abs().max() > 1e-4
 
 
+def test_per_window_generators_make_a_window_independent_of_its_batch(m_ckpt):
+    """Window k's noise is its own stream: sampled alone or with others, in any position, it is the
+    same sample."""
+    from violin_lightning.seeding import window_generators
+
+    model = checkpoints.load_m(m_ckpt)
+    mel = torch.randn(3, WINDOW, N_MELS) - 6
+    perf = torch.tensor([0, 1, 0])
+    for sampler, eta in (("ddim", 0.0), ("ddim", 1.0), ("ddpm", 0.0)):
+        kw = dict(steps=4, sampler=sampler, eta=eta)
+        batch = model.sample(mel, perf, generator=window_generators(7, [0, 1, 2]), **kw)
+        alone = model.sample(mel[1:2], perf[1:2], generator=window_generators(7, [1]), **kw)
+        torch.testing.assert_close(batch[1:2], alone, rtol=0, atol=1e-5)
+        other = model.sample(mel[1:2], perf[1:2], generator=window_generators(8, [1]), **kw)
+        assert (other - alone).abs().max() > 1e-3  # the seed matters
+
+
 @pytest.mark.parametrize("mode", ["autoregressive", "inpaint"])
 def test_generate_end_to_end_with_odd_path(m_ckpt, a_ckpt, tmp_path, mode, monkeypatch):
-    monkeypatch.setattr(gen.shutil, "which", lambda name: None)  # the no-ffmpeg path (CI)
+    monkeypatch.setattr("shutil.which", lambda name: None)  # the no-ffmpeg path (CI)
     audio = write_audio(tmp_path / "my täke ♪.wav", 2.5)
     out = tmp_path / "out dir é" / mode
     r = gen.generate(audio, m_ckpt, out, performer=1, steps=4, mode=mode, overlap=0.5, a_ckpt=a_ckpt, progress=False)
@@ -260,7 +284,7 @@ def test_generate_end_to_end_with_odd_path(m_ckpt, a_ckpt, tmp_path, mode, monke
     assert str(d["mode"]) == mode and int(d["performer"]) == 1 and float(d["fps"]) == FPS
     assert np.isfinite(r["bvh_error_mm"]["mean_mm"])
     y, sr = sf.read(out / "replay.wav")
-    assert sr == gen.REPLAY_SAMPLE_RATE and len(y) == round(F / FPS * sr)
+    assert sr == export.REPLAY_SAMPLE_RATE and len(y) == round(F / FPS * sr)
     assert any("ffmpeg" in m for m in r["messages"])
     assert r["windows"] == (4 if mode == "autoregressive" else 6) and r["rtf"] > 0
 
@@ -279,7 +303,7 @@ def test_preview_mp4_has_video_and_audio(m_ckpt, tmp_path):
 
 
 def test_no_a_is_reported_and_replay_skipped(m_ckpt, tmp_path, monkeypatch):
-    monkeypatch.setattr(gen.shutil, "which", lambda name: None)
+    monkeypatch.setattr("shutil.which", lambda name: None)
     audio = write_audio(tmp_path / "s.wav", 0.5, amp=0.0)  # silence works
     r = gen.generate(audio, m_ckpt, tmp_path / "o", steps=2, video=False, progress=False)
     assert any("silent" in m for m in r["messages"]) and any("replay.wav skipped" in m for m in r["messages"])
@@ -303,7 +327,7 @@ def test_bad_inputs_give_clear_errors_and_no_folder(m_ckpt, a_ckpt, tmp_path):
     with pytest.raises(gen.GenerateError, match="at least 4 frames"):
         gen.generate(short, m_ckpt, out, progress=False)
     ok = write_audio(tmp_path / "ok.wav", 0.5)
-    with pytest.raises(gen.GenerateError, match=r"a\.ckpt is an A .*not an M checkpoint"):
+    with pytest.raises(gen.GenerateError, match=r"a\.ckpt is an A .*not an M "):
         gen.generate(ok, a_ckpt, out, progress=False)
     junk = tmp_path / "junk.ckpt"
     junk.write_bytes(b"\x00not a checkpoint")
@@ -319,8 +343,6 @@ def test_bad_inputs_give_clear_errors_and_no_folder(m_ckpt, a_ckpt, tmp_path):
 
 
 def test_failure_midway_leaves_no_folder(m_ckpt, tmp_path, monkeypatch):
-    from violin_lightning import export
-
     def boom(*a, **k):
         raise RuntimeError("disk full")
 

@@ -239,6 +239,7 @@ def test_fit_with_ema_keeps_a_frozen_and_out_of_checkpoint(a_ckpt, tmp_path):
             return super().validation_step(batch, batch_idx)
 
         def on_validation_epoch_end(self):
+            super().on_validation_epoch_end()  # the scorer's measures are logged here
             seen.setdefault("val_metrics", []).append(
                 {k: float(v) for k, v in self.trainer.callback_metrics.items() if k.startswith("val/")}
             )

@@ -76,9 +76,9 @@ def test_evaluate_writes_table_1(pipeline):
     assert gt["L1"] in (None, "") and float(gt["Jerk"]) > 0
     for r in rows[:-1]:
         assert float(r["L1"]) > 0 and float(r["DTW"]) > 0
-    # DTW never exceeds L1 (the diagonal is one warping path).
+    # DTW never exceeds L1 (the diagonal is one warping path), up to float32 rounding of the sums.
     for r in rows[:-1]:
-        assert float(r["DTW"]) <= float(r["L1"]) + 1e-9
+        assert float(r["DTW"]) <= float(r["L1"]) * (1 + 1e-6)
     assert protocol["n_windows"] == 6 and protocol["sampler"].startswith("DDIM")
     assert protocol["ard_model"].endswith("latest.ckpt")
 

@@ -2,7 +2,7 @@
 
 1. Phase 1 (λ_ARD = 0) runs once, up to ``callbacks.two_phase.switch_step``, unless its
    ``phase1-end.ckpt`` already exists (``--phase1 PATH`` names one explicitly).
-2. The phase-2 arms are one Hydra multirun over ``model.lambda_ard`` (default: 0 and 1.0, PAPER.md;
+2. The phase-2 arms are one Hydra multirun over ``model.lambda_ard`` (default: 0 and 1.0, docs/paper.md;
    ``--grid`` takes the {0, 0.1, 0.3, 1, 3} grid of ``hparams_search/lambda_grid``), each resumed
    from ``phase1-end.ckpt`` with its own λ.
 3. ``violin-evaluate`` scores every arm on the test split into one Table-1 layout table.
@@ -27,7 +27,12 @@ from violin_lightning import utils
 from violin_lightning.train import CONFIG_PATH
 
 PAPER_LAMBDAS = "0,1.0"
-GRID_LAMBDAS = "0,0.1,0.3,1,3"
+
+
+def grid_lambdas() -> str:
+    """The λ_ARD grid of ``conf/hparams_search/lambda_grid.yaml`` (the one place it is written)."""
+    grid = OmegaConf.load(Path(CONFIG_PATH) / "hparams_search" / "lambda_grid.yaml")
+    return str(grid.hydra.sweeper.params["model.lambda_ard"])
 
 
 def _bin(name: str) -> str:
@@ -93,14 +98,14 @@ def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retra
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--lambdas", default=PAPER_LAMBDAS, help=f"comma-separated λ_ARD arms (default {PAPER_LAMBDAS})")
-    p.add_argument("--grid", action="store_true", help=f"use the sweep grid {GRID_LAMBDAS}")
+    p.add_argument("--grid", action="store_true", help="use the sweep grid of hparams_search/lambda_grid")
     p.add_argument("--phase1", type=Path, default=None, help="an explicit phase1-end.ckpt to branch from")
     p.add_argument("--retrain-phase1", action="store_true", help="train phase 1 even if its checkpoint exists")
     p.add_argument("--no-evaluate", action="store_true", help="train the arms only")
     p.add_argument("overrides", nargs="*", help="Hydra overrides for violin-train-m, e.g. experiment=demo")
     a = p.parse_args(argv)
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")
-    sweep = ablate(a.overrides, GRID_LAMBDAS if a.grid else a.lambdas, a.phase1, a.retrain_phase1, not a.no_evaluate)
+    sweep = ablate(a.overrides, grid_lambdas() if a.grid else a.lambdas, a.phase1, a.retrain_phase1, not a.no_evaluate)
     print(f"ablation: {sweep}")
     return 0
 

@@ -1,275 +1,151 @@
-"""``violin-evaluate``: every metric on the test split for one or more M checkpoints.
-
-It writes one table (Markdown + CSV + protocol JSON, with :func:`metrics.table.write_table`) in
-the layout of the paper's Table 1 — L1, DTW, Jerk, ARD — plus the columns that go past the paper:
-ARD scored by a *judge* A (another seed), the oracle's named measures (note F1, onset F1, string
-accuracy, semitone error) and bowing F1. Rows: each M arm, two trivial baselines on the same
-windows (the mean pose, and the ground truth of another take), and the Ground truth.
+"""``violin-evaluate``: every measure on the test split for one or more M checkpoints, in one table.
 
     violin-evaluate experiment=demo ckpt=runs/m/latest.ckpt
     violin-evaluate experiment=demo ckpt=arms.yaml     # arms.yaml: {"M (λ_ARD=0)": a.ckpt, ...}
+
+One route: every row is a ``trainer.test`` run. M's rows are M's own ``test_step`` (``M.sample`` on each
+window, its noise seeded by ``(seed, window index)``), the baselines' rows the same scorer on their
+predictions (:mod:`violin_lightning.models.baselines`): the training mean pose, the ground truth of
+another take, and the Ground truth. The table (Markdown + CSV + protocol JSON, by
+:func:`violin_lightning.metrics.table.write_table`) has the paper's Table 1 columns (L1, DTW, Jerk,
+ARD) and ours: ARD by a judge A (another seed), the oracle's note F1, onset F1, string accuracy and
+semitone error, and bowing F1. With several ``seeds`` each M row is the mean over seeds and
+``<out>_seeds`` lists every seed and the spread.
 """
 
 from __future__ import annotations
 
 import logging
-import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 
 import hydra
 import numpy as np
-import torch
 from omegaconf import DictConfig, OmegaConf
 
-from violin_lightning import utils
+from violin_lightning import checkpoints, utils
+from violin_lightning.errors import InputError
+from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.train import CONFIG_PATH
 
 log = logging.getLogger(__name__)
 
-#: Table 1's columns, then ours.
-COLUMNS = ["method", "L1", "DTW", "Jerk", "ARD", "ARD (judge)", "note F1", "onset F1", "string acc",
-           "semitone err", "bowing F1", "s/window"]  # fmt: skip
+#: Table 1's columns, then ours, with the ``test/*`` name each is read from.
+KEYS = {"L1": "l1", "DTW": "dtw", "Jerk": "jerk", "ARD": "ard", "ARD (judge)": "ard_judge", "note F1": "oracle_note_f1",
+        "onset F1": "oracle_onset_f1", "string acc": "oracle_string_accuracy", "semitone err": "oracle_semitone_error",
+        "bowing F1": "bowing_f1"}  # fmt: skip
+COLUMNS = ["method", *KEYS, "s/window"]
 FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "ARD": ".4f", "ARD (judge)": ".4f", "note F1": ".3f",
                 "onset F1": ".3f", "string acc": ".3f", "semitone err": ".2f", "bowing F1": ".3f", "s/window": ".2f"}  # fmt: skip
-GROUP_COLUMNS = ["method", "metric", "all", "joints", "right_arm", "left_arm", "left_hand", "bow"]
-
-
-def resolve_device(device: str) -> torch.device:
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
-
-
-def load_m(path: str | Path, device: torch.device, a_ckpt: str | None = None):
-    """Load an M checkpoint (EMA weights when it was trained with EMA) with its A, if it has one."""
-    from violin_lightning.models.motion_diffusion import MotionDiffusionModule
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: M checkpoint does not exist (train one with `make train-m`)")
-    try:
-        m = MotionDiffusionModule.load_from_checkpoint(str(path), map_location="cpu", weights_only=False)
-    except (KeyError, TypeError, RuntimeError) as e:
-        raise ValueError(f"{path}: not an M (MotionDiffusionModule) checkpoint ({type(e).__name__}: {e})") from e
-    m.to(device).eval()
-    return m
-
-
-def load_a(path: str | Path | None, device: torch.device):
-    if path is None:
-        return None
-    from violin_lightning.models.audio_generator import AudioGeneratorModule
-
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"{path}: A checkpoint does not exist (train one with `make train-a`)")
-    return AudioGeneratorModule.load_frozen(str(path), map_location="cpu").to(device)
+GROUP_COLUMNS = ["method", "metric", *REPORT_GROUPS]
+BASELINES = {"Mean pose": "mean", "Other take (GT)": "other_take", "Ground truth": "ground_truth"}
 
 
 def resolve_arms(ckpt) -> dict[str, str]:
     """``ckpt`` as ``{row name: checkpoint}``: a checkpoint path (one row, "M"), a mapping, or a
     ``.yaml``/``.json`` file holding that mapping (names may hold any characters there)."""
     if isinstance(ckpt, DictConfig):
-        return {str(k): str(v) for k, v in OmegaConf.to_container(ckpt, resolve=True).items()}
+        ckpt = OmegaConf.to_container(ckpt, resolve=True)
     if isinstance(ckpt, Mapping):
         return {str(k): str(v) for k, v in ckpt.items()}
     path = Path(str(ckpt))
     if path.suffix in (".yaml", ".yml", ".json"):
         if not path.is_file():
-            raise FileNotFoundError(f"{path}: the list of checkpoints to evaluate does not exist")
+            raise InputError(f"{path}: the list of checkpoints to evaluate does not exist")
         arms = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
         if not isinstance(arms, dict) or not arms:
-            raise ValueError(f"{path}: expected a mapping {{row name: checkpoint path}}")
+            raise InputError(f"{path}: expected a mapping {{row name: checkpoint path}}")
         return {str(k): str(v) for k, v in arms.items()}
     return {"M": str(path)}
 
 
-def _windows(dm, n_windows: int | None) -> list[dict]:
-    out, n = [], 0
-    for batch in dm.test_dataloader():
-        out.append(batch)
-        n += batch["motion"].shape[0]
-        if n_windows is not None and n >= n_windows:
-            break
-    if not out:
-        raise RuntimeError("the test split has no windows; use more pieces or a smaller data.window")
-    if n_windows is not None:
-        keep, rest = [], n_windows
-        for b in out:
-            k = min(rest, b["motion"].shape[0])
-            keep.append({key: v[:k] for key, v in b.items()})
-            rest -= k
-            if rest == 0:
-                break
-        out = keep
-    return out
+def _row(name: str, res: dict) -> tuple[dict, list[dict]]:
+    row = {"method": name, **{col: res.get(f"test/{k}") for col, k in KEYS.items()}}
+    groups = [{"method": name, "metric": kind.upper() if kind != "jerk" else "Jerk",
+               **{g: res.get(f"test/{kind}" if g == "all" else f"test/{kind}_{g}") for g in REPORT_GROUPS}}
+              for kind in ("l1", "dtw", "jerk")]  # fmt: skip
+    return row, groups
 
 
-def _cat(batches: Iterable[dict], key: str) -> torch.Tensor:
-    return torch.cat([b[key] for b in batches])
-
-
-def score(pred: torch.Tensor, gt: dict, fps: float, pitch_min: int, a_model=None, judge=None,
-          gt_decoded: list | None = None) -> dict:
-    """Every metric of ``pred [N,F,77,3]`` against the ground-truth windows ``gt`` (concatenated
-    batch: motion, midi, mask). Returns the row values and the per-group values."""
-    from violin_lightning import instrument
-    from violin_lightning.metrics import functional as fn
-    from violin_lightning.metrics.notes import bowing_f1, oracle_measures, rolls_to_notes
-
-    motion, midi, mask = gt["motion"], gt["midi"], gt["mask"]
-    row: dict = {
-        "L1": float(fn.l1(pred, motion, mask)),
-        "DTW": float(fn.dtw(pred, motion, mask)),
-        "Jerk": float(fn.jerk(pred, mask, fps=fps)),
-    }
-    with torch.no_grad():
-        if a_model is not None:
-            row["ARD"] = float(fn.ard(pred, midi, a_model, mask))
-        if judge is not None:
-            row["ARD (judge)"] = float(fn.ard(pred, midi, judge, mask))
-    groups = {
-        "L1": {k: float(v) for k, v in fn.per_group(fn.l1, pred, motion, mask).items()},
-        "DTW": {k: float(v) for k, v in fn.per_group(fn.dtw, pred, motion, mask).items()},
-        "Jerk": {k: float(v) for k, v in fn.per_group(fn.jerk, pred, mask, fps=fps).items()},
-    }
-    acc: dict[str, list[float]] = {"note F1": [], "onset F1": [], "string acc": [], "semitone err": [], "bowing F1": []}
-    p_np, g_np, m_np = pred.double().cpu().numpy(), motion.double().cpu().numpy(), mask.cpu().numpy()
-    for i in range(p_np.shape[0]):
-        n = int(m_np[i].sum())
-        if n < 8:
-            continue
-        ref = rolls_to_notes(midi[i, :n].cpu().numpy(), fps, pitch_min)
-        dec_gt = gt_decoded[i] if gt_decoded is not None else instrument.decode(g_np[i, :n], fps)
-        dec = instrument.decode(p_np[i, :n], fps)
-        om = oracle_measures(dec, dec_gt, ref)
-        acc["note F1"].append(om["note_f1"])
-        acc["onset F1"].append(om["onset_f1"])
-        acc["string acc"].append(om["string_accuracy"])
-        acc["semitone err"].append(om["semitone_error"])
-        acc["bowing F1"].append(bowing_f1(p_np[i, :n], g_np[i, :n], fps))
-    for k, v in acc.items():
-        row[k] = float(np.nanmean(v)) if v and not np.all(np.isnan(v)) else float("nan")
-    return {"row": row, "groups": groups}
+def _test(trainer, module, loader) -> dict:
+    return {k: float(v) for k, v in trainer.test(module, dataloaders=loader, verbose=False)[0].items()}
 
 
 def evaluate(cfg: DictConfig) -> dict:
-    """Score every arm of ``cfg.ckpt`` on the test split and write the table. Returns the rows."""
+    """Score every arm of ``cfg.ckpt`` and the baselines on the test split and write the table."""
     import lightning as L
+    from torch.utils.data import DataLoader, Subset
 
-    from violin_lightning import instrument
     from violin_lightning.metrics.table import format_table, write_table
+    from violin_lightning.models.baselines import PoseBaseline
 
     L.seed_everything(int(cfg.seed), workers=True)
-    device = resolve_device(str(cfg.device))
-    arms = resolve_arms(cfg.ckpt)
+    device = checkpoints.resolve_device(str(cfg.device))
     seeds = [int(s) for s in (cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds])]
-
+    models = {name: checkpoints.load_m(path, device) for name, path in resolve_arms(cfg.ckpt).items()}
+    first = next(iter(models.values()))
+    a, how = checkpoints.find_a(first, cfg.get("a_ckpt"))
+    if a is None:
+        raise InputError(f"the ARD column needs A: {how}")
+    judge_path = cfg.get("judge_a_ckpt") or (Path(cfg.paths.runs_dir) / "a" / "judge.ckpt")
+    judge = checkpoints.load_a(judge_path, device, layout=first.layout()) if Path(judge_path).is_file() else None
     dm = hydra.utils.instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("test")
-    batches = _windows(dm, cfg.get("n_windows"))
-    gt = {k: _cat(batches, k) for k in ("motion", "midi", "mask", "mel", "performer", "prev", "prev_mask", "take")}
-    gt = {k: v.to(device) for k, v in gt.items()}
-    fps, pitch_min = float(dm.fps), int(dm.pitch_min)
-    n_win = int(gt["motion"].shape[0])
-    log.info("test split: %d windows of %d frames from %d takes", n_win, gt["motion"].shape[1],
-             len(set(gt["take"].tolist())))  # fmt: skip
-
-    first_m = load_m(next(iter(arms.values())), device)
-    a_path = cfg.get("a_ckpt") or first_m.hparams.get("a_checkpoint")
-    a_model = load_a(a_path, device) if a_path and Path(a_path).is_file() else None
-    judge_path = cfg.get("judge_a_ckpt")
-    if judge_path is None:
-        default_judge = Path(cfg.paths.runs_dir) / "a" / "judge.ckpt"
-        judge_path = str(default_judge) if default_judge.exists() else None
-    judge = load_a(judge_path, device) if judge_path else None
-    if a_model is None:
-        log.warning("no A checkpoint: the ARD column stays empty")
-
-    g_np = gt["motion"].double().cpu().numpy()
-    m_np = gt["mask"].cpu().numpy()
-    gt_decoded = [instrument.decode(g_np[i, : int(m_np[i].sum())], fps) if m_np[i].sum() >= 8 else None
-                  for i in range(n_win)]  # fmt: skip
-    rows, group_rows = [], []
-
-    def add(name: str, pred: torch.Tensor, secs: float | None = None) -> None:
-        s = score(pred, gt, fps, pitch_min, a_model, judge, gt_decoded)
-        row = {"method": name, **s["row"]}
-        if secs is not None:
-            row["s/window"] = secs
-        rows.append(row)
-        for metric, vals in s["groups"].items():
-            group_rows.append({"method": name, "metric": metric, **vals})
-        log.info("%s: %s", name, {k: round(v, 5) for k, v in s["row"].items() if isinstance(v, float)})
-
-    sampler, steps, eta = str(cfg.sampler), int(cfg.steps), float(cfg.eta)
-    for name, path in arms.items():
-        m = first_m if path == next(iter(arms.values())) else load_m(path, device)
-        preds, secs = [], 0.0
+    ds = dm.dataset("test")
+    n_win = len(ds) if cfg.get("n_windows") is None else min(int(cfg.n_windows), len(ds))
+    loader = DataLoader(Subset(ds, range(n_win)), batch_size=dm.eval_batch_size, shuffle=False)
+    trainer = hydra.utils.instantiate(cfg.trainer, logger=False, callbacks=[], enable_checkpointing=False,
+                                      limit_test_batches=None, enable_model_summary=False)  # fmt: skip
+    sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
+    rows, group_rows, seed_rows = [], [], []
+    for name, m in models.items():
+        m.set_audio_generator(a)
+        m.set_judge(judge)
+        per_seed = []
         for seed in seeds:
-            g = torch.Generator(device=device).manual_seed(seed)
-            t0 = time.perf_counter()
-            out = []
-            for b in batches:
-                bb = {k: v.to(device) for k, v in b.items()}
-                with torch.no_grad():
-                    out.append(m.sample(bb["mel"], bb["performer"], prev=bb["prev"], prev_mask=bb["prev_mask"],
-                                        steps=steps, sampler=sampler, eta=eta, generator=g, mask=bb["mask"]))  # fmt: skip
-            secs += time.perf_counter() - t0
-            preds.append(torch.cat(out))
-        pred = torch.cat(preds) if len(preds) > 1 else preds[0]
-        if len(preds) > 1:
-            gt_rep = {k: v.repeat(len(preds), *[1] * (v.ndim - 1)) for k, v in gt.items()}
-            s = score(pred, gt_rep, fps, pitch_min, a_model, judge, gt_decoded * len(preds))
-            rows.append({"method": name, **s["row"], "s/window": secs / (n_win * len(seeds))})
-            for metric, vals in s["groups"].items():
-                group_rows.append({"method": name, "metric": metric, **vals})
-        else:
-            add(name, pred, secs / n_win)
-
-    # Baselines on the same windows: the training mean pose, and the ground truth of another take.
-    mean = torch.as_tensor(dm.stats["motion_mean"], dtype=gt["motion"].dtype, device=device)
-    add("Mean pose", mean.expand_as(gt["motion"]).clone())
-    add("Other take (GT)", _other_take(gt["motion"], gt["take"]))
-    add("Ground truth", gt["motion"])
-    gt_row = rows[-1]
-    for k in ("L1", "DTW"):
-        gt_row[k] = None  # "–" as in the paper (identically 0)
-
+            m.test_sampling = sampling | {"seed": seed}
+            res = _test(trainer, m, loader)
+            per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_win})
+            seed_rows.append(_row(f"{name} (seed {seed})", per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
+        mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
+        row, groups = _row(name, mean)
+        rows.append(row | {"s/window": mean["test/s_per_window"]})
+        group_rows += groups
+        if len(seeds) > 1:
+            std = {k: float(np.std([r[k] for r in per_seed])) for k in per_seed[0]}
+            seed_rows.append(_row(f"{name} (std over {len(seeds)} seeds)", std)[0])
+    for name, kind in BASELINES.items():
+        base = PoseBaseline(kind, dm.fps, dm.pitch_min, mean_pose=dm.stats["motion_mean"], dataset=ds,
+                            n_windows=n_win, a=a, judge=judge)  # fmt: skip
+        row, groups = _row(name, _test(trainer, base.to(device), loader))
+        rows.append(row)
+        group_rows += groups
+    rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
+    sampler = sampling["sampler"].upper()
     protocol = {
-        "sampler": f"{sampler.upper()}" + (f"-{steps} (eta {eta})" if sampler == "ddim" else f"-{first_m.hparams.timesteps}"),
-        "steps": steps if sampler == "ddim" else int(first_m.hparams.timesteps),
-        "seeds": seeds,
-        "n_windows": n_win,
-        "window_frames": int(gt["motion"].shape[1]),
-        "fps": fps,
-        "test_takes": sorted({dm.take_names[int(t)] for t in gt["take"].tolist()}),
-        "ard_model": str(a_path) if a_model is not None else "none",
+        "sampler": f"{sampler}-{sampling['steps']} (eta {sampling['eta']})" if sampler == "DDIM"
+        else f"{sampler}-{first.hparams.timesteps}",
+        "steps": sampling["steps"] if sampler == "DDIM" else int(first.hparams.timesteps),
+        "seeds": seeds, "n_windows": n_win, "window_frames": int(dm.window), "fps": float(dm.fps),
+        "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by (seed, window index)",
+        "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}), "ard_model": str(a.checkpoint_path),
         "judge_ard_model": str(judge_path) if judge is not None else "none",
         "units": "L1, DTW: metres (mean over coordinates, violin-local frame); Jerk: m/frame^3; ARD: L2 over 3P",
-        "checkpoints": {k: str(v) for k, v in arms.items()},
-    }
+        "checkpoints": {k: str(m.checkpoint_path) for k, m in models.items()},
+    }  # fmt: skip
     out = Path(str(cfg.out))
     md, csv = write_table(rows, out, COLUMNS, protocol, title="Table 1 (test split)", float_format=FLOAT_FORMAT,
-                          notes=["The paper's DTW of 257 cannot be reproduced from its eq. 10 with any natural "
-                                 "reduction; ours is (1/F)·path sum of per-frame mean-abs costs (PAPER.md).",
+                          notes=["DTW is (1/F)·the warping path's sum of per-frame mean-abs costs (docs/paper.md).",
                                  "Baselines: the training mean pose; the ground truth of another test take."])  # fmt: skip
     write_table(group_rows, out.with_name(out.name + "_groups"), GROUP_COLUMNS, protocol,
                 title="Per-group L1, DTW and Jerk", float_format=".5f")  # fmt: skip
+    if len(seeds) > 1:
+        write_table(seed_rows, out.with_name(out.name + "_seeds"), COLUMNS, protocol, title="Every seed",
+                    float_format=FLOAT_FORMAT)  # fmt: skip
     print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
     print(f"table: {md} ({csv})")
     return {"rows": rows, "table": str(md)}
-
-
-def _other_take(motion: torch.Tensor, take: torch.Tensor) -> torch.Tensor:
-    """For each window, the ground truth of a window from a different take (the next one that is)."""
-    n = motion.shape[0]
-    idx = []
-    for i in range(n):
-        j = next((k % n for k in range(i + 1, i + n) if int(take[k % n]) != int(take[i])), (i + 1) % n)
-        idx.append(j)
-    return motion[torch.as_tensor(idx, device=motion.device)]
 
 
 @utils.task_wrapper

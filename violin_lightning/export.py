@@ -5,6 +5,9 @@ placement of :func:`violin_lightning.geometry.anchor_to_world` (the performer's 
 origin in every frame): ``joints [F,73,3]``, ``bow [F,4,3]``, ``violin [F,4,3]`` (poses per the pose
 convention), ``fps``, ``joint_names``, ``parents`` and any metadata given. Metres throughout.
 
+**replay** (:func:`write_replay`): notes read back from motion as ``replay.mid`` and a sonified
+``replay.wav``.
+
 **BVH** (:func:`write_bvh`): one hierarchy from ``names``/``parents`` (default :mod:`skeleton`).
 
 * Fixed bone offsets: each bone's length is the per-take median of the observed parent-child
@@ -352,3 +355,28 @@ def bone_length_variation(joints_world: np.ndarray, parents: Sequence[int] = sk.
             dev.append(np.abs(L - np.median(L)).mean())
     d = 1000.0 * np.asarray(dev)
     return {"mean_mm": float(d.mean()), "max_mm": float(d.max())}
+
+
+# --- replay ---------------------------------------------------------------------------------------
+
+#: Sample rate of ``replay.wav``.
+REPLAY_SAMPLE_RATE = 24000
+
+
+def write_replay(
+    folder: os.PathLike | str, notes: np.ndarray, duration: float, fps: float, name: str = "replay", seed: int = 0
+) -> dict[str, Path]:
+    """``replay.wav`` and ``replay.mid`` in ``folder``: notes ``[N, 4]`` (onset_s, offset_s, pitch,
+    velocity; e.g. what A reads from generated motion) as MIDI and sonified with the project's violin
+    synthesiser, ``duration`` seconds long. Returns ``{file name: path}``."""
+    import soundfile as sf
+
+    from violin_lightning.data.audio import render_violin
+    from violin_lightning.data.score import Score
+
+    folder = Path(folder)
+    sc = Score.from_array(notes, name=name)
+    y = render_violin(sc, REPLAY_SAMPLE_RATE, seed=int(seed), duration=float(duration), fps=fps)
+    sf.write(str(folder / "replay.wav"), y, REPLAY_SAMPLE_RATE, subtype="PCM_16")
+    sc.to_pretty_midi().write(str(folder / "replay.mid"))
+    return {"replay.wav": folder / "replay.wav", "replay.mid": folder / "replay.mid"}

@@ -1,6 +1,6 @@
 """Rigid transforms: the pose convention, violin-local coordinates and back, Kabsch fits.
 
-Pose convention (one for every object, see ``DESIGN.md``): a pose ``P`` of shape ``[..., 4, 3]``
+Pose convention (one for every object, see ``docs/design.md``): a pose ``P`` of shape ``[..., 4, 3]``
 stores a rotation ``R = P[..., :3, :]`` and a translation ``t = P[..., 3, :]``. A point maps to the
 world by ``x_world = R @ x_object + t``, so the *columns* of ``R`` are the object's axes in world
 coordinates.

@@ -1,6 +1,6 @@
 """The violin itself: strings, stop positions and bow geometry, all in the violin frame V.
 
-Violin frame (see ``DESIGN.md``): origin at the centre of the bridge top, x toward the scroll,
+Violin frame (see ``docs/design.md``): origin at the centre of the bridge top, x toward the scroll,
 y across the strings toward the G-string side, z out of the top plate. Metres.
 
 Bow frame: origin at the hair at the frog, x along the hair toward the tip, z toward the stick.

@@ -588,3 +588,109 @@ def frame_to_array(
         return r(joints, bow, violin)
     finally:
         r.close()
+
+
+# --------------------------------------------------------------------------------------- previews
+
+
+def preview_limits(joints: np.ndarray, bow: np.ndarray, violin: np.ndarray, camera: str, heading: float, n: int = 60):
+    """A fixed view ``(cx, cy, half_w, half_h)`` holding ``n`` evenly spread frames of the motion."""
+    idx = np.unique(np.linspace(0, len(joints) - 1, min(n, len(joints))).round().astype(int))
+    pts = np.concatenate([scene_points(joints[i], bow[i], violin[i]) for i in idx])
+    return view_limits(project(pts, camera, heading)[0])
+
+
+def _video_codec(ffmpeg: str) -> str:
+    import subprocess
+
+    try:
+        enc = subprocess.run([ffmpeg, "-hide_banner", "-encoders"], capture_output=True, text=True, timeout=20).stdout
+    except (OSError, subprocess.SubprocessError):
+        return "mpeg4"
+    return "libx264" if "libx264" in enc else "mpeg4"
+
+
+def write_preview_video(
+    path: Path,
+    joints: np.ndarray,
+    bow: np.ndarray,
+    violin: np.ndarray,
+    fps: float,
+    audio_path: Path | None,
+    camera: str = "side",
+    size: tuple[int, int] = (384, 384),
+    max_fps: float = 30.0,
+    progress: bool = True,
+    frame_png: Path | None = None,
+) -> dict:
+    """Render every frame (or every ``round(fps / max_fps)``-th) with :class:`FrameRenderer` from a fixed
+    camera and pipe them to ``ffmpeg`` (H.264 where available, yuv420p), with ``audio_path`` muxed in
+    (AAC). ``frame_png``: also save the middle frame there. Returns ``{"frames", "video_fps", "seconds"}``.
+    Needs ``ffmpeg`` on PATH (``RuntimeError`` otherwise)."""
+    import shutil
+    import subprocess
+    import time
+
+    from matplotlib.image import imsave
+    from tqdm.auto import tqdm
+
+    ffmpeg = shutil.which("ffmpeg")
+    if ffmpeg is None:
+        raise RuntimeError("ffmpeg is not on PATH")
+    step = max(1, int(round(fps / max_fps)))
+    vfps = fps / step
+    heading = 0.0  # pelvis-anchored motion faces +y in every frame
+    rend = FrameRenderer(camera, size, heading=heading, limits=preview_limits(joints, bow, violin, camera, heading))
+    frames = range(0, len(joints), step)
+    cmd = [ffmpeg, "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
+           "-s", f"{size[0]}x{size[1]}", "-r", f"{vfps:.6f}", "-i", "-"]  # fmt: skip
+    if audio_path is not None:
+        cmd += ["-i", str(audio_path), "-map", "0:v", "-map", "1:a", "-c:a", "aac", "-b:a", "160k", "-shortest"]
+    cmd += ["-c:v", _video_codec(ffmpeg), "-pix_fmt", "yuv420p", "-movflags", "+faststart", str(path)]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    mid = len(frames) // 2
+    try:
+        for n, i in enumerate(tqdm(frames, desc="preview video", unit="frame", disable=not progress)):
+            img = rend(joints[i], bow[i], violin[i])
+            if n == mid and frame_png is not None:
+                imsave(str(frame_png), img)
+            proc.stdin.write(np.ascontiguousarray(img).tobytes())
+        proc.stdin.close()
+        err = proc.stderr.read().decode(errors="replace")
+        rc = proc.wait()
+    except BrokenPipeError:
+        rc = proc.wait()
+        err = proc.stderr.read().decode(errors="replace")
+    finally:
+        rend.close()
+    if rc != 0:
+        raise RuntimeError(f"ffmpeg failed (exit {rc}): {err.strip()[-500:]}")
+    return {"frames": len(frames), "video_fps": vfps, "seconds": time.perf_counter() - t0}
+
+
+def write_contact_sheet(path: Path, x_local: np.ndarray, fps: float, camera: str = "side", n: int = 8) -> Path:
+    """``preview.png``: ``n`` evenly spread frames of generated motion in one row (pelvis-anchored)."""
+    idx = np.unique(np.linspace(0, len(x_local) - 1, min(n, len(x_local))).round().astype(int))
+    return render_motion_strip(x_local, None, idx, path, cameras=(camera,), fps=fps, heading=0.0)
+
+
+def write_preview(folder: Path, x_local: np.ndarray, world: tuple, audio: np.ndarray, sr: int, fps: float,
+                  camera: str = "side", progress: bool = True) -> tuple[dict[str, Path], str | None]:  # fmt: skip
+    """The preview of generated motion in ``folder``: ``preview.mp4`` (the input ``audio`` muxed in) and
+    ``preview_frame.png`` when ``ffmpeg`` is on PATH, else a ``preview.png`` contact sheet. ``world``:
+    ``geometry.anchor_to_world(x_local)``. Returns ``({file name: path}, a message or None)``."""
+    import shutil
+
+    import soundfile as sf
+
+    folder = Path(folder)
+    if not shutil.which("ffmpeg"):
+        sheet = write_contact_sheet(folder / "preview.png", x_local, fps, camera)
+        return {"preview.png": sheet}, "ffmpeg is not on PATH: no preview.mp4; wrote preview.png, a contact sheet of frames instead"
+    wav = folder / ".audio.wav"
+    sf.write(str(wav), audio, sr, subtype="FLOAT")
+    write_preview_video(folder / "preview.mp4", *world, fps, wav, camera, progress=progress,
+                        frame_png=folder / "preview_frame.png")  # fmt: skip
+    wav.unlink()
+    return {"preview.mp4": folder / "preview.mp4", "preview_frame.png": folder / "preview_frame.png"}, None

@@ -1,6 +1,6 @@
 """The skeleton: joint names, parents, groups and the row layout of the model tensor.
 
-This module is the single source of truth for the data contract (see ``DESIGN.md``):
+This module is the single source of truth for the data contract (see ``docs/design.md``):
 
 * ``J = 73`` joints per frame, in metres: 25 body joints, then 24 left-hand joints, then
   24 right-hand joints.

@@ -12,7 +12,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from violin_lightning import utils
+from violin_lightning import checkpoints, utils
 
 CONFIG_PATH = str(Path(__file__).resolve().parent.parent / "conf")
 
@@ -32,7 +32,10 @@ def train(cfg: DictConfig) -> dict:
     loggers = utils.instantiate_dict(cfg.get("logger"))
     trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
-    trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    ckpt_path = cfg.get("ckpt_path")
+    if ckpt_path:  # refused before anything is built when the safe loader would refuse it
+        checkpoints.read_checkpoint(ckpt_path, "ckpt_path")
+    trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
     metrics = {k: v for k, v in trainer.callback_metrics.items()}
 
     ckpt_cb = trainer.checkpoint_callback
@@ -44,7 +47,8 @@ def train(cfg: DictConfig) -> dict:
             utils.log.info("linked as %s", link)
 
     if cfg.get("test"):
-        trainer.test(model, datamodule=datamodule, ckpt_path="last" if last is not None and last.exists() else None)
+        trainer.test(model, datamodule=datamodule, ckpt_path="last" if last is not None and last.exists() else None,
+                     weights_only=True)
         metrics.update(trainer.callback_metrics)
 
     # The TensorBoard HParams view compares runs (e.g. the λ_ARD arms) on their final metrics.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import os
@@ -109,3 +110,41 @@ def hparams_for_logging(cfg: DictConfig) -> dict:
     if two is not None:
         out["two_phase.switch_step"] = int(two.switch_step)
     return out
+
+
+@contextlib.contextmanager
+def atomic_output_dir(out_dir: Path, overwrite: bool = False):
+    """Write a folder atomically: yields a temporary sibling folder, renamed to ``out_dir`` when the
+    block ends without an error and removed when it raises (so a failure never leaves a folder that
+    looks complete). An existing non-empty ``out_dir`` is an :class:`InputError` unless ``overwrite``."""
+    import shutil
+    import tempfile
+
+    from violin_lightning.errors import InputError
+
+    out_dir = Path(out_dir)
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise InputError(f"output path {out_dir} exists and is not a folder")
+        if any(out_dir.iterdir()) and not overwrite:
+            raise InputError(f"output folder {out_dir} exists and is not empty; choose another out=... or overwrite=true")
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+    except OSError as err:
+        raise InputError(f"output folder {out_dir} cannot be created ({err.strerror or err})") from None
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary folder
+    try:
+        yield tmp
+        if out_dir.exists():
+            old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+            os.replace(out_dir, old)
+            os.replace(tmp, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -1,5 +1,5 @@
 # @package _global_
-# The paper's numbers. Values marked "ours" are decisions for what the paper leaves open (PAPER.md).
+# The paper's numbers. Values marked "ours" are decisions for what the paper leaves open (docs/paper.md).
 # Shared part (data); the per-task part is task_experiment/<task>/paper.yaml.
 data:
   fps: 60             # paper: 60 fps

@@ -1,5 +1,5 @@
 # @package _global_
-# The λ_ARD grid of PAPER.md: violin-train-m -m hparams_search=lambda_grid
+# The λ_ARD grid of docs/paper.md: violin-train-m -m hparams_search=lambda_grid
 hydra:
   mode: MULTIRUN
   sweeper:

@@ -10,6 +10,9 @@ A batch is a dict (float tensors float32)::
     performer [B] long       index into ``datamodule.performers``
     mask      [B, F] bool    False on padding and unfilled gaps
     take      [B] long       index into ``datamodule.take_names``
+    index     [B] long       the window's index in its split (validation/test: ``dataset(split)[index]``;
+                             training: the global sample number ``g`` below); seeds per-window noise
+    start     [B] long       the window's first frame in its take
 
 **Windows.** Validation/test windows start at ``0, hop, 2*hop, ...`` while the start is inside the
 take; the last partial window is padded. Training windows start anywhere a full window fits (a
@@ -55,23 +58,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from violin_lightning import skeleton as sk
 from violin_lightning.data import cache as cache_mod
 from violin_lightning.data.features import SILENCE_LOG_MEL
-
-_M64 = (1 << 64) - 1
-
-
-def _mix64(x: int) -> int:
-    x = (x + 0x9E3779B97F4A7C15) & _M64
-    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _M64
-    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _M64
-    return x ^ (x >> 31)
-
-
-def counter_hash(*values: int) -> int:
-    """A 64-bit hash of a tuple of integers (splitmix64 chained); pure and platform independent."""
-    h = 0x243F6A8885A308D3
-    for v in values:
-        h = _mix64(h ^ (int(v) & _M64))
-    return h
+from violin_lightning.seeding import counter_hash
 
 
 def _max_open_entries() -> int:
@@ -148,10 +135,10 @@ def _window(store: _Store, t: int, start: int, window: int, n_prev: int, n_frame
     return {"motion": motion, "prev": prev, "prev_mask": prev_mask, "mel": mel, "midi": midi, "mask": mask}
 
 
-def _to_item(w: dict[str, np.ndarray], performer: int, take: int) -> dict[str, torch.Tensor]:
+def _to_item(w: dict[str, np.ndarray], performer: int, take: int, index: int, start: int) -> dict[str, torch.Tensor]:
     out = {k: torch.from_numpy(v) for k, v in w.items()}
-    out["performer"] = torch.tensor(performer, dtype=torch.long)
-    out["take"] = torch.tensor(take, dtype=torch.long)
+    for k, v in (("performer", performer), ("take", take), ("index", index), ("start", start)):
+        out[k] = torch.tensor(v, dtype=torch.long)
     return out
 
 
@@ -207,7 +194,7 @@ class TrainWindows(Dataset):
     def __getitem__(self, g: int) -> dict[str, torch.Tensor]:
         t, s = self._locate(g)
         w = _window(self.store, t, s, self.window, self.n_prev, int(self.n_frames[t]))
-        return _to_item(w, int(self.perf_idx[t]), int(self.take_idx[t]))
+        return _to_item(w, int(self.perf_idx[t]), int(self.take_idx[t]), int(g), s)
 
 
 class EvalWindows(Dataset):
@@ -229,7 +216,7 @@ class EvalWindows(Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         t, s = (int(v) for v in self.items[i])
         w = _window(self.store, t, s, self.window, self.n_prev, int(self.n_frames[t]))
-        return _to_item(w, int(self.perf_idx[t]), int(self.take_idx[t]))
+        return _to_item(w, int(self.perf_idx[t]), int(self.take_idx[t]), int(i), s)
 
 
 class TrainSampler(DistributedSampler):

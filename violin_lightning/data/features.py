@@ -16,6 +16,8 @@ Both features have one row per motion frame: row ``i`` describes time ``i / fps`
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pretty_midi
@@ -184,3 +186,34 @@ def midi_rolls(
 def _whole(sr: float, fps: float) -> bool:
     q = float(sr) / float(fps)
     return abs(q - round(q)) < 1e-9 and round(q) > 0
+
+
+def read_audio(path: os.PathLike | str) -> tuple[np.ndarray, int]:
+    """``(audio [S] or [S, C] float32, sample_rate)`` of any file librosa reads (WAV, FLAC, OGG, MP3
+    where a decoder exists), at its own rate. :class:`~violin_lightning.errors.InputError` names the
+    file when it is missing, unreadable, empty or not finite."""
+    import warnings
+
+    import librosa
+
+    from violin_lightning.errors import InputError
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"audio file {path} does not exist")
+    if not path.is_file():
+        raise InputError(f"audio path {path} is not a file")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # librosa's audioread fallback warning
+            y, sr = librosa.load(str(path), sr=None, mono=False)
+    except Exception as err:
+        raise InputError(f"audio file {path} could not be read ({type(err).__name__}: {err})") from None
+    y = np.asarray(y, dtype=np.float32)
+    if y.ndim == 2:
+        y = y.T  # librosa [C, S] -> soundfile layout [S, C]
+    if y.size == 0:
+        raise InputError(f"audio file {path} has no samples")
+    if not np.isfinite(y).all():
+        raise InputError(f"audio file {path} holds non-finite samples")
+    return y, int(sr)

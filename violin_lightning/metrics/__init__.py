@@ -2,12 +2,21 @@
 classes, the note measures (note F1, onset F1, the oracle's string accuracy and semitone error,
 bowing F1), the rolls-to-notes function and the results-table writer.
 
-Reductions (``PAPER.md``): every ``||·||₁`` is the mean over coordinates (rows × 3 of the model
+Reductions (``docs/paper.md``): every ``||·||₁`` is the mean over coordinates (rows × 3 of the model
 tensor, violin-local frame, metres); every metric is a mean over valid frames (DTW: over sequence
 pairs, each divided by its number of valid frames).
 """
 
-from violin_lightning.metrics.classes import ARD, DTW, L1, Jerk, group_metrics
+from violin_lightning.metrics.classes import (
+    ARD,
+    DTW,
+    L1,
+    BowingF1,
+    Jerk,
+    OracleMeasures,
+    TranscriptionMeasures,
+    group_metrics,
+)
 from violin_lightning.metrics.functional import (
     REPORT_GROUPS,
     ard,
@@ -35,6 +44,9 @@ __all__ = [
     "DTW",
     "L1",
     "Jerk",
+    "TranscriptionMeasures",
+    "OracleMeasures",
+    "BowingF1",
     "group_metrics",
     "REPORT_GROUPS",
     "ard",

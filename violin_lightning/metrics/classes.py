@@ -1,6 +1,8 @@
-"""``torchmetrics.Metric`` classes for L1, DTW, Jerk and ARD: thin wrappers over
-:mod:`violin_lightning.metrics.functional` with sum/count states (``dist_reduce_fx="sum"``), so that
-values accumulate over batches and reduce exactly across processes.
+"""``torchmetrics.Metric`` classes for L1, DTW, Jerk and ARD (thin wrappers over
+:mod:`violin_lightning.metrics.functional`) and for the note measures (note F1, onset F1, the
+oracle's measures, bowing F1; over :mod:`violin_lightning.metrics.notes`), with sum/count states
+(``dist_reduce_fx="sum"``), so that values accumulate over batches and reduce exactly across
+processes.
 
 Use one instance per stage and log the Metric object (``self.log("val/l1", self.val_l1)``).
 Update keywords are shared (``pred``, ``target``, ``midi``, ``mask``), so a ``MetricCollection``
@@ -18,9 +20,10 @@ from torchmetrics import Metric, MetricCollection
 from torchmetrics.regression import MeanAbsoluteError
 
 from violin_lightning.metrics import functional as Fm
+from violin_lightning.metrics import notes
 from violin_lightning.metrics.functional import REPORT_GROUPS, Rows
 
-__all__ = ["L1", "DTW", "Jerk", "ARD", "group_metrics"]
+__all__ = ["L1", "DTW", "Jerk", "ARD", "TranscriptionMeasures", "OracleMeasures", "BowingF1", "group_metrics"]
 
 
 class L1(MeanAbsoluteError):
@@ -70,7 +73,7 @@ class DTW(Metric):
         self.add_state("total", default=torch.tensor(0), dist_reduce_fx="sum")
 
     def update(self, pred: Tensor, target: Tensor, mask: Tensor | None = None) -> None:
-        s, n = Fm._dtw_update(pred, target, mask, self.rows, self.band, self.backend)
+        s, n = Fm._dtw_update(pred, target, mask, rows=self.rows, band=self.band, backend=self.backend)
         self.sum_dtw += s.to(self.sum_dtw.device, self.sum_dtw.dtype)
         self.total += n
 
@@ -150,9 +153,6 @@ class ARD(Metric):
         """The A used when ``update`` gets none (None if not set)."""
         return self._a.obj
 
-    def set_a_model(self, a_model: Any) -> None:
-        self._a = _Borrowed(a_model)
-
     def update(
         self,
         pred: Tensor | None,
@@ -175,6 +175,81 @@ class ARD(Metric):
 
     def compute(self) -> Tensor:
         return Fm._ard_compute(self.sum_ard, self.total)
+
+
+class _WindowMeasures(Metric):
+    """Means over windows of per-window measures (``names``), with one sum and one count state per
+    measure (``dist_reduce_fx="sum"``): the windows that count are those with at least
+    :data:`~violin_lightning.metrics.notes.MIN_WINDOW_FRAMES` valid frames, and a measure undefined
+    for a window skips it. ``compute() -> {name: mean}`` (NaN where no window counted)."""
+
+    names: tuple[str, ...] = ()
+    is_differentiable = False
+    higher_is_better = True
+    full_state_update = False
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.add_state("sums", default=torch.zeros(len(self.names), dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("counts", default=torch.zeros(len(self.names), dtype=torch.int64), dist_reduce_fx="sum")
+
+    def _add(self, sums: Tensor, counts: Tensor) -> None:
+        self.sums += sums.to(self.sums.device, self.sums.dtype)
+        self.counts += counts.to(self.counts.device)
+
+    def compute(self) -> dict[str, Tensor]:
+        return notes.measures_compute(self.sums, self.counts, self.names)
+
+
+class TranscriptionMeasures(_WindowMeasures):
+    """**note F1** and **onset F1** of predicted rolls (A's reading of motion, or a transcriber's of
+    audio) against the true rolls, per window (:func:`~violin_lightning.metrics.notes.transcription_measures`).
+    ``update(pred_rolls [B,F,3,P], midi [B,F,3,P], mask=None)``."""
+
+    names = notes.TRANSCRIPTION_MEASURES
+
+    def __init__(
+        self, fps: float, pitch_min: int, onset_threshold: float = 0.5, frame_threshold: float = 0.5, **kwargs: Any
+    ) -> None:
+        super().__init__(**kwargs)
+        self.kw = dict(fps=float(fps), pitch_min=int(pitch_min), onset_threshold=float(onset_threshold),
+                       frame_threshold=float(frame_threshold))  # fmt: skip
+
+    def update(self, pred_rolls: Tensor, midi: Tensor, mask: Tensor | None = None) -> None:
+        self._add(*notes._transcription_update(pred_rolls, midi, mask, **self.kw))
+
+
+class OracleMeasures(_WindowMeasures):
+    """The oracle's reading of motion, per window (:func:`~violin_lightning.metrics.notes.oracle_window_measures`):
+    note F1 and onset F1 against the true notes, string accuracy and semitone error against its reading
+    of the true motion. ``update(pred [B,F,77,3], target [B,F,77,3], midi [B,F,3,P], mask=None)``."""
+
+    names = notes.ORACLE_MEASURES
+    higher_is_better = None  # semitone error is lower-is-better
+
+    def __init__(self, fps: float, pitch_min: int, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.kw = dict(fps=float(fps), pitch_min=int(pitch_min))
+
+    def update(self, pred: Tensor, target: Tensor, midi: Tensor, mask: Tensor | None = None) -> None:
+        self._add(*notes._oracle_update(pred, target, midi, mask, **self.kw))
+
+
+class BowingF1(_WindowMeasures):
+    """**bowing F1** per window (:func:`~violin_lightning.metrics.notes.bowing_window_f1`): bow changes of
+    ``pred`` against those of ``target``. ``update(pred, target, mask=None)``; ``compute()`` a scalar."""
+
+    names = ("bowing_f1",)
+
+    def __init__(self, fps: float, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.fps = float(fps)
+
+    def update(self, pred: Tensor, target: Tensor, mask: Tensor | None = None) -> None:
+        self._add(*notes._bowing_update(pred, target, mask, self.fps))
+
+    def compute(self) -> Tensor:  # type: ignore[override]
+        return super().compute()["bowing_f1"]
 
 
 _KINDS = {"l1": L1, "dtw": DTW, "jerk": Jerk}

@@ -1,6 +1,6 @@
 """Functional forms of the paper's metrics (eqs. 9–12), torchmetrics style.
 
-Conventions shared by every function here (see ``PAPER.md``, "Reductions"):
+Conventions shared by every function here (see ``docs/paper.md``, "Reductions"):
 
 * Motion inputs are ``[B, F, R, 3]`` model tensors (violin-local frame, metres; rows per
   :mod:`violin_lightning.skeleton`) or already-flattened ``[B, F, D]`` features. A 3-d input is
@@ -34,6 +34,7 @@ __all__ = [
     "dtw",
     "dtw_per_sequence",
     "jerk",
+    "jerk_per_frame",
     "ard",
     "ard_from_rolls",
     "per_group",
@@ -164,16 +165,10 @@ def dtw_per_sequence(
     return dtw_pairs(p, t, m, band=band, backend=backend)
 
 
-def _dtw_update(
-    pred: Tensor,
-    target: Tensor,
-    mask: Tensor | None = None,
-    rows: Rows = None,
-    band: int | None = None,
-    backend: str = "auto",
-) -> tuple[Tensor, int]:
-    """``(Σ per-pair DTW, number of pairs with at least one valid frame)``."""
-    d = dtw_per_sequence(pred, target, mask, rows, band, backend)
+def _dtw_update(pred: Tensor, target: Tensor, mask: Tensor | None = None, **kw) -> tuple[Tensor, int]:
+    """``(Σ per-pair DTW, number of pairs with at least one valid frame)``; ``kw``: ``rows``, ``band``,
+    ``backend`` of :func:`dtw_per_sequence`."""
+    d = dtw_per_sequence(pred, target, mask, **kw)
     ok = ~torch.isnan(d)
     return d[ok].sum(), int(ok.sum())
 
@@ -183,16 +178,10 @@ def _dtw_compute(total: Tensor, count: Tensor | int) -> Tensor:
     return _safe_div(total, count).reshape(())
 
 
-def dtw(
-    pred: Tensor,
-    target: Tensor,
-    mask: Tensor | None = None,
-    rows: Rows = None,
-    band: int | None = None,
-    backend: str = "auto",
-) -> Tensor:
-    """Mean over sequence pairs of :func:`dtw_per_sequence` (metres). Scalar tensor."""
-    return _dtw_compute(*_dtw_update(pred, target, mask, rows, band, backend))
+def dtw(pred: Tensor, target: Tensor, mask: Tensor | None = None, **kw) -> Tensor:
+    """Mean over sequence pairs of :func:`dtw_per_sequence` (metres; ``kw``: ``rows``, ``band``,
+    ``backend``). Scalar tensor."""
+    return _dtw_compute(*_dtw_update(pred, target, mask, **kw))
 
 
 # --- Jerk (eq. 11) ---------------------------------------------------------------------------
@@ -211,8 +200,7 @@ def _jerk_update(
     m = _check_mask(mask, B, F, x.device)
     if F < 4:
         return x.new_zeros(()), 0
-    d3 = x[:, 3:] - 3.0 * x[:, 2:-1] + 3.0 * x[:, 1:-2] - x[:, :-3]  # [B, F-3, D]
-    per_frame = d3.abs().mean(-1)  # [B, F-3]
+    per_frame = jerk_per_frame(x)  # [B, F-3]
     if m is not None:
         ok = m[:, 3:] & m[:, 2:-1] & m[:, 1:-2] & m[:, :-3]
         per_frame = per_frame[ok]
@@ -220,6 +208,14 @@ def _jerk_update(
     if physical:
         total = total * float(fps) ** 3
     return total, int(per_frame.numel())
+
+
+def jerk_per_frame(pred: Tensor, rows: Rows = None) -> Tensor:
+    """``[B, F-3]``: ``mean_d |Δ³x_i|`` (metres/frame³) over the coordinates, ``Δ³x_i = x_{i+3} −
+    3x_{i+2} + 3x_{i+1} − x_i`` (eq. 11 before the mean over frames); no mask."""
+    x = select_rows(pred, rows, "pred")
+    d3 = x[:, 3:] - 3.0 * x[:, 2:-1] + 3.0 * x[:, 1:-2] - x[:, :-3]  # [B, F-3, D]
+    return d3.abs().mean(-1)
 
 
 def _jerk_compute(total: Tensor, count: Tensor | int) -> Tensor:

@@ -1,4 +1,4 @@
-"""Notes from MIDI rolls, and the named note measures of ``PAPER.md``.
+"""Notes from MIDI rolls, and the named note measures of ``docs/paper.md``.
 
 * :func:`rolls_to_notes` is the one function in the project that turns rolls ``[F, 3, P]`` (A's
   output or true rolls) into notes ``[N, 4]`` (onset_s, offset_s, pitch_midi, velocity_1_127).
@@ -10,6 +10,10 @@
   measures.
 * **bowing F1** (:func:`bowing_f1`): bow changes from the reversals of the bow's contact
   coordinate along the hair, matched within ±3 frames with their direction.
+
+Over windows, every measure is a mean over the windows with at least :data:`MIN_WINDOW_FRAMES`
+valid frames (:func:`counting_windows`), with ``_x_update`` (sums and counts) and a compute step,
+the functional forms of the metric classes in :mod:`violin_lightning.metrics.classes`.
 """
 
 from __future__ import annotations
@@ -33,6 +37,11 @@ __all__ = [
     "bow_changes",
     "bowing_prf",
     "bowing_f1",
+    "MIN_WINDOW_FRAMES",
+    "counting_windows",
+    "transcription_measures",
+    "oracle_window_measures",
+    "bowing_window_f1",
 ]
 
 
@@ -266,3 +275,98 @@ def bowing_f1(
     the hair) of ``x_pred`` against ``x_gt`` (``[F, 77, 3]`` violin-local), matched within
     ``±tol_frames`` with the same direction. See :func:`bow_changes` and :func:`bowing_prf`."""
     return bowing_prf(x_pred, x_gt, fps, tol_frames, **kw)[2]
+
+
+# --- per-window measures (functional forms of the metric classes) ------------------------------
+
+#: A window counts for the note measures when it has at least this many valid frames (shorter
+#: windows, e.g. a take's last few frames, hold too little to read a note from).
+MIN_WINDOW_FRAMES = 8
+TRANSCRIPTION_MEASURES: tuple[str, ...] = ("note_f1", "onset_f1")
+ORACLE_MEASURES: tuple[str, ...] = ("note_f1", "onset_f1", "string_accuracy", "semitone_error")
+
+
+def counting_windows(mask: Any, n_windows: int, n_frames: int) -> list[tuple[int, np.ndarray]]:
+    """``[(window index, valid frames [F] bool)]`` of the windows that count: at least
+    :data:`MIN_WINDOW_FRAMES` valid frames (``mask [B, F]``; None = every frame valid). A window's
+    valid frames are taken in order and the others dropped before notes are read."""
+    m = np.ones((n_windows, n_frames), bool) if mask is None else _np(mask).astype(bool)
+    if m.shape != (n_windows, n_frames):
+        raise ValueError(f"mask must be [B, F] = {(n_windows, n_frames)}, got {m.shape}")
+    return [(i, m[i]) for i in range(n_windows) if int(m[i].sum()) >= MIN_WINDOW_FRAMES]
+
+
+def _sums(per_window: list[dict[str, float]], names: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(sums [M] float64, counts [M] int64)`` of the finite values of each measure over windows."""
+    v = np.array([[w[n] for n in names] for w in per_window], np.float64).reshape(-1, len(names))
+    ok = np.isfinite(v)
+    return torch.from_numpy(np.where(ok, v, 0.0).sum(0)), torch.from_numpy(ok.sum(0).astype(np.int64))
+
+
+def measures_compute(sums: torch.Tensor, counts: torch.Tensor, names: tuple[str, ...]) -> dict[str, torch.Tensor]:
+    """``{name: sum / count}`` (NaN where no window counted)."""
+    c = counts.to(sums.dtype)
+    mean = torch.where(counts > 0, sums / c.clamp_min(1), torch.full_like(sums, float("nan")))
+    return {n: mean[k] for k, n in enumerate(names)}
+
+
+def _transcription_update(
+    pred_rolls: Any,
+    true_rolls: Any,
+    mask: Any = None,
+    fps: float = 60.0,
+    pitch_min: int = 55,
+    onset_threshold: float = 0.5,
+    frame_threshold: float = 0.5,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sums and counts of note F1 and onset F1 (:data:`TRANSCRIPTION_MEASURES`) over the counting
+    windows: notes read by :func:`rolls_to_notes` from predicted rolls ``[B, F, 3, P]`` (with the
+    thresholds) against the notes of the true rolls."""
+    pr, gt = _np(pred_rolls).astype(np.float64), _np(true_rolls).astype(np.float64)
+    if pr.shape != gt.shape:
+        raise ValueError(f"predicted and true rolls differ in shape: {pr.shape} vs {gt.shape}")
+    out = []
+    for i, keep in counting_windows(mask, pr.shape[0], pr.shape[1]):
+        ref = rolls_to_notes(gt[i][keep], fps, pitch_min)
+        est = rolls_to_notes(pr[i][keep], fps, pitch_min, onset_threshold=onset_threshold, frame_threshold=frame_threshold)
+        out.append(note_measures(ref, est))
+    return _sums(out, TRANSCRIPTION_MEASURES)
+
+
+def transcription_measures(pred_rolls: Any, true_rolls: Any, mask: Any = None, **kw: Any) -> dict[str, torch.Tensor]:
+    """Mean note F1 and onset F1 over the counting windows (see :func:`_transcription_update`)."""
+    return measures_compute(*_transcription_update(pred_rolls, true_rolls, mask, **kw), TRANSCRIPTION_MEASURES)
+
+
+def _oracle_update(
+    pred: Any, target: Any, midi: Any, mask: Any = None, fps: float = 60.0, pitch_min: int = 55
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sums and counts of the oracle's measures (:data:`ORACLE_MEASURES`, see :func:`oracle_measures`)
+    over the counting windows: ``instrument.decode`` of the predicted motion ``[B, F, 77, 3]`` and of
+    the true motion, scored against the notes of the true rolls ``midi [B, F, 3, P]``. A measure that is
+    undefined for a window (string accuracy without contact) skips that window."""
+    from violin_lightning.instrument import decode
+
+    p, g, r = _np(pred).astype(np.float64), _np(target).astype(np.float64), _np(midi).astype(np.float64)
+    out = []
+    for i, keep in counting_windows(mask, p.shape[0], p.shape[1]):
+        ref = rolls_to_notes(r[i][keep], fps, pitch_min)
+        out.append(oracle_measures(decode(p[i][keep], fps), decode(g[i][keep], fps), ref))
+    return _sums(out, ORACLE_MEASURES)
+
+
+def oracle_window_measures(pred: Any, target: Any, midi: Any, mask: Any = None, **kw: Any) -> dict[str, torch.Tensor]:
+    """Mean of the oracle's measures over the counting windows (see :func:`_oracle_update`)."""
+    return measures_compute(*_oracle_update(pred, target, midi, mask, **kw), ORACLE_MEASURES)
+
+
+def _bowing_update(pred: Any, target: Any, mask: Any = None, fps: float = 60.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sum and count of :func:`bowing_f1` over the counting windows."""
+    p, g = _np(pred).astype(np.float64), _np(target).astype(np.float64)
+    out = [{"bowing_f1": bowing_f1(p[i][keep], g[i][keep], fps)} for i, keep in counting_windows(mask, p.shape[0], p.shape[1])]
+    return _sums(out, ("bowing_f1",))
+
+
+def bowing_window_f1(pred: Any, target: Any, mask: Any = None, fps: float = 60.0) -> torch.Tensor:
+    """Mean bowing F1 over the counting windows."""
+    return measures_compute(*_bowing_update(pred, target, mask, fps), ("bowing_f1",))["bowing_f1"]

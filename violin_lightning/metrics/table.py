@@ -2,7 +2,7 @@
 
 Layout of the paper's Table 1: one row per method, the ``method`` column first, then the metric
 columns; a row named ``"Ground truth"`` (if given) is placed last; a missing value prints as
-``–``. Each table states its protocol (``PAPER.md``, "The Table 1 protocol").
+``–``. Each table states its protocol (``docs/paper.md``, "The Table 1 protocol").
 
 Files for ``path = out/table1``:
 
@@ -36,7 +36,7 @@ __all__ = [
 
 GROUND_TRUTH = "Ground truth"
 MISSING = "–"
-#: What every results table states (``PAPER.md``): sampler, its steps, the seed(s), the number of
+#: What every results table states (``docs/paper.md``): sampler, its steps, the seed(s), the number of
 #: test windows, and which A scored the ARD.
 PROTOCOL_KEYS: tuple[str, ...] = ("sampler", "steps", "seeds", "n_windows", "ard_model")
 #: Default number format: 4 significant digits, like the paper's Table 1 (0.0238, 0.000193, 257).

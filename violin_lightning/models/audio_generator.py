@@ -1,7 +1,7 @@
 """A, the audio generator: motion (hands, arms, bow) -> frame-level MIDI rolls.
 
 A maps the hands, the arm joints and the bow pose, in the violin-local frame, to the MIDI vector of
-``PAPER.md``: per frame and pitch an onset probability, a frame (note active) probability and a
+``docs/paper.md``: per frame and pitch an onset probability, a frame (note active) probability and a
 velocity in [0, 1]. It is trained first, then frozen: M backpropagates through
 :meth:`AudioGeneratorModule.midi_from_motion` (L_ARD) and the ARD metric scores motion with it.
 
@@ -15,7 +15,7 @@ Public API (stable)::
         .layout() -> dict            skeleton.layout() + pitch range + fps (+ A's own input rows)
         .check_compatible(layout)    raises LayoutMismatchError naming the checkpoint file
     data_layout(fps, pitch_min, pitch_max) -> dict   the layout to check A against
-        AudioGeneratorModule.load_frozen(path, map_location="cpu") -> module (eval, no grad)
+        AudioGeneratorModule.load_frozen(path, map_location="cpu") -> module (eval, no grad; safe load)
 
 Input features: the rows ``input_rows`` (default :data:`skeleton.A_INPUT_ROWS`, 58 rows x 3) are
 normalised per row and coordinate with A's own :class:`Normalizer` (statistics of the training
@@ -54,7 +54,9 @@ from torchmetrics import MeanMetric
 from torchmetrics.classification import BinaryF1Score
 
 from violin_lightning import skeleton
+from violin_lightning.metrics.classes import TranscriptionMeasures
 from violin_lightning.models.components.normalizer import Normalizer
+from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.skip_transformer import SkipTransformer
 from violin_lightning.models.components.string_features import (
     N_CANDIDATES,
@@ -265,8 +267,9 @@ class AudioGeneratorModule(L.LightningModule):
 
         self.val_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
         self.test_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
-        self.val_note_f1, self.test_note_f1 = MeanMetric(), MeanMetric()
-        self.val_onset_f1, self.test_onset_f1 = MeanMetric(), MeanMetric()
+        notes_kw = dict(fps=self.fps, pitch_min=self.pitch_min, onset_threshold=hp["onset_threshold"],
+                        frame_threshold=hp["frame_threshold"])  # fmt: skip
+        self.val_notes, self.test_notes = TranscriptionMeasures(**notes_kw), TranscriptionMeasures(**notes_kw)
         self.val_ard_gt, self.test_ard_gt = MeanMetric(), MeanMetric()
 
     # ------------------------------------------------------------------ layout and compatibility
@@ -544,57 +547,22 @@ class AudioGeneratorModule(L.LightningModule):
         n_valid = mask.sum()
         if n_valid > 0:
             ard.update(ard_from_rolls(midi, probs, mask), weight=n_valid.to(probs.dtype))
-        nf, of = self.window_note_scores(probs, midi, mask)
-        note_m = self.val_note_f1 if prefix == "val" else self.test_note_f1
-        onset_m = self.val_onset_f1 if prefix == "val" else self.test_onset_f1
-        for f in nf:
-            note_m.update(torch.tensor(f, dtype=torch.float32, device=probs.device))
-        for f in of:
-            onset_m.update(torch.tensor(f, dtype=torch.float32, device=probs.device))
+        (self.val_notes if prefix == "val" else self.test_notes).update(probs, midi, mask)
         if prefix == "val" and batch_idx == 0:
             self._log_media(probs[0], midi[0], mask[0])
 
-    def window_note_scores(
-        self, probs: Tensor, midi: Tensor, mask: Tensor
-    ) -> tuple[list[float], list[float]]:
-        """Note F1 and onset F1 (``PAPER.md``: mir_eval, 50 ms) per window, from notes decoded from
-        ``probs [B,F,3,P]`` against notes decoded from the true rolls ``midi``; masked frames are
-        zeroed in both before decoding. Every window with a valid frame counts (a window without true
-        notes scores 1 if nothing is predicted, else 0: the convention of :func:`note_f1`)."""
-        from violin_lightning.metrics.notes import note_f1, onset_f1, rolls_to_notes
-
-        hp = self.hparams
-        keep = mask[..., None, None].to(probs.dtype)
-        pr = (probs.detach() * keep).float().cpu().numpy()
-        gt = (midi.detach() * keep).float().cpu().numpy()
-        nf, of = [], []
-        for b in range(pr.shape[0]):
-            if not bool(mask[b].any()):
-                continue
-            ref = rolls_to_notes(gt[b], self.fps, self.pitch_min)
-            est = rolls_to_notes(
-                pr[b],
-                self.fps,
-                self.pitch_min,
-                onset_threshold=hp.onset_threshold,
-                frame_threshold=hp.frame_threshold,
-            )
-            nf.append(float(note_f1(ref, est)))
-            of.append(float(onset_f1(ref, est)))
-        return nf, of
-
     def _log_eval_epoch(self, prefix: str) -> None:
         frame_f1 = self.val_frame_f1 if prefix == "val" else self.test_frame_f1
-        pairs = {
-            "frame_f1": frame_f1,
-            "note_f1": self.val_note_f1 if prefix == "val" else self.test_note_f1,
-            "onset_f1": self.val_onset_f1 if prefix == "val" else self.test_onset_f1,
-            "ard_gt": self.val_ard_gt if prefix == "val" else self.test_ard_gt,
-        }
-        for name, metric in pairs.items():
-            if metric.update_count > 0:
-                self.log(f"{prefix}/{name}", metric.compute(), prog_bar=name == "note_f1")
-            metric.reset()
+        ard = self.val_ard_gt if prefix == "val" else self.test_ard_gt
+        notes = self.val_notes if prefix == "val" else self.test_notes
+        values = {"frame_f1": frame_f1, "ard_gt": ard}
+        values = {k: m.compute() for k, m in values.items() if m.update_count > 0}
+        if notes.update_count > 0:
+            values.update(notes.compute())
+        for name, v in values.items():
+            self.log(f"{prefix}/{name}", v, prog_bar=name == "note_f1")
+        for m in (frame_f1, ard, notes):
+            m.reset()
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         self._eval_step(batch, batch_idx, "val")
@@ -648,14 +616,7 @@ class AudioGeneratorModule(L.LightningModule):
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):
         hp = self.hparams
-        opt = torch.optim.AdamW(self.parameters(), lr=hp.lr, weight_decay=hp.weight_decay)
-        warm = max(int(hp.warmup_steps), 0)
-
-        def factor(step: int) -> float:
-            return 1.0 if warm == 0 else min(1.0, (step + 1) / warm)
-
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
-        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
+        return adamw_with_warmup(self.parameters(), hp.lr, hp.weight_decay, hp.warmup_steps)
 
     # ------------------------------------------------------------------ checkpoints
     def describe(self) -> dict:
@@ -686,46 +647,27 @@ class AudioGeneratorModule(L.LightningModule):
 
     @classmethod
     def load_frozen(
-        cls,
-        path: str | Path,
-        map_location: str | torch.device = "cpu",
-        weights_only: bool | None = None,
-        layout: dict | None = None,
+        cls, path: str | Path, map_location: str | torch.device = "cpu", layout: dict | None = None
     ) -> AudioGeneratorModule:
-        """Load A from ``path`` in eval mode with ``requires_grad=False`` on every parameter.
+        """Load A from ``path`` in eval mode with ``requires_grad=False`` on every parameter, with the
+        project's one loader (:func:`violin_lightning.checkpoints.load_a`: ``torch.load`` with
+        ``weights_only=True`` only, so loading never runs code from the file). The stored layout is
+        checked against the current :mod:`skeleton`, and against ``layout`` if given; a mismatch raises
+        :class:`LayoutMismatchError` naming the file."""
+        from violin_lightning.checkpoints import load_a
 
-        ``weights_only``: True loads with ``torch.load(weights_only=True)`` only; None (default) tries
-        that and falls back to a full unpickling with a warning (for checkpoints that carry foreign
-        objects, e.g. a data module's hyperparameters); False unpickles fully (trusted files only).
-        The stored layout is checked against the current :mod:`skeleton`, and against ``layout`` if
-        given; a mismatch raises :class:`LayoutMismatchError` naming the file.
-        """
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"A checkpoint {path} does not exist")
-        try:
-            ckpt = torch.load(path, map_location=map_location, weights_only=weights_only is not False)
-        except Exception as err:  # unpickling of a non-allowlisted global
-            if weights_only:
-                raise RuntimeError(
-                    f"A checkpoint {path} does not load with weights_only=True: {err}"
-                ) from err
-            warnings.warn(
-                f"A checkpoint {path}: weights_only load failed ({err}); unpickling fully", stacklevel=2
-            )
-            ckpt = torch.load(path, map_location=map_location, weights_only=False)
-        if CHECKPOINT_KEY not in ckpt or "state_dict" not in ckpt:
-            raise ValueError(
-                f"{path} is not an AudioGeneratorModule checkpoint (no '{CHECKPOINT_KEY}' entry)"
-            )
+        return load_a(path, map_location, layout=layout)
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict, path: str | Path, layout: dict | None = None) -> AudioGeneratorModule:
+        """A from an already loaded checkpoint ``ckpt`` (a dict with A's self-description, see
+        :meth:`describe`), frozen; ``path`` names the file in errors."""
         desc = ckpt[CHECKPOINT_KEY]
         model = cls(**desc["hparams"])
         model.checkpoint_path = str(path)
         current = skeleton.layout()
         stored = desc["layout"]
-        if list(stored["joints"]) != list(current["joints"]) or int(stored["n_rows"]) != int(
-            current["n_rows"]
-        ):
+        if list(stored["joints"]) != list(current["joints"]) or int(stored["n_rows"]) != int(current["n_rows"]):
             raise LayoutMismatchError(
                 f"A checkpoint {path} was trained on another skeleton layout ({len(stored['joints'])} joints, "
                 f"{stored['n_rows']} rows) than the current one ({len(current['joints'])} joints, "

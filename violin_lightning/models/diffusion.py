@@ -11,6 +11,7 @@ with the model. Public API (stable)::
         .q_posterior(x0, xt, t) -> (mean, var, log_var)          # each shaped like xt
         .sample_timesteps(batch, device, generator=None) -> LongTensor [batch], uniform in [0, T)
         .ddim_timesteps(steps) -> list[int]                       # descending, T-1 ... 0
+        .evaluations(sampler, steps) -> int                       # network calls of one sample()
         .ddpm_sample(model_fn, shape, generator=None, progress=False, constraint=None, x_T=None) -> x0
         .ddim_sample(model_fn, shape, steps=50, eta=0.0, generator=None, progress=False,
                      constraint=None, x_T=None) -> x0
@@ -33,15 +34,17 @@ value the network saw in training, the free entries are denoised in context, and
 sample equals ``value`` exactly on the mask. This is how long-form generation stitches overlapping
 windows (EDGE): the overlap of the next window is constrained to the previous window's output.
 
-**Randomness.** ``generator`` (a ``torch.Generator``, on any device) makes sampling reproducible:
-noise is drawn on the generator's device and moved to the schedule's device, so a CPU generator
-gives the same samples on CPU and GPU up to floating-point differences.
+**Randomness.** ``generator`` (a ``torch.Generator``, on any device, or one per sample) makes
+sampling reproducible: noise is drawn on the generator's device and moved to the schedule's device,
+so a CPU generator gives the same samples on CPU and GPU up to floating-point differences. With
+one generator per sample, each sample's noise is its own stream: a sample does not depend on the
+batch it was drawn in.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -81,10 +84,23 @@ def make_betas(
     raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
 
 
-def _randn(shape: tuple[int, ...], generator: torch.Generator | None, device: torch.device, dtype) -> Tensor:
+Generators = torch.Generator | Sequence[torch.Generator] | None
+
+
+def _randn(shape: tuple[int, ...], generator: Generators, device: torch.device, dtype) -> Tensor:
+    """Standard normal noise ``shape``. ``generator``: None (the global RNG), one generator, or one per
+    sample (``len == shape[0]``): sample ``b``'s noise then comes from its own stream, so it does not
+    depend on which other samples share the batch."""
     if generator is None:
         return torch.randn(shape, device=device, dtype=dtype)
-    return torch.randn(shape, generator=generator, device=generator.device, dtype=dtype).to(device)
+    if isinstance(generator, torch.Generator):
+        return torch.randn(shape, generator=generator, device=generator.device, dtype=dtype).to(device)
+    gens = list(generator)
+    if len(gens) != shape[0]:
+        raise ValueError(f"{len(gens)} generators for a batch of {shape[0]}")
+    return torch.stack(
+        [torch.randn(shape[1:], generator=g, device=g.device, dtype=dtype).to(device) for g in gens]
+    )
 
 
 def _apply(constraint: Constraint | None, x0_hat: Tensor) -> Tensor:
@@ -189,6 +205,14 @@ class GaussianDiffusion(nn.Module):
         ts = np.unique(np.round(np.linspace(0, self.timesteps - 1, steps)).astype(np.int64))
         return [int(t) for t in ts[::-1]]
 
+    def evaluations(self, sampler: str, steps: int) -> int:
+        """Network evaluations of one call of :meth:`sample` (a progress bar's unit)."""
+        if sampler == "ddpm":
+            return self.timesteps
+        if sampler == "ddim":
+            return len(self.ddim_timesteps(steps))
+        raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+
     # ------------------------------------------------------------------ samplers
     def _init(self, shape, generator, x_T, dtype) -> Tensor:
         if x_T is not None:
@@ -202,7 +226,7 @@ class GaussianDiffusion(nn.Module):
         self,
         model_fn: ModelFn,
         shape: tuple[int, ...],
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         progress: bool = False,
         constraint: Constraint | None = None,
         x_T: Tensor | None = None,
@@ -232,7 +256,7 @@ class GaussianDiffusion(nn.Module):
         shape: tuple[int, ...],
         steps: int = 50,
         eta: float = 0.0,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         progress: bool = False,
         constraint: Constraint | None = None,
         x_T: Tensor | None = None,
@@ -267,24 +291,14 @@ class GaussianDiffusion(nn.Module):
                 x = x + sigma * _randn(tuple(shape), generator, self.device, dtype)
         return x
 
-    def sample(
-        self,
-        model_fn: ModelFn,
-        shape: tuple[int, ...],
-        sampler: str = "ddim",
-        steps: int = 50,
-        eta: float = 0.0,
-        generator: torch.Generator | None = None,
-        progress: bool = False,
-        constraint: Constraint | None = None,
-        x_T: Tensor | None = None,
-        dtype: torch.dtype = torch.float32,
-    ) -> Tensor:
-        """Dispatch to :meth:`ddim_sample` (``steps``, ``eta``) or :meth:`ddpm_sample` (all T steps)."""
+    def sample(self, model_fn: ModelFn, shape: tuple[int, ...], sampler: str = "ddim", steps: int = 50,
+               eta: float = 0.0, **kwargs) -> Tensor:  # fmt: skip
+        """Dispatch to :meth:`ddim_sample` (``steps``, ``eta``) or :meth:`ddpm_sample` (all T steps);
+        ``kwargs``: their common arguments (generator, progress, constraint, x_T, dtype)."""
         if sampler == "ddim":
-            return self.ddim_sample(model_fn, shape, steps, eta, generator, progress, constraint, x_T, dtype)
+            return self.ddim_sample(model_fn, shape, steps, eta, **kwargs)
         if sampler == "ddpm":
-            return self.ddpm_sample(model_fn, shape, generator, progress, constraint, x_T, dtype)
+            return self.ddpm_sample(model_fn, shape, **kwargs)
         raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
 
     def extra_repr(self) -> str:

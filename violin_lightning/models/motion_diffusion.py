@@ -10,8 +10,7 @@ Public API (stable)::
         lambda_ard=0.0, ard_weighting="none", ard_gamma=1.0, velocity_weight=0.0, acceleration_weight=0.0,
         a_checkpoint=None, a_sha256=None, compute_ard=True,
         lr=1e-4, weight_decay=0.01, warmup_steps=1000, adam_betas=(0.9, 0.999),
-        val_sample_batches=1, val_sampler_steps=50, val_seed=0, test_sampler_steps=None,
-        oracle_measures=True,
+        val_sample_batches=1, val_sampler_steps=50, val_seed=0, oracle_measures=True,
     )
         .lambda_ard: float                      # plain attribute; TwoPhaseFineTuning sets it by global_step
         .phase -> int                           # 1 while lambda_ard == 0 (L_pose only), else 2 (L_dual)
@@ -26,7 +25,11 @@ Public API (stable)::
         .ard_loss(x0_hat [B,F,77,3] normalised, midi [B,F,3,P], mask [B,F], t [B]) -> scalar
         .sample(mel [B,F,n_mels] log-mel, performer [B], prev=None [B,n_prev,77,3] metres,
                 prev_mask=None, steps=50, sampler="ddim", eta=0.0, generator=None, constraint=None,
-                mask=None, progress=False) -> motion [B,F,77,3] denormalised (violin-local, metres)
+                mask=None, progress=False, *, chain=0, on_step=None, return_free=False)
+                -> motion [B,F,77,3] denormalised (violin-local, metres)    # the one sampler
+        .sampling_evaluations(sampler, steps) -> int
+        .set_judge(a) -> None                   # borrow a judge A for ard_judge in val/test
+        .test_sampling: dict                    # sampler, steps, eta, seed of ``test``
         .layout() -> dict                       # skeleton.layout() + pitch range + fps
 
 **Network (paper's input projection).** Noisy motion ``[F, 77·3] -> d`` and mel ``[F, n_mels] -> d``
@@ -42,7 +45,7 @@ zero-initialised ``Linear(d -> 77·3)`` gives x0_hat (so x0_hat starts at the me
 **Losses** (``compute_losses``; all masked by ``batch["mask"]``):
 
 * ``loss_pose`` = mean over valid frames and the 231 coordinates of ``(x0_hat - x0)²`` in M's
-  normalised space (the simplified ELBO, ``PAPER.md``).
+  normalised space (the simplified ELBO, ``docs/paper.md``).
 * ``loss_ard`` = mean over valid frames of ``w_t · ||MIDI - A(denorm(x0_hat))||²`` over the 3·P
   vector; ``w_t = 1`` (``ard_weighting="none"``) or ``alpha_bar_t ** ard_gamma`` (``"alpha_bar"``:
   x0_hat is blurry at high noise). x0_hat is denormalised with M's statistics; A renormalises with
@@ -52,7 +55,7 @@ zero-initialised ``Linear(d -> 77·3)`` gives x0_hat (so x0_hat starts at the me
 * ``loss`` = ``loss_pose + lambda_ard · loss_ard + velocity_weight · loss_velocity +
   acceleration_weight · loss_acceleration``.
 
-**A, the frozen audio generator** (``DESIGN.md``, rules of the house). A is loaded from
+**A, the frozen audio generator** (``docs/design.md``, rules of the house). A is loaded from
 ``a_checkpoint`` with ``AudioGeneratorModule.load_frozen`` at fit start (``setup("fit")``) when it
 is needed: for ARD in validation (``compute_ard=True``, for every λ), when ``lambda_ard > 0``, or
 when a callback will need it later (a callback attribute ``requires_audio_generator`` that is
@@ -82,37 +85,43 @@ hold the EMA weights in ``state_dict`` (the live ones in ``current_model_state``
 ``load_from_checkpoint`` for generation gets the EMA model. Use ``use_buffers=False`` so that the
 buffers (statistics, schedule) are copied, not averaged.
 
-**Validation.** Every batch: ``val/loss_pose`` at seeded timesteps and noise (``val_seed``). The
-first ``val_sample_batches`` batches are sampled with DDIM (``val_sampler_steps``, eta 0, a CPU
-generator seeded with ``val_seed + batch_idx``) and scored with the metrics package: ``val/l1``,
-``val/dtw``, ``val/jerk`` (metres, ``PAPER.md`` reductions) and ``val/ard`` (with A, when
-``compute_ard``), plus the oracle's note measures (``val/oracle_*``) when ``oracle_measures`` and the
-oracle are available. ``test`` does the same on every batch with ``test_sampler_steps``
-(default ``val_sampler_steps``).
+**Validation and test.** Every batch: ``val/loss_pose`` at seeded timesteps and noise (``val_seed``).
+The first ``val_sample_batches`` validation batches, and every test batch, are sampled with
+:meth:`MotionDiffusionModule.sample` (validation: DDIM-``val_sampler_steps``, eta 0; test: the
+settings in ``test_sampling``, which ``violin-evaluate`` sets), each window's noise seeded by
+``(seed, window index)`` (``batch["index"]``), so a window's sample does not depend on the batch size
+or order. The samples are scored by one :class:`~violin_lightning.metrics.scorer.MotionScorer` per
+stage and logged at the epoch's end: ``val/l1``, ``val/dtw``, ``val/jerk`` (metres),
+``val/ard`` (with A, when ``compute_ard``), ``val/ard_judge`` (with a judge A, when one was given
+with :meth:`set_judge`), the oracle's measures ``val/oracle_*`` and ``val/bowing_f1`` (when
+``oracle_measures``); ``test/*`` the same, plus the per-group L1, DTW and Jerk.
 """
 
 from __future__ import annotations
 
 import hashlib
 import logging
-import math
+import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import lightning as L
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torchmetrics import MeanMetric
 
 from violin_lightning import skeleton
+from violin_lightning.metrics.functional import REPORT_GROUPS
+from violin_lightning.metrics.scorer import MotionScorer
 from violin_lightning.models.components.embeddings import TimestepEmbedding, sinusoidal_positions
 from violin_lightning.models.components.normalizer import Normalizer
+from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.skip_transformer import SkipTransformer
 from violin_lightning.models.diffusion import GaussianDiffusion
+from violin_lightning.seeding import window_generators
 
 log = logging.getLogger(__name__)
 
@@ -198,20 +207,27 @@ class MotionFusionNet(nn.Module):
         mel_kpm = None if mask is None else ~mask.bool()
         if mel_kpm is not None:
             mel_kpm = mel_kpm & mel_kpm.logical_not().any(dim=1, keepdim=True)  # never all-masked rows
+        frame_valid = torch.ones(B, Fr, dtype=torch.bool, device=mel.device) if mask is None else mask.bool()
+        ctx = {"pos": pos, "kv": kv, "mel_kpm": mel_kpm, "frame_valid": frame_valid}
+        return ctx | self.encode_prefix(prev, prev_mask, frame_valid)
+
+    def encode_prefix(self, prev: Tensor | None, prev_mask: Tensor | None, frame_valid: Tensor) -> dict[str, Tensor]:
+        """The clean prefix's tokens ``prev_tok`` and the trunk's padding mask ``kpm`` (prefix, then
+        frames). ``prev [B, n_prev, 77, 3]`` normalised (None: no prefix)."""
+        B = frame_valid.shape[0]
+        dev = frame_valid.device
         if prev is None:
-            prev = mel.new_zeros(B, self.n_prev, skeleton.N_ROWS, 3)
-            prev_mask = torch.zeros(B, self.n_prev, dtype=torch.bool, device=mel.device)
+            prev = self.prev_in.weight.new_zeros(B, self.n_prev, skeleton.N_ROWS, 3)
+            prev_mask = torch.zeros(B, self.n_prev, dtype=torch.bool, device=dev)
         elif prev_mask is None:
-            prev_mask = torch.ones(B, self.n_prev, dtype=torch.bool, device=mel.device)
+            prev_mask = torch.ones(B, self.n_prev, dtype=torch.bool, device=dev)
         if tuple(prev.shape[1:]) != (self.n_prev, skeleton.N_ROWS, 3):
             raise ValueError(
                 f"prev must be [B, {self.n_prev}, {skeleton.N_ROWS}, 3], got {tuple(prev.shape)}"
             )
         pm = prev_mask.bool()
         prev_tok = self.prev_in(prev.reshape(B, self.n_prev, -1) * pm[..., None].to(prev.dtype))
-        frame_valid = torch.ones(B, Fr, dtype=torch.bool, device=mel.device) if mask is None else mask.bool()
-        kpm = ~torch.cat([pm, frame_valid], dim=1)
-        return {"pos": pos, "kv": kv, "mel_kpm": mel_kpm, "prev_tok": prev_tok, "kpm": kpm}
+        return {"prev_tok": prev_tok, "kpm": ~torch.cat([pm, frame_valid], dim=1)}
 
     def check_performer(self, performer: Tensor) -> None:
         """Raise ``ValueError`` unless every index is in ``0 .. n_performers - 1`` (a host sync)."""
@@ -250,6 +266,41 @@ class MotionFusionNet(nn.Module):
         return self.denoise(xt, t, self.condition(t, performer), ctx)
 
 
+class _WindowChain:
+    """The chain of :meth:`MotionDiffusionModule.sample` (``chain = O`` frames, windows of ``W``):
+    window ``b``'s first ``O`` frames are window ``b−1``'s last ``O`` (``impose``), and its clean prefix
+    is window ``b−1``'s current estimate of the ``n_prev`` frames before them (``context``). ``O = 0``
+    or a single window: the context as encoded, nothing imposed."""
+
+    def __init__(self, overlap: int, B: int, W: int, net: MotionFusionNet, ctx: dict, prev_n, prev_mask) -> None:
+        if overlap and not 0 < overlap <= W // 2:
+            raise ValueError(f"chain overlap must be in 1..{W // 2} frames for windows of {W}, got {overlap}")
+        self.on = bool(overlap) and B > 1
+        self.ov, self.H, self.net, self.ctx = int(overlap), W - int(overlap), net, ctx
+        npv = net.n_prev
+        dev = ctx["frame_valid"].device
+        self.prev_n = prev_n if prev_n is not None else net.prev_in.weight.new_zeros(B, npv, skeleton.N_ROWS, 3)
+        self.pmask = prev_mask if prev_mask is not None else torch.full((B, npv), prev_n is not None, device=dev)
+
+    def context(self, x0: Tensor | None) -> dict:
+        if not self.on or x0 is None:
+            return self.ctx
+        npv, H = self.net.n_prev, self.H
+        tail = x0[:-1, max(H - npv, 0) : H]
+        if tail.shape[1] < npv:
+            tail = torch.cat([self.prev_n[1:, : npv - tail.shape[1]], tail], dim=1)
+        pv = torch.cat([self.prev_n[:1], tail], dim=0)
+        pm = torch.cat([self.pmask[:1], torch.ones_like(self.pmask[1:])], dim=0)
+        return self.ctx | self.net.encode_prefix(pv, pm, self.ctx["frame_valid"])
+
+    def impose(self, x0: Tensor) -> Tensor:
+        if not self.on:
+            return x0
+        x0 = x0.clone()
+        x0[1:, : self.ov] = x0[:-1, self.H :]
+        return x0
+
+
 class MotionDiffusionModule(L.LightningModule):
     """M: x0-predicting DDPM with ``L_pose + λ_ARD · L_ARD`` through a frozen A.
 
@@ -272,8 +323,7 @@ class MotionDiffusionModule(L.LightningModule):
             optimizer steps, constant after.
         val_sample_batches: how many validation batches (from the first) are sampled and scored.
         val_sampler_steps: DDIM steps for validation sampling (eta 0). val_seed: seed of the val noise.
-        test_sampler_steps: DDIM steps in ``test`` (default ``val_sampler_steps``).
-        oracle_measures: score sampled windows with the oracle's note measures when available.
+        oracle_measures: score sampled windows with the oracle's note measures and bowing F1.
         noise_seed: seeds each training step's timesteps and noise by ``(noise_seed, global_step,
             rank)`` so that a resume continues exactly (None: the global RNG).
     """
@@ -315,7 +365,6 @@ class MotionDiffusionModule(L.LightningModule):
         val_sample_batches: int = 1,
         val_sampler_steps: int = 50,
         val_seed: int = 0,
-        test_sampler_steps: int | None = None,
         oracle_measures: bool = True,
         noise_seed: int | None = 0,
     ) -> None:
@@ -339,7 +388,6 @@ class MotionDiffusionModule(L.LightningModule):
             lr=float(lr), weight_decay=float(weight_decay), warmup_steps=int(warmup_steps),
             adam_betas=[float(b) for b in adam_betas], val_sample_batches=int(val_sample_batches),
             val_sampler_steps=int(val_sampler_steps), val_seed=int(val_seed),
-            test_sampler_steps=None if test_sampler_steps is None else int(test_sampler_steps),
             oracle_measures=bool(oracle_measures),
             noise_seed=None if noise_seed is None else int(noise_seed),
         )  # fmt: skip
@@ -364,24 +412,15 @@ class MotionDiffusionModule(L.LightningModule):
 
         self.val_loss_pose = MeanMetric()
         self.test_loss_pose = MeanMetric()
-        self._metrics_ok = self._build_metrics()
-
-    # ------------------------------------------------------------------ metrics
-    def _build_metrics(self) -> bool:
-        try:
-            from violin_lightning.metrics.classes import ARD, DTW, L1, Jerk
-        except ImportError as err:  # the metrics package is optional for training
-            warnings.warn(
-                f"MotionDiffusionModule: metrics unavailable ({err}); only loss_pose is validated",
-                stacklevel=2,
-            )
-            return False
-        for stage in ("val", "test"):
-            setattr(self, f"{stage}_l1", L1())
-            setattr(self, f"{stage}_dtw", DTW())
-            setattr(self, f"{stage}_jerk", Jerk(fps=self.fps))
-            setattr(self, f"{stage}_ard", ARD())
-        return True
+        # One scorer per stage (metrics.scorer): the results table is read from the test one.
+        self.val_scorer = MotionScorer(self.fps, self.pitch_min, oracle=hp["oracle_measures"])
+        self.test_scorer = MotionScorer(self.fps, self.pitch_min, REPORT_GROUPS, oracle=hp["oracle_measures"])
+        #: How ``test`` samples (``violin-evaluate`` sets it): sampler, DDIM steps, eta and the seed of
+        #: the per-window noise.
+        self.test_sampling: dict = {"sampler": "ddim", "steps": hp["val_sampler_steps"], "eta": 0.0,
+                                    "seed": hp["val_seed"]}  # fmt: skip
+        object.__setattr__(self, "_judge", None)
+        self._sample_seconds = 0.0
 
     # ------------------------------------------------------------------ A handling
     @property
@@ -464,20 +503,20 @@ class MotionDiffusionModule(L.LightningModule):
             self.load_audio_generator()
         return self._audio_generator
 
+    def _borrowed(self) -> list[nn.Module]:
+        return [m for m in (self.__dict__.get("_audio_generator"), self.__dict__.get("_judge")) if m is not None]
+
     def _apply(self, fn, recurse: bool = True):
-        # Forward device/dtype moves to the borrowed A, so that it moves with M.
+        # Forward device/dtype moves to the borrowed A's, so that they move with M.
         super()._apply(fn, recurse)
-        a = self.__dict__.get("_audio_generator")
-        if a is not None:
+        for a in self._borrowed():
             a._apply(fn, recurse)
-            ref = self.net.out.weight
-            a.to(device=ref.device)  # updates Lightning's device bookkeeping of A (no copy)
+            a.to(device=self.net.out.weight.device)  # updates Lightning's device bookkeeping of A (no copy)
         return self
 
     def train(self, mode: bool = True):
         super().train(mode)
-        a = self.__dict__.get("_audio_generator")
-        if a is not None:
+        for a in self._borrowed():
             a.eval()  # A stays in eval mode whatever train() is called with
         return self
 
@@ -540,19 +579,10 @@ class MotionDiffusionModule(L.LightningModule):
             self.set_stats(dm.stats)
 
     # ------------------------------------------------------------------ network
-    def forward(
-        self,
-        xt: Tensor,
-        t: Tensor,
-        mel: Tensor,
-        performer: Tensor,
-        prev: Tensor | None = None,
-        prev_mask: Tensor | None = None,
-        mask: Tensor | None = None,
-    ) -> Tensor:
+    def forward(self, *args: Tensor | None, **kwargs: Tensor | None) -> Tensor:
         """x0_hat ``[B,F,77,3]`` (normalised) from ``xt`` (normalised), ``t [B]`` and the conditions
-        (``mel`` and ``prev`` normalised)."""
-        return self.net(xt, t, mel, performer, prev, prev_mask, mask)
+        (``mel`` and ``prev`` normalised): :meth:`MotionFusionNet.forward`'s arguments."""
+        return self.net(*args, **kwargs)
 
     def _normalized_inputs(self, batch: dict) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None, Tensor]:
         motion = batch["motion"]
@@ -654,19 +684,31 @@ class MotionDiffusionModule(L.LightningModule):
         steps: int = 50,
         sampler: str = "ddim",
         eta: float = 0.0,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | Sequence[torch.Generator] | None = None,
         constraint: tuple[Tensor, Tensor] | None = None,
         mask: Tensor | None = None,
         progress: bool = False,
-    ) -> Tensor:
+        *,
+        chain: int = 0,
+        on_step: Callable[[], None] | None = None,
+        return_free: bool = False,
+    ) -> Tensor | tuple[Tensor, Tensor]:
         """Generate motion ``[B, F, 77, 3]`` (violin-local, metres, denormalised) for the log-mel
-        ``mel [B, F, n_mels]`` (not normalised) and ``performer [B]`` (indices).
+        ``mel [B, F, n_mels]`` (not normalised) and ``performer [B]`` (indices). The one sampler:
+        evaluation, validation, long-form generation (:mod:`violin_lightning.models.longform`) and
+        the media callback all call it.
 
         ``prev [B, n_prev, 77, 3]`` (metres) with ``prev_mask [B, n_prev]`` is the clean prefix
         (None: no prefix). ``sampler``: "ddim" (``steps``, ``eta``) or "ddpm" (all T steps).
-        ``constraint=(mask, value)``: ``value`` in metres (broadcastable to ``[B,F,77,3]``) imposed
-        where the bool ``mask`` is True at every step (inpainting, e.g. the overlap with the previous
-        window in long-form generation). Runs in eval mode and restores the previous mode."""
+        ``generator``: one ``torch.Generator``, or one per window (then each window's noise is its own
+        stream and does not depend on the batch). ``constraint=(mask, value)``: ``value`` in metres
+        (broadcastable to ``[B,F,77,3]``) imposed where the bool ``mask`` is True at every step
+        (inpainting). ``chain = O > 0`` ties consecutive windows of the batch (EDGE): at every step
+        window ``b``'s first ``O`` frames take window ``b−1``'s estimate of its last ``O`` frames, and
+        its clean prefix is window ``b−1``'s estimate of the ``n_prev`` frames before those (``prev``
+        and ``prev_mask`` then apply to window 0 only). ``on_step`` is called once per network
+        evaluation (progress). ``return_free``: also return the network's last prediction before
+        anything was imposed. Runs in eval mode and restores the previous mode."""
         self.motion_normalizer.require_initialized("MotionDiffusionModule motion normaliser")
         self.mel_normalizer.require_initialized("MotionDiffusionModule mel normaliser")
         was_training = self.training
@@ -674,11 +716,12 @@ class MotionDiffusionModule(L.LightningModule):
         try:
             dev = self.net.out.weight.device
             dtype = self.net.out.weight.dtype
+            norm = self.motion_normalizer
             mel_n = self.mel_normalizer.normalize(mel.to(dev, dtype))
             performer = performer.to(dev)
             self.net.check_performer(performer)
-            prev_n = None if prev is None else self.motion_normalizer.normalize(prev.to(dev, dtype))
-            prev_mask = None if prev_mask is None else prev_mask.to(dev)
+            prev_n = None if prev is None else norm.normalize(prev.to(dev, dtype))
+            prev_mask = None if prev_mask is None else prev_mask.to(dev).bool()
             mask = None if mask is None else mask.to(dev)
             ctx = self.net.encode_context(mel_n, prev_n, prev_mask, mask)
             B, Fr = mel.shape[:2]
@@ -687,20 +730,44 @@ class MotionDiffusionModule(L.LightningModule):
                 cmask, cval = constraint
                 cval = cval.to(dev, dtype)
                 cval = cval.expand(B, Fr, skeleton.N_ROWS, 3) if cval.dim() == 4 else cval
-                cons = (cmask.to(dev), self.motion_normalizer.normalize(cval))
+                cons = (cmask.to(dev), norm.normalize(cval))
+            tie = _WindowChain(int(chain), B, Fr, self.net, ctx, prev_n, prev_mask)
+            state: dict[str, Tensor] = {}
 
             def model_fn(xt: Tensor, t: Tensor) -> Tensor:
-                return self.net.denoise(xt, t, self.net.condition(t, performer), ctx)
+                x0 = self.net.denoise(xt, t, self.net.condition(t, performer), tie.context(state.get("x0")))
+                state["free"] = x0
+                if cons is not None:  # imposed here too, so that the chain and the prefixes see it
+                    x0 = torch.where(cons[0], cons[1], x0)
+                state["x0"] = x0 = tie.impose(x0)
+                if on_step is not None:
+                    on_step()
+                return x0
 
             x0 = self.diffusion.sample(
                 model_fn, (B, Fr, skeleton.N_ROWS, 3), sampler=sampler, steps=steps, eta=eta,
                 generator=generator, progress=progress, constraint=cons, dtype=dtype,
             )  # fmt: skip
-            return self.motion_normalizer.denormalize(x0)
+            if return_free:
+                return norm.denormalize(x0), norm.denormalize(state["free"])
+            return norm.denormalize(x0)
         finally:
             self.train(was_training)
 
     # ------------------------------------------------------------------ evaluation
+    def set_judge(self, judge: nn.Module | None) -> None:
+        """Borrow a second A (another seed) that scores ``ard_judge`` in validation and test; like A it
+        is never a submodule, a state or in M's checkpoints."""
+        if judge is not None:
+            judge.eval()
+            for p in judge.parameters():
+                p.requires_grad_(False)
+        object.__setattr__(self, "_judge", judge)
+
+    def sampling_evaluations(self, sampler: str, steps: int) -> int:
+        """Network evaluations of one :meth:`sample` call (a progress bar's unit)."""
+        return self.diffusion.evaluations(sampler, steps)
+
     def _eval_step(self, batch: dict, batch_idx: int, stage: str) -> None:
         hp = self.hparams
         bs = batch["motion"].shape[0]
@@ -711,73 +778,38 @@ class MotionDiffusionModule(L.LightningModule):
         n_valid = bs * batch["motion"].shape[1] if mask is None else mask.sum()
         loss_metric.update(losses["loss_pose"], weight=torch.as_tensor(n_valid, dtype=torch.float32))
         self.log(f"{stage}/loss_pose", loss_metric, batch_size=bs, on_step=False, on_epoch=True)
-
-        n_sample = hp.val_sample_batches if stage == "val" else None
-        if not self._metrics_ok or (n_sample is not None and batch_idx >= n_sample):
+        if stage == "val" and batch_idx >= hp.val_sample_batches:
             return
-        steps = (
-            hp.val_sampler_steps if stage == "val" or hp.test_sampler_steps is None else hp.test_sampler_steps
-        )
+        cfg = {"sampler": "ddim", "steps": hp.val_sampler_steps, "eta": 0.0, "seed": hp.val_seed}
+        cfg = cfg if stage == "val" else self.test_sampling
+        index = batch.get("index")
+        index = torch.arange(batch_idx * bs, (batch_idx + 1) * bs) if index is None else index
+        t0 = time.perf_counter()
         pred = self.sample(
-            batch["mel"], batch["performer"], batch.get("prev"), batch.get("prev_mask"), steps=steps,
-            sampler="ddim", eta=0.0, generator=torch.Generator().manual_seed(hp.val_seed + 1000 + batch_idx),
-            mask=mask,
+            batch["mel"], batch["performer"], batch.get("prev"), batch.get("prev_mask"), steps=int(cfg["steps"]),
+            sampler=str(cfg["sampler"]), eta=float(cfg["eta"]), mask=mask,
+            generator=window_generators(int(cfg["seed"]), index.tolist()),
         )  # fmt: skip
-        target = batch["motion"]
-        for name in ("l1", "dtw"):
-            m = getattr(self, f"{stage}_{name}")
-            m.update(pred, target, mask)
-            self.log(f"{stage}/{name}", m, batch_size=bs, on_step=False, on_epoch=True)
-        jerk = getattr(self, f"{stage}_jerk")
-        jerk.update(pred, mask)
-        self.log(f"{stage}/jerk", jerk, batch_size=bs, on_step=False, on_epoch=True)
-        if hp.compute_ard:
-            a = self._require_a()
-            ard = getattr(self, f"{stage}_ard")
-            ard.update(pred, batch["midi"], mask, midi_pred=a.midi_from_motion(pred, mask=mask))
-            self.log(f"{stage}/ard", ard, batch_size=bs, on_step=False, on_epoch=True)
-        if hp.oracle_measures:
-            self._log_oracle(pred, batch, stage)
+        self._sample_seconds += time.perf_counter() - t0
+        scorer = self.val_scorer if stage == "val" else self.test_scorer
+        a = self._audio_generator if self._audio_generator is not None or not hp.compute_ard else self._require_a()
+        scorer.update(pred, batch, a=a, judge=self._judge)
 
-    def _log_oracle(self, pred: Tensor, batch: dict, stage: str) -> None:
-        """The oracle's measures of the sampled windows: ``instrument.decode`` of the sampled and of
-        the true motion, scored by ``metrics.notes.oracle_measures`` against the notes of the true
-        rolls (``rolls_to_notes``): ``{stage}/oracle_note_f1``, ``oracle_onset_f1``,
-        ``oracle_string_accuracy``, ``oracle_semitone_error``. Each is a mean over the windows
-        that have true notes (masked frames are dropped before decoding). Skipped when the oracle is
-        not available."""
-        try:
-            from violin_lightning.instrument import decode
-            from violin_lightning.metrics.notes import oracle_measures, rolls_to_notes
-        except ImportError:
-            return
-        mask = batch.get("mask")
-        midi = batch["midi"].detach().float().cpu().numpy()
-        xp = pred.detach().double().cpu().numpy()
-        xg = batch["motion"].detach().double().cpu().numpy()
-        msk = None if mask is None else mask.detach().bool().cpu().numpy()
-        sums: dict[str, list[float]] = {}
-        for b in range(xp.shape[0]):
-            keep = slice(None) if msk is None else msk[b]
-            p, g, r = xp[b][keep], xg[b][keep], midi[b][keep]
-            ref = rolls_to_notes(r, self.fps, self.pitch_min)
-            if len(p) < 2 or len(ref) == 0:
-                continue
-            res = oracle_measures(decode(p, self.fps), decode(g, self.fps), ref)
-            for k, v in res.items():
-                if math.isfinite(float(v)):
-                    sums.setdefault(k, []).append(float(v))
-        for k, vals in sums.items():
-            # Logged as per-batch means weighted by the number of windows (the measures are NumPy
-            # values from the oracle; Lightning accumulates the weighted mean over the epoch).
-            self.log(
-                f"{stage}/oracle_{k}",
-                float(np.mean(vals)),
-                batch_size=len(vals),
-                on_step=False,
-                on_epoch=True,
-                sync_dist=True,
-            )
+    def _log_scores(self, stage: str) -> None:
+        scorer = self.val_scorer if stage == "val" else self.test_scorer
+        values = scorer.compute()
+        scorer.reset()
+        for k, v in values.items():
+            self.log(f"{stage}/{k}", v, prog_bar=k == "oracle_note_f1" and stage == "val")
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_scores("val")
+
+    def on_test_epoch_start(self) -> None:
+        self._sample_seconds = 0.0
+
+    def on_test_epoch_end(self) -> None:
+        self._log_scores("test")
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         self._eval_step(batch, batch_idx, "val")
@@ -788,15 +820,7 @@ class MotionDiffusionModule(L.LightningModule):
     # ------------------------------------------------------------------ optimizer
     def configure_optimizers(self):
         hp = self.hparams
-        params = [p for p in self.parameters() if p.requires_grad]
-        opt = torch.optim.AdamW(params, lr=hp.lr, weight_decay=hp.weight_decay, betas=tuple(hp.adam_betas))
-        warm = max(int(hp.warmup_steps), 0)
-
-        def factor(step: int) -> float:
-            return 1.0 if warm == 0 else min(1.0, (step + 1) / warm)
-
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
-        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
+        return adamw_with_warmup(self.parameters(), hp.lr, hp.weight_decay, hp.warmup_steps, hp.adam_betas)
 
     # ------------------------------------------------------------------ checkpoints
     @staticmethod

@@ -10,7 +10,7 @@ Public API (stable)::
         .normalize(x: Tensor [..., *shape]) -> Tensor [..., *shape]      (x - mean) / std
         .denormalize(x: Tensor [..., *shape]) -> Tensor [..., *shape]    x * std + mean
 
-This is the only code in the project that normalises or denormalises (``DESIGN.md``). The
+This is the only code in the project that normalises or denormalises (``docs/design.md``). The
 statistics come from the training split (``datamodule.stats``) and are copied into the buffers at fit
 start; because they are buffers they move with the module's device and are stored in its checkpoint,
 so generation needs no dataset. ``normalize``/``denormalize`` broadcast over any leading dimensions
