@@ -16,6 +16,7 @@ oracle decodes the whole take, and notes are scored once per take.
 from __future__ import annotations
 
 import argparse
+import sys
 
 import hydra
 import numpy as np
@@ -23,6 +24,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from violin_lightning import checkpoints, instrument
+from violin_lightning.errors import InputError
 from violin_lightning.metrics.classes import ARD, OracleMeasures, TranscriptionMeasures
 from violin_lightning.metrics.notes import note_f1, onset_f1, rolls_to_notes
 from violin_lightning.train import CONFIG_PATH
@@ -34,12 +36,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--judge", default="runs/a/judge.ckpt")
     p.add_argument("overrides", nargs="*", default=["experiment=demo"])
     a = p.parse_args(argv)
+    try:  # the checkpoints first, before any data is made: a refused file is one line
+        models = {"A": checkpoints.load_a(a.a), "judge A": checkpoints.load_a(a.judge)}
+    except InputError as err:
+        print(f"compare_a.py: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 2
     with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
         cfg = compose("train_a", overrides=[*a.overrides, "paths.output_dir=."])
     dm = hydra.utils.instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("test")
-    models = {"A": checkpoints.load_a(a.a), "judge A": checkpoints.load_a(a.judge)}
     fps, pmin = float(dm.fps), int(dm.pitch_min)
     notes = {k: TranscriptionMeasures(fps, pmin) for k in models}
     agree = TranscriptionMeasures(fps, pmin)  # A's notes scored against the judge's

@@ -315,7 +315,7 @@ def test_parallel_equals_serial_and_cli(tmp_path, capsys):
     for a, b in zip(m1.takes, m2.takes):
         for k in C.ARRAYS:
             np.testing.assert_array_equal(np.load(Path(a.entry) / f"{k}.npy"), np.load(Path(b.entry) / f"{k}.npy"))
-    assert C.main(["--data-dir", str(tmp_path / "missing")]) == 1
+    assert C.main(["--data-dir", str(tmp_path / "missing")]) == 2  # bad input: exit 2, one line
     assert "does not exist" in capsys.readouterr().err
 
 

@@ -108,3 +108,20 @@ def test_missing_optimized_metric_is_reported(caplog):
     with caplog.at_level(logging.WARNING, logger="violin_lightning"):
         assert metric_value(metrics, "val/ard") is None
     assert "val/ard was not logged" in caplog.text and "val/l1, val/oracle_note_f1" in caplog.text
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_recorded_takes_are_never_synthesised(tmp_path, experiment):
+    """``data=takes`` with any experiment (which all set ``data.synthesize.*``): the data module
+    ignores the synthesis settings, and an empty data folder is an error naming it; nothing is made."""
+    from violin_lightning.data.cache import PrepareError
+
+    empty = tmp_path / "my takes"
+    empty.mkdir()
+    cfg = compose_config("train_a", tmp_path, [f"experiment={experiment}", "data=takes", f"data.data_dir={empty}"])
+    assert cfg.data.source == "takes" and cfg.data.synthesize is not None  # the experiment's block comes back ...
+    dm = hydra.utils.instantiate(cfg.data)
+    assert dm.synthesize is None  # ... and is ignored
+    with pytest.raises(PrepareError, match="my takes: no takes found"):
+        dm.prepare_data()
+    assert list(empty.iterdir()) == []

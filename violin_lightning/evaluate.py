@@ -23,7 +23,7 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from violin_lightning import checkpoints, utils
+from violin_lightning import checkpoints, cli, utils, validate
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.train import CONFIG_PATH
@@ -83,6 +83,8 @@ def evaluate(cfg: DictConfig) -> dict:
     device = checkpoints.resolve_device(str(cfg.device))
     seeds = [int(s) for s in (cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds])]
     models = {name: checkpoints.load_m(path, device) for name, path in resolve_arms(cfg.ckpt).items()}
+    for name, m in models.items():
+        validate.check_compatible(m, cfg.data, f"M checkpoint {m.checkpoint_path} ({name})")
     first = next(iter(models.values()))
     a, how = checkpoints.find_a(first, cfg.get("a_ckpt"))
     if a is None:
@@ -92,6 +94,8 @@ def evaluate(cfg: DictConfig) -> dict:
     dm = hydra.utils.instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("test")
+    for name, m in models.items():
+        validate.check_compatible(m, dm, f"M checkpoint {m.checkpoint_path} ({name})")
     ds = dm.dataset("test")
     n_win = len(ds) if cfg.get("n_windows") is None else min(int(cfg.n_windows), len(ds))
     loader = DataLoader(Subset(ds, range(n_win)), batch_size=dm.eval_batch_size, shuffle=False)
@@ -150,13 +154,23 @@ def evaluate(cfg: DictConfig) -> dict:
 
 @utils.task_wrapper
 def _run(cfg: DictConfig) -> dict:
+    validate.check_evaluate(cfg)
     utils.print_config_tree(cfg, save_to=Path(cfg.paths.output_dir) / "config.yaml")
     return evaluate(cfg)
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="evaluate")
-def main(cfg: DictConfig) -> None:
-    _run(cfg)
+def _hydra_main(cfg: DictConfig) -> None:
+    try:
+        _run(cfg)
+    except InputError as err:
+        cli.say_error("violin-evaluate", err)
+        raise SystemExit(2) from None
+
+
+def main() -> None:
+    """``violin-evaluate [overrides]`` (``conf/evaluate.yaml``)."""
+    cli.hydra_command("violin-evaluate", "evaluate", validate.check_evaluate, _hydra_main)
 
 
 if __name__ == "__main__":

@@ -26,11 +26,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from violin_lightning import checkpoints, export, geometry, render
+from violin_lightning import checkpoints, cli, export, geometry, render, validate
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.seams import seam_jerk, smooth_seams
-from violin_lightning.models.diffusion import SAMPLERS
-from violin_lightning.models.longform import MODES, SamplerSettings, generate_long, rolls_from_motion_long
+from violin_lightning.models.longform import SamplerSettings, generate_long, rolls_from_motion_long
 from violin_lightning.utils import atomic_output_dir
 
 #: Peak amplitude below which the input counts as silent.
@@ -87,15 +86,13 @@ def generate(
         messages.append(msg)
         _say(msg)
 
-    if mode not in MODES or sampler not in SAMPLERS:
-        raise InputError(f"mode must be one of {MODES} and sampler one of {SAMPLERS}, got {mode!r}, {sampler!r}")
-    if mode == "inpaint" and not 0 < float(overlap) <= 0.5:
-        raise InputError(f"overlap must be in (0, 0.5] (a fraction of the window), got {overlap}")
+    validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed)
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     t0 = time.perf_counter()
     audio, sr = read_audio(audio_path)
     m = checkpoints.load_m(ckpt, checkpoints.resolve_device(device))
     spec = checkpoints.data_spec(m, window)
+    validate.check_window(spec.window, spec.n_prev, f"M checkpoint {ckpt}")
     a, how = checkpoints.find_a(m, a_ckpt)
     if not 0 <= int(performer) < spec.n_performers:
         raise InputError(f"performer {performer} is outside 0..{spec.n_performers - 1} for M checkpoint {ckpt}")
@@ -165,6 +162,15 @@ def generate(
     return result
 
 
+def _run(cfg) -> dict:
+    validate.check_generate(cfg)
+    return generate(cfg.audio, cfg.ckpt, cfg.out, performer=int(cfg.performer), sampler=cfg.sampler, steps=int(cfg.steps),
+                    eta=float(cfg.eta), mode=cfg.mode, overlap=float(cfg.overlap), seed=int(cfg.seed),
+                    device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video), window=cfg.get("window"),
+                    batch_windows=int(cfg.batch_windows), camera=str(cfg.camera), postfilter=bool(cfg.postfilter),
+                    overwrite=bool(cfg.overwrite))  # fmt: skip
+
+
 def main() -> None:
     """``violin-generate audio=... ckpt=...`` (Hydra; see ``conf/generate.yaml``)."""
     import hydra
@@ -174,16 +180,12 @@ def main() -> None:
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="generate")
     def _hydra_main(cfg) -> None:
         try:
-            generate(cfg.audio, cfg.ckpt, cfg.out, performer=int(cfg.performer), sampler=cfg.sampler,
-                     steps=int(cfg.steps), eta=float(cfg.eta), mode=cfg.mode, overlap=float(cfg.overlap),
-                     seed=int(cfg.seed), device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video),
-                     window=cfg.get("window"), batch_windows=int(cfg.batch_windows), camera=str(cfg.camera),
-                     postfilter=bool(cfg.postfilter), overwrite=bool(cfg.overwrite))  # fmt: skip
+            _run(cfg)
         except InputError as err:
-            _say(f"error: {err}")
+            cli.say_error("violin-generate", err)
             raise SystemExit(2) from None
 
-    _hydra_main()
+    cli.hydra_command("violin-generate", "generate", validate.check_generate, _hydra_main)
 
 
 if __name__ == "__main__":

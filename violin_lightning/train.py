@@ -12,9 +12,12 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from violin_lightning import checkpoints, utils
+from violin_lightning import cli, utils, validate
+from violin_lightning.errors import InputError
 
-CONFIG_PATH = str(Path(__file__).resolve().parent.parent / "conf")
+#: The Hydra configs: the repository's top-level ``conf/`` (``violin_lightning/conf`` links to it in a checkout
+#: and is a copy of it inside the wheel).
+CONFIG_PATH = str(Path(__file__).resolve().parent / "conf")
 
 
 @utils.task_wrapper
@@ -22,6 +25,7 @@ def train(cfg: DictConfig) -> dict:
     """Fit (and optionally test) the task's model. Returns the logged metrics."""
     import lightning as L
 
+    validate.check_train(cfg)
     out_dir = Path(cfg.paths.output_dir)
     utils.print_config_tree(cfg, save_to=out_dir / "config.yaml")
     L.seed_everything(cfg.seed, workers=True)
@@ -32,10 +36,8 @@ def train(cfg: DictConfig) -> dict:
     loggers = utils.instantiate_dict(cfg.get("logger"))
     trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
 
-    ckpt_path = cfg.get("ckpt_path")
-    if ckpt_path:  # refused before anything is built when the safe loader would refuse it
-        checkpoints.read_checkpoint(ckpt_path, "ckpt_path")
-    trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
+    # ckpt_path passed the safe loader in check_train; Lightning loads it with weights_only=True too.
+    trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
     metrics = {k: v for k, v in trainer.callback_metrics.items()}
 
     ckpt_cb = trainer.checkpoint_callback
@@ -63,9 +65,25 @@ def train(cfg: DictConfig) -> dict:
     return {k: (float(v) if hasattr(v, "item") else v) for k, v in metrics.items()} | {"optimized": value}
 
 
-def _main(cfg: DictConfig) -> float | None:
-    return train(cfg)["optimized"]
+def _job(cfg: DictConfig) -> float | None:
+    try:
+        return train(cfg)["optimized"]
+    except InputError as err:
+        if not cli.single_run():  # in a sweep the bad job fails alone
+            raise
+        cli.say_error(f"violin-train-{cfg.task_name}", err)
+        raise SystemExit(2) from None
 
 
-main_a = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_a")(_main)
-main_m = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_m")(_main)
+_hydra_a = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_a")(_job)
+_hydra_m = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_m")(_job)
+
+
+def main_a() -> None:
+    """``violin-train-a [overrides]``: train A (``conf/train_a.yaml``)."""
+    cli.hydra_command("violin-train-a", "train_a", validate.check_train, _hydra_a)
+
+
+def main_m() -> None:
+    """``violin-train-m [overrides]``: train M (``conf/train_m.yaml``)."""
+    cli.hydra_command("violin-train-m", "train_m", validate.check_train, _hydra_m)

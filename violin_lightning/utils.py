@@ -55,8 +55,12 @@ def task_wrapper(fn: Callable[[DictConfig], dict]) -> Callable[[DictConfig], dic
     @functools.wraps(fn)
     def wrapped(cfg: DictConfig) -> dict:
         out_dir = cfg.paths.get("output_dir") if "paths" in cfg else None
+        from violin_lightning.errors import InputError
+
         try:
             return fn(cfg)
+        except InputError:  # bad input: one line from the command, no traceback
+            raise
         except Exception:
             log.exception("run failed; its output dir is %s", out_dir)
             raise

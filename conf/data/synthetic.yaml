@@ -22,7 +22,9 @@ test_fraction: 0.15
 split_file: null
 seed: ${seed}
 performers: null
-# When data_dir holds no takes, prepare_data synthesises them first (violin-synth arguments).
+# "synthetic": when data_dir holds no takes, prepare_data synthesises them first (violin-synth
+# arguments below). data=takes sets "takes": recorded takes only, never synthesised.
+source: synthetic
 synthesize:
   n_performers: 6
   n_pieces: 12

@@ -1,5 +1,7 @@
-# Recorded takes on disk (see README, "Take format"). Nothing is synthesised.
+# Recorded takes on disk (see README, "Takes: the data contract"). Nothing is synthesised: with
+# source: takes the data module ignores data.synthesize, whatever an experiment sets there, and a
+# data_dir without takes is an error naming it.
 defaults:
   - synthetic
+source: takes
 data_dir: ???
-synthesize: null

@@ -47,6 +47,7 @@ import shutil
 import sys
 import tempfile
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -57,7 +58,7 @@ from tqdm import tqdm
 from violin_lightning import geometry
 from violin_lightning import skeleton as sk
 from violin_lightning.data import features
-from violin_lightning.data.take import TAKE_FILES, Take, TakeError, find_takes
+from violin_lightning.data.take import TAKE_FILES, Take, TakeError, find_takes, incomplete_takes
 
 CACHE_VERSION = 1
 COMPLETE = "COMPLETE"
@@ -539,6 +540,11 @@ def prepare(
         take_dirs = find_takes(data_dir)
     except TakeError as e:
         raise PrepareError(f"dataset {data_dir}: {e.problem}") from e
+    partial = incomplete_takes(data_dir)
+    if partial and on_error == "raise":
+        folder, files = partial[0]
+        raise PrepareError(f"take folder {folder} has {', '.join(files)} but no meta.json ({len(partial)} such folders); "
+                           "add it or run with --on-error skip")  # fmt: skip
     if not take_dirs:
         raise PrepareError(f"dataset {data_dir}: no takes found (no */meta.json)")
     names = [p.name for p in take_dirs]
@@ -556,6 +562,9 @@ def prepare(
     status: dict[str, str] = {}
     skipped: list[dict] = []
     todo: list[tuple[Path, Path]] = []
+    for folder, files in partial:
+        skipped.append({"name": folder.name, "error": f"take folder {folder} has {', '.join(files)} but no meta.json"})
+        warnings.warn(skipped[-1]["error"] + "; left out", stacklevel=2)
     for d in tqdm(take_dirs, desc="hashing takes", unit="take", disable=not progress, leave=False):
         try:
             key = take_key(d, cfg)
@@ -758,6 +767,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--prune", action="store_true", help="remove cache entries no manifest refers to")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
+    from violin_lightning.errors import InputError
+    from violin_lightning.validate import check_prepare
+
+    try:
+        check_prepare(a)
+    except InputError as e:
+        print(f"violin-prepare: error: {e}", file=sys.stderr)
+        return 2
     cache_dir = a.cache_dir or str(Path(a.data_dir) / ".cache")
     fcfg = {
         "fps": a.fps, "sample_rate": a.sample_rate, "n_mels": a.n_mels, "n_fft": a.n_fft, "fmin": a.fmin, "fmax": a.fmax,
@@ -767,8 +784,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         prepare(a.data_dir, cache_dir, fcfg, workers=a.workers, split=scfg, on_error=a.on_error, progress=not a.no_progress, prune=a.prune)
     except (PrepareError, ValueError) as e:
-        print(f"violin-prepare: error: {e}", file=sys.stderr)
-        return 1
+        print(f"violin-prepare: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
     return 0
 
 

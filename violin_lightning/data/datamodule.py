@@ -260,7 +260,9 @@ class ViolinDataModule(L.LightningDataModule):
 
     Frame counts (``window``, ``hop``, ``n_prev``, ``max_gap_frames``) are motion frames at ``fps``.
     ``synthesize``: keyword arguments of ``violin_lightning.data.synthetic.make_dataset``; when
-    given and ``data_dir`` holds no takes, ``prepare_data`` creates that dataset first.
+    given, ``source="synthetic"`` and ``data_dir`` holds no takes, ``prepare_data`` creates that
+    dataset first. ``source="takes"`` (``data=takes``): recorded takes, never synthesised; a data
+    folder without takes is an error naming it.
     ``performers``: the performer list (index = one-hot position); default the sorted set in the
     data. ``split_file`` overrides the seeded split by piece.
     """
@@ -294,6 +296,7 @@ class ViolinDataModule(L.LightningDataModule):
         seed: int = 0,
         performers: list[str] | None = None,
         synthesize: dict | None = None,
+        source: str = "synthetic",
         prepare_workers: int = 1,
         on_error: str = "raise",
     ) -> None:
@@ -322,7 +325,11 @@ class ViolinDataModule(L.LightningDataModule):
         self.seed = int(seed)
         self.performers_cfg = list(performers) if performers else None
         self._performers: list[str] | None = self.performers_cfg
-        self.synthesize = dict(synthesize) if synthesize else None
+        if source not in ("synthetic", "takes"):
+            raise ValueError(f"source must be 'synthetic' or 'takes', got {source!r}")
+        self.source = source
+        # Recorded takes are never synthesised, whatever an experiment sets under data.synthesize.
+        self.synthesize = dict(synthesize) if synthesize and source == "synthetic" else None
         self.prepare_workers, self.on_error = int(prepare_workers), on_error
         self.feature_cfg = cache_mod.feature_config(
             {"fps": fps, "sample_rate": sample_rate, "n_mels": n_mels, "n_fft": n_fft, "fmin": fmin, "fmax": fmax,

@@ -214,6 +214,38 @@ def read_audio(path: os.PathLike | str) -> tuple[np.ndarray, int]:
         y = y.T  # librosa [C, S] -> soundfile layout [S, C]
     if y.size == 0:
         raise InputError(f"audio file {path} has no samples")
+    claimed = wav_declared_seconds(path)
+    if claimed is not None and claimed > y.shape[0] / sr + 0.05:
+        warnings.warn(f"audio file {path}: its header claims {claimed:.1f} s but it holds {y.shape[0] / sr:.2f} s (a "
+                      "truncated file?); using the samples it holds", stacklevel=2)  # fmt: skip
     if not np.isfinite(y).all():
         raise InputError(f"audio file {path} holds non-finite samples")
     return y, int(sr)
+
+
+def wav_declared_seconds(path: os.PathLike | str) -> float | None:
+    """The length a WAV file's header declares (its ``data`` chunk size over the frame size), or None
+    for a file that is not a RIFF/WAVE file or has no readable ``fmt``/``data`` chunks. Decoders read
+    what a truncated file holds without a word; this tells the two apart."""
+    import struct
+
+    with open(path, "rb") as f:
+        head = f.read(12)
+        if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+            return None
+        rate = align = None
+        while True:
+            chunk = f.read(8)
+            if len(chunk) < 8:
+                return None
+            cid, size = chunk[:4], struct.unpack("<I", chunk[4:])[0]
+            if cid == b"fmt ":
+                fmt = f.read(size)
+                if len(fmt) < 14:
+                    return None
+                rate, align = struct.unpack("<I", fmt[4:8])[0], struct.unpack("<H", fmt[12:14])[0]
+                f.seek(size % 2, 1)
+            elif cid == b"data":
+                return size / (rate * align) if rate and align else None
+            else:
+                f.seek(size + size % 2, 1)

@@ -1071,14 +1071,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache-dir", type=Path, default=None, help="cache of extracted corpus parts")
     ap.add_argument("--overwrite", action="store_true", help="replace takes that exist")
     args = ap.parse_args(argv)
+    from violin_lightning.errors import InputError
+    from violin_lightning.validate import check_synth
+
     try:
+        check_synth(args)
         paths = make_dataset(
             args.out_dir, n_performers=args.performers, n_pieces=args.pieces, piece_seconds=args.seconds,
             seed=args.seed, source=args.source, workers=args.workers, fps=args.fps, sample_rate=args.sample_rate,
             overwrite=args.overwrite, audio=args.audio, cache_dir=args.cache_dir,
         )  # fmt: skip
-    except (ValueError, ImportError) as e:
-        print(f"violin-synth: error: {e}", file=sys.stderr)
+    except (InputError, ValueError, ImportError) as e:
+        print(f"violin-synth: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     print(f"{len(paths)} takes in {args.out_dir}")
     return 0

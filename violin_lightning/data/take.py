@@ -434,6 +434,19 @@ def find_takes(root: os.PathLike | str) -> list[Path]:
     return sorted(p.parent for p in root.rglob(META_FILE) if not p.parent.name.startswith("."))
 
 
+def incomplete_takes(root: os.PathLike | str) -> list[tuple[Path, list[str]]]:
+    """Folders under ``root`` that hold some of a take's files but no ``meta.json``: ``[(folder, the
+    take files it has)]``, sorted (folders whose name starts with a dot, such as caches, are left out)."""
+    root = Path(root)
+    found: dict[Path, list[str]] = {}
+    for name in (MOTION_FILE, AUDIO_FILE, MIDI_FILE):
+        for p in root.rglob(name):
+            d = p.parent
+            if not any(part.startswith(".") for part in d.relative_to(root).parts) and not (d / META_FILE).exists():
+                found.setdefault(d, []).append(name)
+    return sorted(found.items())
+
+
 def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     f = np.concatenate([[False], np.asarray(flags, bool), [False]])
     d = np.diff(f.astype(np.int8))

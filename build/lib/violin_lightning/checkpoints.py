@@ -1,0 +1,233 @@
+"""The one loader of checkpoints: M (the motion generator), A (the audio generator) and the A that an M
+was trained with, plus the device every command runs on.
+
+**Loading never runs code.** Every checkpoint is read with ``torch.load(weights_only=True)``, which
+unpickles tensors and plain containers only; our checkpoints hold nothing else (hyperparameters and
+data-module settings are stored as plain Python types). A file that the safe loader refuses (a
+pickle that names any other class or function, as a crafted file whose ``__reduce__`` calls
+``os.system`` does) is refused with :class:`CheckpointError`, naming the file and why, before any of
+its objects is built. There is no fallback to a full unpickling.
+
+Public API::
+
+    read_checkpoint(path, what="checkpoint") -> dict          # the safe load, or CheckpointError
+    checkpoint_kind(ckpt: dict) -> "A" | "M" | None
+    load_m(path, device="cpu") -> MotionDiffusionModule        # eval mode, no grad, EMA weights
+    load_a(path, device="cpu", layout=None) -> AudioGeneratorModule
+    data_spec(m, window=None) -> DataSpec                       # fps, window, mel settings of M's data
+    find_a(m, a_ckpt=None) -> (AudioGeneratorModule | None, message)
+    resolve_device("auto" | "cpu" | "cuda" | ...) -> torch.device
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import pickle
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from violin_lightning.errors import CheckpointError
+
+#: Hyperparameters an M checkpoint must hold.
+M_REQUIRED = ("n_prev", "n_mels", "timesteps", "n_performers", "fps")
+
+
+def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
+    """``"auto"`` (or None): CUDA when available, else the CPU; otherwise the named device, which must
+    exist."""
+    if device is None or str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(str(device))
+    except RuntimeError as err:
+        raise CheckpointError(f"device {device!r} is not a device name (auto, cpu, cuda, cuda:1, ...)") from err
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise CheckpointError(f"device {device!r} was asked for but CUDA is not available")
+    return dev
+
+
+def read_checkpoint(path: os.PathLike | str, what: str = "checkpoint") -> dict:
+    """The checkpoint at ``path`` as a dict, loaded with ``weights_only=True`` only (on the CPU).
+    :class:`CheckpointError` names the file when it is missing, not a PyTorch checkpoint, or holds
+    objects the safe loader refuses (loading those would run code from the file)."""
+    p = Path(path)
+    if not p.exists():
+        raise CheckpointError(f"{what} {p} does not exist")
+    if not p.is_file():
+        raise CheckpointError(f"{what} {p} is not a file")
+    try:
+        data = torch.load(p, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        reason = str(err).strip().splitlines()
+        detail = next((line for line in reason if "GLOBAL" in line or "Unsupported" in line), reason[0] if reason else "")
+        raise CheckpointError(
+            f"{what} {p} was refused: it holds Python objects that the safe loader does not allow ({detail.strip()}); "
+            "loading it would run code from the file"
+        ) from None
+    except Exception as err:  # truncated, not a zip/pickle, ...
+        raise CheckpointError(f"{what} {p} could not be read as a PyTorch checkpoint ({type(err).__name__}: {err})") from None
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{what} {p} holds a {type(data).__name__}, not a checkpoint")
+    return data
+
+
+def checkpoint_kind(ckpt: dict) -> str | None:
+    """``"A"`` (an AudioGeneratorModule checkpoint), ``"M"`` (a MotionDiffusionModule one) or None."""
+    from violin_lightning.models.audio_generator import CHECKPOINT_KEY as A_KEY
+
+    if A_KEY in ckpt and "state_dict" in ckpt:
+        return "A"
+    hp, sd = ckpt.get("hyper_parameters"), ckpt.get("state_dict")
+    if (
+        isinstance(hp, dict)
+        and isinstance(sd, dict)
+        and set(M_REQUIRED) <= set(hp)
+        and "motion_normalizer.mean" in sd
+        and any(k.startswith("net.") for k in sd)
+    ):
+        return "M"
+    return None
+
+
+def _refuse_kind(path: Path, kind: str | None, want: str) -> None:
+    names = {"A": "an A (AudioGeneratorModule)", "M": "an M (MotionDiffusionModule)"}
+    if kind == want:
+        return
+    if kind is None:
+        raise CheckpointError(f"{path} is not {names[want]} checkpoint: it lacks its hyperparameters or weights")
+    hint = "ckpt=..." if kind == "M" else "a_ckpt=..."
+    raise CheckpointError(f"{path} is {names[kind]} checkpoint, not {names[want]} checkpoint; pass it as {hint}")
+
+
+def load_m(path: os.PathLike | str, device: str | torch.device = "cpu"):
+    """M from ``path`` in eval mode with no gradients, on ``device``: the weights in the checkpoint's
+    ``state_dict`` (the EMA weights when M was trained with EMA). The module gets ``checkpoint_path``
+    and ``data_hparams`` (the data module's settings stored in the checkpoint, or None). Hyperparameters
+    this version does not know are ignored with a warning naming them."""
+    from violin_lightning.models.motion_diffusion import MotionDiffusionModule
+
+    path = Path(path)
+    ckpt = read_checkpoint(path, "M checkpoint")
+    _refuse_kind(path, checkpoint_kind(ckpt), "M")
+    hp = dict(ckpt["hyper_parameters"])
+    accepted = set(inspect.signature(MotionDiffusionModule.__init__).parameters) - {"self"}
+    unknown = sorted(set(hp) - accepted)
+    if unknown:
+        warnings.warn(f"M checkpoint {path}: ignoring hyperparameters this version does not have: {unknown}", stacklevel=2)
+    try:
+        m = MotionDiffusionModule(**{k: v for k, v in hp.items() if k in accepted})
+        m.on_load_checkpoint(ckpt)
+        m.load_state_dict(ckpt["state_dict"], strict=True)
+    except (RuntimeError, ValueError, TypeError) as err:
+        raise CheckpointError(f"M checkpoint {path} does not match MotionDiffusionModule: {err}") from None
+    if not bool(m.motion_normalizer.initialized) or not bool(m.mel_normalizer.initialized):
+        raise CheckpointError(f"M checkpoint {path} holds no normalisation statistics (was it saved before fit?)")
+    data = ckpt.get("datamodule_hyper_parameters")
+    m.checkpoint_path = str(path)
+    m.data_hparams = dict(data) if isinstance(data, dict) else None
+    m.to(resolve_device(device)).eval()
+    for p in m.parameters():
+        p.requires_grad_(False)
+    return m
+
+
+def load_a(path: os.PathLike | str, device: str | torch.device = "cpu", layout: dict | None = None):
+    """A from ``path``, frozen (eval mode, no gradients), on ``device``; its layout is checked against
+    the current skeleton and against ``layout`` when given (:class:`LayoutMismatchError` naming the file)."""
+    from violin_lightning.models.audio_generator import AudioGeneratorModule
+
+    path = Path(path)
+    ckpt = read_checkpoint(path, "A checkpoint")
+    _refuse_kind(path, checkpoint_kind(ckpt), "A")
+    return AudioGeneratorModule.from_checkpoint(ckpt, path, layout=layout).to(resolve_device(device))
+
+
+@dataclass
+class DataSpec:
+    """What running M on new audio needs to know about its training data: frame rate, window, clean
+    prefix, mel settings (``features``: sample_rate, n_fft, fmin, fmax) and where they came from."""
+
+    fps: float
+    window: int
+    n_prev: int
+    n_mels: int
+    n_performers: int
+    pitch_min: int
+    pitch_max: int
+    features: dict
+    source: str
+
+
+def data_spec(m, window: int | None = None) -> DataSpec:
+    """The :class:`DataSpec` of M (loaded by :func:`load_m`): the data module's settings stored in
+    its checkpoint, or, for a checkpoint without them, the data defaults (with a warning).
+    ``window`` overrides the window length (frames)."""
+    from violin_lightning.data import cache
+
+    hp = m.hparams
+    found = getattr(m, "data_hparams", None)
+    where = getattr(m, "checkpoint_path", None) or "M"
+    source = f"the data settings stored in {where}"
+    if not found:
+        found, source = {}, "the data defaults"
+        warnings.warn(
+            f"{where}: no data settings in the checkpoint; using the data defaults "
+            f"({cache.DEFAULT_FEATURES['sample_rate']} Hz, n_fft auto, fmin 30 Hz, window 480 frames): pass "
+            "window=... if M was trained on other windows",
+            stacklevel=2,
+        )
+    for k in ("fps", "n_mels"):
+        theirs = found.get(k)
+        if theirs is not None and abs(float(theirs) - float(hp[k])) > 1e-6:
+            raise CheckpointError(f"M checkpoint {where}: M has {k}={hp[k]} but its data settings have {theirs}")
+    feats = {k: found.get(k, cache.DEFAULT_FEATURES[k]) for k in ("sample_rate", "n_fft", "fmin", "fmax")}
+    win = int(window) if window else int(found.get("window") or 480)
+    if win < 1:
+        raise CheckpointError(f"window must be >= 1 frame, got {win}")
+    return DataSpec(
+        fps=float(hp["fps"]), window=win, n_prev=int(hp["n_prev"]), n_mels=int(hp["n_mels"]),
+        n_performers=int(hp["n_performers"]), pitch_min=int(hp["pitch_min"]), pitch_max=int(hp["pitch_max"]),
+        features=feats, source=source,
+    )  # fmt: skip
+
+
+def _sha256(path: Path) -> str:
+    from violin_lightning.models.motion_diffusion import file_sha256
+
+    return file_sha256(path)
+
+
+def find_a(m, a_ckpt: os.PathLike | str | None = None):
+    """``(A or None, message)`` for M: A from ``a_ckpt`` when given (a sha256 that differs from the one M
+    recorded is noted), else the A recorded in M's checkpoint (a relative path is tried from the working
+    directory and from the checkpoint's folders), whose sha256 must match. None with the reason when
+    there is none; a given ``a_ckpt`` that cannot be used is a :class:`CheckpointError`."""
+    from violin_lightning.models.audio_generator import LayoutMismatchError
+
+    recorded, sha = m.hparams.get("a_checkpoint"), m.hparams.get("a_sha256")
+    where = getattr(m, "checkpoint_path", None) or "M"
+    if a_ckpt is not None:
+        path = Path(a_ckpt)
+        note = " (not the A this M was trained with: its sha256 differs)" if sha and _sha256(path) != sha else ""
+        try:
+            return load_a(path, next(m.parameters()).device, layout=m.layout()), f"A from {path}{note}"
+        except LayoutMismatchError as err:
+            raise CheckpointError(str(err)) from None
+    if not recorded:
+        return None, f"no A checkpoint is recorded in {where} and none was given (a_ckpt=...)"
+    stored = Path(recorded)
+    cands = [stored] if stored.is_absolute() else [stored, *(p / stored for p in Path(where).resolve().parents)]
+    path = next((c for c in cands if c.is_file()), None)
+    if path is None:
+        return None, f"the A checkpoint recorded in {where} ({stored}) does not exist; pass a_ckpt=..."
+    if sha and _sha256(path) != sha:
+        return None, f"the A checkpoint at {path} is not the one recorded in {where} (sha256 differs); pass a_ckpt=... to use it anyway"
+    try:
+        a = load_a(path, next(m.parameters()).device, layout=m.layout())
+    except (CheckpointError, LayoutMismatchError) as err:
+        return None, f"the A recorded in {where} cannot be used: {err}"
+    return a, f"A from {path} (recorded in M's checkpoint)"

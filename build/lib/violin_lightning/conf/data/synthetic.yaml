@@ -1,0 +1,32 @@
+# The embedded default: takes from the synthetic violinist, created on first use.
+_target_: violin_lightning.data.datamodule.ViolinDataModule
+data_dir: ${paths.data_dir}
+cache_dir: ${paths.cache_dir}
+fps: 60
+sample_rate: 24000
+n_mels: 128
+pitch_min: 55
+pitch_max: 102
+window: 480
+hop: 480
+n_prev: 4
+batch_size: 16
+train_windows_per_epoch: 4096
+num_workers: 0
+pin_memory: false
+persistent_workers: false
+max_gap_frames: 12
+max_masked_fraction: 0.2
+val_fraction: 0.15
+test_fraction: 0.15
+split_file: null
+seed: ${seed}
+performers: null
+# When data_dir holds no takes, prepare_data synthesises them first (violin-synth arguments).
+synthesize:
+  n_performers: 6
+  n_pieces: 12
+  piece_seconds: 30.0
+  seed: 0
+  source: melody
+  workers: 1

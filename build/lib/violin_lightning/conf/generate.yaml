@@ -1,0 +1,26 @@
+# Generate motion from an audio file with a trained M.
+#   violin-generate audio=my.wav ckpt=runs/m/latest.ckpt
+defaults:
+  - task: generate
+  - paths: default
+  - hydra: default
+  - _self_
+
+audio: ???
+ckpt: ${paths.runs_dir}/m/latest.ckpt
+a_ckpt: null          # A for replay.wav; null: the A recorded in M's checkpoint
+out: ${paths.output_dir}/generated  # written to a temporary sibling folder, renamed when complete
+overwrite: false      # replace an existing, non-empty out folder
+performer: 0
+sampler: ddim         # or: ddpm (all timesteps; steps and eta are ignored)
+steps: 50
+eta: 0.0
+mode: autoregressive  # or: inpaint (overlapping windows constrained during sampling, cross-faded)
+overlap: 0.5          # inpaint: fraction of the window shared with the previous one, in (0, 0.5]
+batch_windows: 16     # inpaint: windows sampled jointly per round
+window: null          # frames per window; null: M's training window (from its checkpoint / run config)
+seed: 0
+device: auto
+video: true           # preview.mp4 (needs ffmpeg; otherwise preview.png)
+camera: side
+postfilter: false     # also store a seam-smoothed copy (x_local_smoothed) in motion.npz

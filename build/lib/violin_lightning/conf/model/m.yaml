@@ -1,0 +1,26 @@
+# M, the motion generator: an x0-predicting DDPM over violin-local motion.
+_target_: violin_lightning.models.motion_diffusion.MotionDiffusionModule
+d_model: 512
+n_heads: 8
+d_ff: 1024
+n_enc: 5
+n_dec: 4
+dropout: 0.1
+n_performers: 6
+n_prev: ${data.n_prev}
+n_mels: ${data.n_mels}
+fps: ${data.fps}
+pitch_min: ${data.pitch_min}
+pitch_max: ${data.pitch_max}
+timesteps: 1000
+schedule: cosine
+lambda_ard: 0.0
+a_checkpoint: ${paths.runs_dir}/a/latest.ckpt
+compute_ard: true
+# Each training step's timesteps and noise are seeded by (noise_seed, global_step, rank): resumes are exact.
+noise_seed: ${seed}
+lr: 1.0e-4
+weight_decay: 0.01
+warmup_steps: 1000
+val_sampler_steps: 50
+val_sample_batches: 1

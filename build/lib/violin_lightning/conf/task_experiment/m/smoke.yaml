@@ -1,0 +1,16 @@
+# @package _global_
+model:
+  d_model: 32
+  n_heads: 2
+  d_ff: 64
+  n_enc: 2
+  n_dec: 1
+  dropout: 0.0
+  n_performers: 2
+  timesteps: 50
+  warmup_steps: 1
+  val_sampler_steps: 4
+  compute_ard: false
+callbacks:
+  two_phase:
+    switch_step: 2

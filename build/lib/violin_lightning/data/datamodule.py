@@ -1,0 +1,558 @@
+"""ViolinDataModule: prepared takes -> windows of motion, prev frames, mel, MIDI rolls.
+
+A batch is a dict (float tensors float32)::
+
+    motion    [B, F, 77, 3]  violin-local, metres, NOT normalised (padding: the last frame held)
+    prev      [B, 4, 77, 3]  the n_prev frames before the window (zeros before the take's start)
+    prev_mask [B, 4] bool    False before the take's start and on invalid (unfilled-gap) frames
+    mel       [B, F, 128]    log-mel, NOT normalised (padding: the log-mel of silence)
+    midi      [B, F, 3, P]   rolls (padding: zeros)
+    performer [B] long       index into ``datamodule.performers``
+    mask      [B, F] bool    False on padding and unfilled gaps
+    take      [B] long       index into ``datamodule.take_names``
+    index     [B] long       the window's index in its split (validation/test: ``dataset(split)[index]``;
+                             training: the global sample number ``g`` below); seeds per-window noise
+    start     [B] long       the window's first frame in its take
+
+**Windows.** Validation/test windows start at ``0, hop, 2*hop, ...`` while the start is inside the
+take; the last partial window is padded. Training windows start anywhere a full window fits (a
+take shorter than the window gives one padded window at 0). A window whose unfilled-gap frames
+exceed ``max_masked_fraction`` of its real (non-padding) frames is dropped.
+
+**Deterministic training samples.** The training set is a map-style dataset indexed by a global
+sample number ``g = b * batch_size + j`` (global training batch ``b``, position ``j`` in the batch).
+Item ``g`` is ``(take, offset)`` drawn by a counter-based hash (splitmix64) of
+``(seed, rank, b, j)`` -- never by worker RNG state -- so it does not depend on workers, epochs
+or restarts. The sampler (:class:`TrainSampler`) yields the ``g`` of the batches from the current
+global batch to the end of the current virtual epoch (``train_windows_per_epoch // batch_size``
+batches). The current global batch is
+
+* under a Trainer: ``trainer.global_step * trainer.accumulate_grad_batches``, read when the
+  loader is iterated, so a run resumed from a mid-epoch checkpoint (Lightning restores
+  ``global_step``) continues with exactly the batches an uninterrupted run would have seen;
+* without a Trainer: the counter advanced as batches are yielded, or set by :meth:`set_step`.
+
+:meth:`ViolinDataModule.state_dict` (saved by Lightning in every checkpoint) holds the seed, the
+batch size, the virtual epoch length and the current global batch; :meth:`load_state_dict`
+restores the counter and refuses a checkpoint whose seed/batch size/epoch length differ, since
+the same step would then draw other windows.
+
+**DDP.** ``prepare_data`` (one process per node) synthesises the dataset if configured and none
+exists, then builds the cache. ``setup`` (every rank) only reads the manifest and memory-maps
+arrays. The training sampler subclasses ``DistributedSampler`` so Lightning leaves it alone; each
+rank draws its own windows (the rank is in the hash).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import OrderedDict
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
+
+from violin_lightning import skeleton as sk
+from violin_lightning.data import cache as cache_mod
+from violin_lightning.data.features import SILENCE_LOG_MEL
+from violin_lightning.seeding import counter_hash
+
+
+def _max_open_entries() -> int:
+    """How many cache entries (5 open files each) a process may keep mapped: the soft file limit
+    is raised to the hard limit where allowed, 512 descriptors are left for everything else."""
+    try:
+        import resource
+
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        want = hard if hard != resource.RLIM_INFINITY else max(soft, 65536)
+        if soft != resource.RLIM_INFINITY and soft < want:
+            try:
+                resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+                soft = want
+            except (ValueError, OSError):
+                pass
+        if soft == resource.RLIM_INFINITY:
+            soft = 65536
+    except ImportError:  # not POSIX
+        soft = 2048
+    return max(16, (int(soft) - 512) // len(cache_mod.ARRAYS))
+
+
+class _Store:
+    """Lazily memory-mapped cache entries, at most ``max_open`` at a time (LRU), per process.
+
+    Re-opening an evicted entry costs about 0.1-0.7 ms, so by default as many entries stay open as
+    the file-descriptor limit allows (:func:`_max_open_entries`)."""
+
+    def __init__(self, entries: list[str], names: list[str], cfg: dict, max_open: int | None = None) -> None:
+        self.entries, self.names, self.cfg = entries, names, cfg
+        self.max_open = int(max_open) if max_open else _max_open_entries()
+        self._open: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+
+    def get(self, t: int) -> dict[str, np.ndarray]:
+        a = self._open.get(t)
+        if a is None:
+            a = cache_mod.open_entry(Path(self.entries[t]), self.cfg, self.names[t])
+            self._open[t] = a
+            if len(self._open) > self.max_open:
+                self._open.popitem(last=False)
+        else:
+            self._open.move_to_end(t)
+        return a
+
+    def __getstate__(self) -> dict:  # never pickle memory maps (they would be copied into RAM)
+        d = dict(self.__dict__)
+        d["_open"] = OrderedDict()
+        return d
+
+
+def _window(store: _Store, t: int, start: int, window: int, n_prev: int, n_frames: int) -> dict[str, np.ndarray]:
+    a = store.get(t)
+    end = min(start + window, n_frames)
+    n = end - start
+    motion = np.empty((window, sk.N_ROWS, 3), np.float32)
+    motion[:n] = a["motion"][start:end]
+    if n < window:
+        motion[n:] = motion[n - 1]
+    mel = np.empty((window, a["mel"].shape[1]), np.float32)
+    mel[:n] = a["mel"][start:end]
+    mel[n:] = SILENCE_LOG_MEL
+    midi = np.zeros((window, *a["midi"].shape[1:]), np.float32)
+    midi[:n] = a["midi"][start:end]
+    mask = np.zeros(window, bool)
+    mask[:n] = a["valid"][start:end]
+    prev = np.zeros((n_prev, sk.N_ROWS, 3), np.float32)
+    prev_mask = np.zeros(n_prev, bool)
+    p0 = max(0, start - n_prev)
+    k = start - p0
+    if k:
+        prev[n_prev - k :] = a["motion"][p0:start]
+        prev_mask[n_prev - k :] = a["valid"][p0:start]
+    return {"motion": motion, "prev": prev, "prev_mask": prev_mask, "mel": mel, "midi": midi, "mask": mask}
+
+
+def _to_item(w: dict[str, np.ndarray], performer: int, take: int, index: int, start: int) -> dict[str, torch.Tensor]:
+    out = {k: torch.from_numpy(v) for k, v in w.items()}
+    for k, v in (("performer", performer), ("take", take), ("index", index), ("start", start)):
+        out[k] = torch.tensor(v, dtype=torch.long)
+    return out
+
+
+def allowed_starts(valid: np.ndarray, window: int, max_masked_fraction: float, hop: int | None = None) -> np.ndarray:
+    """Boolean ``[n_starts]``: which window starts are kept.
+
+    ``hop`` None (training): starts ``0 .. max(F - window, 0)``. Otherwise starts
+    ``0, hop, 2 hop, ... < F`` (the last window may be partial). A start is kept when the invalid
+    frames are at most ``max_masked_fraction`` of the window's real frames.
+    """
+    F = valid.shape[0]
+    bad = np.concatenate([[0], np.cumsum(~np.asarray(valid, bool))])
+    starts = np.arange(0, max(F - window, 0) + 1) if hop is None else np.arange(0, F, hop)
+    ends = np.minimum(starts + window, F)
+    frac = (bad[ends] - bad[starts]) / (ends - starts)
+    return frac <= max_masked_fraction + 1e-12
+
+
+class TrainWindows(Dataset):
+    """Map-style training windows; item ``g`` (a global sample number) is a pure function of
+    ``(seed, rank, g // batch_size, g % batch_size)``. ``len`` is the virtual epoch length."""
+
+    def __init__(self, store, takes, perf_idx, take_idx, intervals, window, n_prev, batch_size, length, seed, rank):
+        self.store, self.window, self.n_prev = store, window, n_prev
+        self.n_frames = np.asarray([t.n_frames for t in takes], np.int64)
+        self.perf_idx, self.take_idx = perf_idx, take_idx
+        # intervals of allowed starts: (local take, first start, count), cumulative counts
+        self.iv_take, self.iv_start, cnt = (np.asarray(x, np.int64) for x in intervals)
+        if cnt.sum() == 0:
+            raise cache_mod.PrepareError("no training window survives the masked-fraction filter")
+        self.cum = np.concatenate([[0], np.cumsum(cnt)])
+        self.batch_size, self.length, self.seed, self.rank = batch_size, length, seed, rank
+
+    @property
+    def n_windows(self) -> int:
+        """Distinct training window starts available."""
+        return int(self.cum[-1])
+
+    def __len__(self) -> int:
+        return self.length
+
+    def locate(self, g: int) -> tuple[int, int]:
+        """``(take index into take_names, start frame)`` of global sample ``g``."""
+        t, s = self._locate(g)
+        return int(self.take_idx[t]), s
+
+    def _locate(self, g: int) -> tuple[int, int]:
+        b, j = divmod(int(g), self.batch_size)
+        u = counter_hash(self.seed, self.rank, b, j) % int(self.cum[-1])
+        i = int(np.searchsorted(self.cum, u, side="right")) - 1
+        return int(self.iv_take[i]), int(self.iv_start[i] + (u - self.cum[i]))
+
+    def __getitem__(self, g: int) -> dict[str, torch.Tensor]:
+        t, s = self._locate(g)
+        w = _window(self.store, t, s, self.window, self.n_prev, int(self.n_frames[t]))
+        return _to_item(w, int(self.perf_idx[t]), int(self.take_idx[t]), int(g), s)
+
+
+class EvalWindows(Dataset):
+    """Deterministic windows ``(take, start)`` for validation/test."""
+
+    def __init__(self, store, takes, perf_idx, take_idx, starts, window, n_prev):
+        self.store, self.window, self.n_prev = store, window, n_prev
+        self.n_frames = np.asarray([t.n_frames for t in takes], np.int64)
+        self.perf_idx, self.take_idx = perf_idx, take_idx
+        self.items = np.asarray(starts, np.int64).reshape(-1, 2)  # (local take, start)
+
+    def __len__(self) -> int:
+        return int(self.items.shape[0])
+
+    def locate(self, i: int) -> tuple[int, int]:
+        t, s = self.items[i]
+        return int(self.take_idx[t]), int(s)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        t, s = (int(v) for v in self.items[i])
+        w = _window(self.store, t, s, self.window, self.n_prev, int(self.n_frames[t]))
+        return _to_item(w, int(self.perf_idx[t]), int(self.take_idx[t]), int(i), s)
+
+
+class TrainSampler(DistributedSampler):
+    """Yields global sample numbers of the batches from the current global batch to the end of the
+    current virtual epoch. A ``DistributedSampler`` so that Lightning does not wrap it (each rank
+    already draws its own windows)."""
+
+    def __init__(self, dataset: TrainWindows, batch_size: int, batches_per_epoch: int, position_fn, start: int = 0) -> None:
+        super().__init__(dataset, num_replicas=1, rank=0, shuffle=False, drop_last=True)
+        self.batch_size, self.batches_per_epoch, self.position_fn = batch_size, batches_per_epoch, position_fn
+        self.next_batch = int(start)
+
+    def __iter__(self):
+        pos = self.position_fn()
+        b0 = self.next_batch if pos is None else int(pos)
+        end = (b0 // self.batches_per_epoch + 1) * self.batches_per_epoch
+        for b in range(b0, end):
+            self.next_batch = b + 1
+            yield from range(b * self.batch_size, (b + 1) * self.batch_size)
+
+    def __len__(self) -> int:
+        return self.batches_per_epoch * self.batch_size
+
+
+class TrainLoader(DataLoader):
+    """The training DataLoader; stateful so that Lightning records its position in the loop state.
+
+    Restoring needs nothing from this state: the sampler reads the restored ``trainer.global_step``
+    when it is iterated. ``load_state_dict`` keeps the saved value for inspection only.
+    """
+
+    def state_dict(self) -> dict:
+        return {"global_batch": int(self.sampler.next_batch)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loaded_state = dict(state)
+
+
+class ViolinDataModule(L.LightningDataModule):
+    """Windows of prepared takes for A and M (see the module docstring for the batch and the rules).
+
+    Frame counts (``window``, ``hop``, ``n_prev``, ``max_gap_frames``) are motion frames at ``fps``.
+    ``synthesize``: keyword arguments of ``violin_lightning.data.synthetic.make_dataset``; when
+    given and ``data_dir`` holds no takes, ``prepare_data`` creates that dataset first.
+    ``performers``: the performer list (index = one-hot position); default the sorted set in the
+    data. ``split_file`` overrides the seeded split by piece.
+    """
+
+    def __init__(
+        self,
+        data_dir: str,
+        cache_dir: str | None = None,
+        window: int = 480,
+        hop: int | None = None,
+        train_windows_per_epoch: int = 10_000,
+        batch_size: int = 32,
+        eval_batch_size: int | None = None,
+        num_workers: int = 0,
+        pin_memory: bool = False,
+        persistent_workers: bool = False,
+        fps: int = 60,
+        sample_rate: int = 24000,
+        n_mels: int = 128,
+        n_fft: int | None = None,
+        fmin: float = 30.0,
+        fmax: float | None = None,
+        pitch_min: int = 55,
+        pitch_max: int = 102,
+        n_prev: int = 4,
+        max_gap_frames: int = 15,
+        max_masked_fraction: float = 0.2,
+        val_fraction: float = 0.15,
+        test_fraction: float = 0.15,
+        split_file: str | None = None,
+        seed: int = 0,
+        performers: list[str] | None = None,
+        synthesize: dict | None = None,
+        prepare_workers: int = 1,
+        on_error: str = "raise",
+    ) -> None:
+        super().__init__()
+        # Plain containers (Hydra passes DictConfig/ListConfig), so that checkpoints stay loadable
+        # with torch.load(weights_only=True).
+        synthesize = _plain(synthesize)
+        performers = _plain(performers)
+        # Stored in every checkpoint (datamodule_hyper_parameters): generation recomputes the mel
+        # exactly as training did without the dataset.
+        self.save_hyperparameters(logger=False)
+        if window < 1 or n_prev < 0 or batch_size < 1:
+            raise ValueError(f"window ({window}) and batch_size ({batch_size}) must be >= 1, n_prev ({n_prev}) >= 0")
+        if not 0 <= max_masked_fraction <= 1:
+            raise ValueError(f"max_masked_fraction must be in [0, 1], got {max_masked_fraction}")
+        self.data_dir = Path(data_dir)
+        self.cache_dir = Path(cache_dir) if cache_dir else self.data_dir / ".cache"
+        self.window, self.hop = int(window), int(hop) if hop else int(window)
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size or batch_size)
+        self.batches_per_epoch = max(1, int(train_windows_per_epoch) // self.batch_size)
+        self.num_workers, self.pin_memory = int(num_workers), bool(pin_memory)
+        self.persistent_workers = bool(persistent_workers) and self.num_workers > 0
+        self.fps, self.pitch_min, self.pitch_max, self.n_prev = int(fps), int(pitch_min), int(pitch_max), int(n_prev)
+        self.max_masked_fraction = float(max_masked_fraction)
+        self.seed = int(seed)
+        self.performers_cfg = list(performers) if performers else None
+        self._performers: list[str] | None = self.performers_cfg
+        self.synthesize = dict(synthesize) if synthesize else None
+        self.prepare_workers, self.on_error = int(prepare_workers), on_error
+        self.feature_cfg = cache_mod.feature_config(
+            {"fps": fps, "sample_rate": sample_rate, "n_mels": n_mels, "n_fft": n_fft, "fmin": fmin, "fmax": fmax,
+             "pitch_min": pitch_min, "pitch_max": pitch_max, "max_gap_frames": max_gap_frames}
+        )  # fmt: skip
+        self.split_cfg = cache_mod.split_config(
+            {"val_fraction": val_fraction, "test_fraction": test_fraction, "seed": seed, "split_file": split_file}
+        )
+        self.manifest: cache_mod.Manifest | None = None
+        self._next_batch = 0  # global training batch, without a trainer
+        self._train_sampler: TrainSampler | None = None
+        self._datasets: dict[str, Dataset] = {}
+
+    # --- Lightning hooks -------------------------------------------------------------------
+
+    def prepare_data(self) -> None:
+        """One process per node: synthesise the dataset if configured and missing, build the cache."""
+        if self.synthesize is not None and not self._has_takes():
+            from violin_lightning.data import synthetic
+
+            kw = dict(self.synthesize)
+            kw.setdefault("fps", self.fps)
+            kw.setdefault("sample_rate", self.feature_cfg["sample_rate"])
+            synthetic.make_dataset(self.data_dir, **kw)
+        cache_mod.prepare(
+            self.data_dir, self.cache_dir, self.feature_cfg, workers=self.prepare_workers, split=self.split_cfg,
+            on_error=self.on_error,
+        )  # fmt: skip
+
+    def setup(self, stage: str | None = None) -> None:
+        """Every rank: read the manifest, map performers, build windows (no feature computation)."""
+        if self.manifest is not None:
+            return
+        man = cache_mod.load_manifest(self.data_dir, self.cache_dir, self.feature_cfg, self.split_cfg)
+        takes = man.takes
+        if self.performers_cfg is not None:
+            self._performers = list(self.performers_cfg)
+            known = set(self._performers)
+            for t in takes:
+                if t.performer not in known:
+                    raise ValueError(f"take {t.name}: unknown performer {t.performer!r} (configured performers: {self.performers})")
+        else:
+            self._performers = sorted({t.performer for t in takes})
+        pidx = {p: i for i, p in enumerate(self.performers)}
+        self.take_names = [t.name for t in takes]
+        self._take_entries = takes
+        self.store = _Store([t.entry for t in takes], self.take_names, man.feature_cfg)
+        self.perf_idx = np.asarray([pidx[t.performer] for t in takes], np.int64)
+        self.take_idx = np.arange(len(takes), dtype=np.int64)
+        self.dropped_windows: dict[str, int] = {}
+        rank = self.trainer.global_rank if self.trainer is not None else 0
+
+        ivs: tuple[list, list, list] = ([], [], [])
+        evals: dict[str, list] = {"val": [], "test": []}
+        dropped = {"train": 0, "val": 0, "test": 0}
+        for i, t in enumerate(takes):
+            valid = np.load(Path(t.entry) / "valid.npy", mmap_mode="r")
+            if t.split == "train":
+                ok = allowed_starts(valid, self.window, self.max_masked_fraction)
+                dropped["train"] += int((~ok).sum())
+                for s, e in cache_mod._runs(ok):
+                    ivs[0].append(i)
+                    ivs[1].append(s)
+                    ivs[2].append(e - s)
+            else:
+                ok = allowed_starts(valid, self.window, self.max_masked_fraction, hop=self.hop)
+                dropped[t.split] += int((~ok).sum())
+                evals[t.split] += [(i, s) for s in (np.flatnonzero(ok) * self.hop).tolist()]
+            del valid
+        self.dropped_windows = dropped
+        self.manifest = man
+        if any(t.split == "train" for t in takes):
+            self._datasets["train"] = TrainWindows(
+                self.store, takes, self.perf_idx, self.take_idx, ivs, self.window, self.n_prev,
+                self.batch_size, self.batches_per_epoch * self.batch_size, self.seed, rank,
+            )  # fmt: skip
+        for s in ("val", "test"):
+            self._datasets[s] = EvalWindows(self.store, takes, self.perf_idx, self.take_idx, evals[s], self.window, self.n_prev)
+
+    def _trainer_position(self) -> int | None:
+        """The global training batch a Trainer is at (None without a Trainer)."""
+        tr = self.trainer
+        if tr is None:
+            return None
+        return int(tr.global_step) * int(getattr(tr, "accumulate_grad_batches", 1) or 1)
+
+    def train_dataloader(self) -> DataLoader:
+        ds = self._dataset("train")
+        start = self._current_batch()  # without a trainer: continue where the last loader stopped
+        self._train_sampler = TrainSampler(ds, self.batch_size, self.batches_per_epoch, self._trainer_position, start)
+        return TrainLoader(
+            ds, batch_size=self.batch_size, sampler=self._train_sampler, drop_last=True, num_workers=self.num_workers,
+            pin_memory=self.pin_memory, persistent_workers=self.persistent_workers,
+        )  # fmt: skip
+
+    def _eval_loader(self, split: str) -> DataLoader:
+        return DataLoader(
+            self._dataset(split), batch_size=self.eval_batch_size, shuffle=False, drop_last=False,
+            num_workers=self.num_workers, pin_memory=self.pin_memory, persistent_workers=self.persistent_workers,
+        )  # fmt: skip
+
+    def val_dataloader(self) -> DataLoader:
+        return self._eval_loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._eval_loader("test")
+
+    # --- resumable sampling ---------------------------------------------------------------
+
+    def set_step(self, global_batch: int) -> None:
+        """Without a Trainer: the next training iterator starts at this global batch (under a
+        Trainer the position is always ``trainer.global_step * accumulate_grad_batches``)."""
+        self._next_batch = int(global_batch)
+        if self._train_sampler is not None:
+            self._train_sampler.next_batch = self._next_batch
+
+    def _current_batch(self) -> int:
+        """Under a Trainer its position; otherwise the batches the sampler has handed out (with
+        workers this includes prefetched batches)."""
+        pos = self._trainer_position()
+        if pos is not None:
+            return pos
+        if self._train_sampler is not None:
+            return self._train_sampler.next_batch
+        return self._next_batch
+
+    def state_dict(self) -> dict:
+        return {
+            "seed": self.seed,
+            "batch_size": self.batch_size,
+            "batches_per_epoch": self.batches_per_epoch,
+            "global_batch": self._current_batch(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        for k in ("seed", "batch_size", "batches_per_epoch"):
+            if k in state and int(state[k]) != getattr(self, k):
+                raise ValueError(
+                    f"checkpoint data state has {k}={state[k]} but this data module has {k}={getattr(self, k)}; "
+                    "resuming would draw different training windows"
+                )
+        self.set_step(int(state.get("global_batch", 0)))
+
+    # --- accessors -----------------------------------------------------------------------
+
+    def _dataset(self, split: str) -> Dataset:
+        if self.manifest is None:
+            raise RuntimeError("ViolinDataModule: call prepare_data() and setup() first")
+        if split not in self._datasets:
+            raise ValueError(f"the {split} split is empty")
+        return self._datasets[split]
+
+    def dataset(self, split: str) -> Dataset:
+        """The window dataset of ``split`` (``train`` / ``val`` / ``test``)."""
+        return self._dataset(split)
+
+    @property
+    def stats(self) -> dict[str, np.ndarray]:
+        """``motion_mean/std [77,3]``, ``mel_mean/std [n_mels]`` float32, training split only."""
+        if self.manifest is None:
+            raise RuntimeError("ViolinDataModule: call prepare_data() and setup() first")
+        return self.manifest.stats
+
+    @property
+    def performers(self) -> list[str]:
+        """Performer names; ``batch["performer"]`` indexes this list (known before ``setup`` only
+        when configured)."""
+        if self._performers is None:
+            raise RuntimeError("ViolinDataModule: performers are known after setup() (or configure `performers`)")
+        return self._performers
+
+    @property
+    def n_performers(self) -> int:
+        return len(self.performers)
+
+    @property
+    def n_pitches(self) -> int:
+        return self.pitch_max - self.pitch_min + 1
+
+    def split_take_names(self, split: str) -> list[str]:
+        return [t.name for t in self._take_entries if t.split == split]
+
+    def full_take(self, take: int | str) -> dict:
+        """A whole take for long-form evaluation: memory-mapped ``motion [F,77,3]``, ``violin [F,4,3]``
+        (world pose), ``mel [F,n_mels]``, ``midi [F,3,P]``, ``mask [F]``, plus ``performer`` (index),
+        ``take`` (index), ``name``, ``piece``, ``split``, ``fps``."""
+        if self.manifest is None:
+            raise RuntimeError("ViolinDataModule: call prepare_data() and setup() first")
+        i = self.take_names.index(take) if isinstance(take, str) else int(take)
+        a = self.store.get(i)
+        t = self._take_entries[i]
+        return {
+            "motion": a["motion"], "violin": a["violin"], "mel": a["mel"], "midi": a["midi"], "mask": a["valid"],
+            "performer": int(self.perf_idx[i]), "take": i, "name": t.name, "piece": t.piece, "split": t.split,
+            "fps": self.fps,
+        }  # fmt: skip
+
+    def test_takes(self) -> list[dict]:
+        """:meth:`full_take` of every test take (memory-mapped, nothing is loaded yet)."""
+        return [self.full_take(n) for n in self.split_take_names("test")]
+
+    def _has_takes(self) -> bool:
+        if not self.data_dir.is_dir():
+            return False
+        return any(p for p in self.data_dir.rglob("meta.json") if not p.parent.name.startswith("."))
+
+    def describe(self) -> str:
+        """One line per split: takes, windows, dropped windows."""
+        lines = []
+        for s in ("train", "val", "test"):
+            names = self.split_take_names(s)
+            ds = self._datasets.get(s)
+            n = ds.n_windows if isinstance(ds, TrainWindows) else (len(ds) if ds is not None else 0)
+            lines.append(f"{s}: {len(names)} takes, {n} windows, {self.dropped_windows.get(s, 0)} dropped")
+        return "\n".join(lines)
+
+
+def _plain(value):
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+    except ImportError:  # pragma: no cover
+        return value
+    if isinstance(value, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(value, resolve=True)
+    return value
+
+
+def write_split_file(path: os.PathLike | str, splits: dict[str, list[str]]) -> Path:
+    """Write ``{"train": [...], "val": [...], "test": [...]}`` for ``split_file``."""
+    path = Path(path)
+    path.write_text(json.dumps({s: list(splits.get(s, [])) for s in ("train", "val", "test")}, indent=1))
+    return path
+

@@ -1,0 +1,110 @@
+"""``make demo``: the whole experiment at demo scale on the synthetic violinist.
+
+Stages (each skipped when its output exists, unless ``--force``):
+
+1. data     synthesise the takes and prepare the feature cache
+2. train-a  train A (motion -> MIDI), link ``runs/a/latest.ckpt``
+3. judge-a  train a second A with another seed, link ``runs/a/judge.ckpt``
+4. ablate   train M phase 1 once, branch the λ_ARD arms from ``phase1-end.ckpt``, evaluate them
+5. report   print the table and where the TensorBoard logs are
+
+Usage: ``python -m violin_lightning.demo [--experiment demo] [--force] [--only STAGE ...]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from violin_lightning.ablate import _bin, ablate, run
+
+STAGES = ("data", "train-a", "judge-a", "ablate", "report")
+#: Modules each stage needs; a stage whose modules are missing is reported, not faked.
+NEEDS = {
+    "data": ("violin_lightning.data.synthetic", "violin_lightning.data.datamodule"),
+    "train-a": ("violin_lightning.models.audio_generator",),
+    "judge-a": ("violin_lightning.models.audio_generator",),
+    "ablate": ("violin_lightning.models.motion_diffusion", "violin_lightning.evaluate"),
+    "report": ("violin_lightning.metrics.table",),
+}
+
+
+def available(stage: str) -> bool:
+    for mod in NEEDS[stage]:
+        try:
+            m = importlib.import_module(mod)
+        except ImportError:
+            return False
+        if getattr(m, "NOT_YET_AVAILABLE", False):
+            return False
+    return True
+
+
+def stage_data(overrides: list[str]) -> None:
+    import hydra
+    from hydra import compose, initialize_config_dir
+
+    from violin_lightning.train import CONFIG_PATH
+
+    with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
+        cfg = compose("train_a", overrides=[*overrides, "paths.output_dir=."])
+    dm = hydra.utils.instantiate(cfg.data)
+    dm.prepare_data()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--experiment", default="demo", help="experiment config for every stage (default: demo)")
+    p.add_argument("--force", action="store_true", help="rerun stages whose outputs exist")
+    p.add_argument("--only", nargs="+", choices=STAGES, help="run only these stages")
+    p.add_argument("--runs-dir", default="runs", help="where runs and links go (default: runs)")
+    a = p.parse_args(argv)
+
+    overrides = [f"experiment={a.experiment}", f"paths.runs_dir={a.runs_dir}"]
+    runs = Path(a.runs_dir)
+    stages = a.only or list(STAGES)
+    missing = [s for s in stages if not available(s)]
+    t0 = time.time()
+    timings: dict[str, float] = {}
+    table = None
+    for stage in stages:
+        if stage in missing:
+            print(f"[demo] {stage}: not yet available, skipped", flush=True)
+            continue
+        t = time.time()
+        print(f"[demo] {stage} ...", flush=True)
+        if stage == "data":
+            stage_data(overrides)
+        elif stage == "train-a":
+            if a.force or not (runs / "a" / "latest.ckpt").exists():
+                run([_bin("violin-train-a"), *overrides])
+        elif stage == "judge-a":
+            if a.force or not (runs / "a" / "judge.ckpt").exists():
+                run([_bin("violin-train-a"), *overrides, "seed=1", "link_name=judge", "test=false"])
+        elif stage == "ablate":
+            sweep = ablate(overrides, "0,1.0", retrain=a.force)
+            table = sweep / "table.md"
+        elif stage == "report":
+            if table is None:
+                tables = sorted(runs.glob("m/ablate/*/table.md"))
+                table = tables[-1] if tables else None
+            if table is not None and table.exists():
+                print(table.read_text())
+                shutil.copyfile(table, runs / "demo_table.md")
+                print(f"[demo] table: {table} (copied to {runs / 'demo_table.md'})")
+            print(f"[demo] TensorBoard logs: {runs}/  ->  make tensorboard")
+        timings[stage] = time.time() - t
+        print(f"[demo] {stage} done in {timings[stage]:.0f} s", flush=True)
+    print(f"[demo] total {time.time() - t0:.0f} s: " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()))
+    if missing:
+        print(f"[demo] stages still missing: {', '.join(missing)}")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

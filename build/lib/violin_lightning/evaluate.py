@@ -1,0 +1,163 @@
+"""``violin-evaluate``: every measure on the test split for one or more M checkpoints, in one table.
+
+    violin-evaluate experiment=demo ckpt=runs/m/latest.ckpt
+    violin-evaluate experiment=demo ckpt=arms.yaml     # arms.yaml: {"M (λ_ARD=0)": a.ckpt, ...}
+
+One route: every row is a ``trainer.test`` run. M's rows are M's own ``test_step`` (``M.sample`` on each
+window, its noise seeded by ``(seed, window index)``), the baselines' rows the same scorer on their
+predictions (:mod:`violin_lightning.models.baselines`): the training mean pose, the ground truth of
+another take, and the Ground truth. The table (Markdown + CSV + protocol JSON, by
+:func:`violin_lightning.metrics.table.write_table`) has the paper's Table 1 columns (L1, DTW, Jerk,
+ARD) and ours: ARD by a judge A (another seed), the oracle's note F1, onset F1, string accuracy and
+semitone error, and bowing F1. With several ``seeds`` each M row is the mean over seeds and
+``<out>_seeds`` lists every seed and the spread.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from violin_lightning import checkpoints, utils
+from violin_lightning.errors import InputError
+from violin_lightning.metrics.functional import REPORT_GROUPS
+from violin_lightning.train import CONFIG_PATH
+
+log = logging.getLogger(__name__)
+
+#: Table 1's columns, then ours, with the ``test/*`` name each is read from.
+KEYS = {"L1": "l1", "DTW": "dtw", "Jerk": "jerk", "ARD": "ard", "ARD (judge)": "ard_judge", "note F1": "oracle_note_f1",
+        "onset F1": "oracle_onset_f1", "string acc": "oracle_string_accuracy", "semitone err": "oracle_semitone_error",
+        "bowing F1": "bowing_f1"}  # fmt: skip
+COLUMNS = ["method", *KEYS, "s/window"]
+FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "ARD": ".4f", "ARD (judge)": ".4f", "note F1": ".3f",
+                "onset F1": ".3f", "string acc": ".3f", "semitone err": ".2f", "bowing F1": ".3f", "s/window": ".2f"}  # fmt: skip
+GROUP_COLUMNS = ["method", "metric", *REPORT_GROUPS]
+BASELINES = {"Mean pose": "mean", "Other take (GT)": "other_take", "Ground truth": "ground_truth"}
+
+
+def resolve_arms(ckpt) -> dict[str, str]:
+    """``ckpt`` as ``{row name: checkpoint}``: a checkpoint path (one row, "M"), a mapping, or a
+    ``.yaml``/``.json`` file holding that mapping (names may hold any characters there)."""
+    if isinstance(ckpt, DictConfig):
+        ckpt = OmegaConf.to_container(ckpt, resolve=True)
+    if isinstance(ckpt, Mapping):
+        return {str(k): str(v) for k, v in ckpt.items()}
+    path = Path(str(ckpt))
+    if path.suffix in (".yaml", ".yml", ".json"):
+        if not path.is_file():
+            raise InputError(f"{path}: the list of checkpoints to evaluate does not exist")
+        arms = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+        if not isinstance(arms, dict) or not arms:
+            raise InputError(f"{path}: expected a mapping {{row name: checkpoint path}}")
+        return {str(k): str(v) for k, v in arms.items()}
+    return {"M": str(path)}
+
+
+def _row(name: str, res: dict) -> tuple[dict, list[dict]]:
+    row = {"method": name, **{col: res.get(f"test/{k}") for col, k in KEYS.items()}}
+    groups = [{"method": name, "metric": kind.upper() if kind != "jerk" else "Jerk",
+               **{g: res.get(f"test/{kind}" if g == "all" else f"test/{kind}_{g}") for g in REPORT_GROUPS}}
+              for kind in ("l1", "dtw", "jerk")]  # fmt: skip
+    return row, groups
+
+
+def _test(trainer, module, loader) -> dict:
+    return {k: float(v) for k, v in trainer.test(module, dataloaders=loader, verbose=False)[0].items()}
+
+
+def evaluate(cfg: DictConfig) -> dict:
+    """Score every arm of ``cfg.ckpt`` and the baselines on the test split and write the table."""
+    import lightning as L
+    from torch.utils.data import DataLoader, Subset
+
+    from violin_lightning.metrics.table import format_table, write_table
+    from violin_lightning.models.baselines import PoseBaseline
+
+    L.seed_everything(int(cfg.seed), workers=True)
+    device = checkpoints.resolve_device(str(cfg.device))
+    seeds = [int(s) for s in (cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds])]
+    models = {name: checkpoints.load_m(path, device) for name, path in resolve_arms(cfg.ckpt).items()}
+    first = next(iter(models.values()))
+    a, how = checkpoints.find_a(first, cfg.get("a_ckpt"))
+    if a is None:
+        raise InputError(f"the ARD column needs A: {how}")
+    judge_path = cfg.get("judge_a_ckpt") or (Path(cfg.paths.runs_dir) / "a" / "judge.ckpt")
+    judge = checkpoints.load_a(judge_path, device, layout=first.layout()) if Path(judge_path).is_file() else None
+    dm = hydra.utils.instantiate(cfg.data)
+    dm.prepare_data()
+    dm.setup("test")
+    ds = dm.dataset("test")
+    n_win = len(ds) if cfg.get("n_windows") is None else min(int(cfg.n_windows), len(ds))
+    loader = DataLoader(Subset(ds, range(n_win)), batch_size=dm.eval_batch_size, shuffle=False)
+    trainer = hydra.utils.instantiate(cfg.trainer, logger=False, callbacks=[], enable_checkpointing=False,
+                                      limit_test_batches=None, enable_model_summary=False)  # fmt: skip
+    sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
+    rows, group_rows, seed_rows = [], [], []
+    for name, m in models.items():
+        m.set_audio_generator(a)
+        m.set_judge(judge)
+        per_seed = []
+        for seed in seeds:
+            m.test_sampling = sampling | {"seed": seed}
+            res = _test(trainer, m, loader)
+            per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_win})
+            seed_rows.append(_row(f"{name} (seed {seed})", per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
+        mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
+        row, groups = _row(name, mean)
+        rows.append(row | {"s/window": mean["test/s_per_window"]})
+        group_rows += groups
+        if len(seeds) > 1:
+            std = {k: float(np.std([r[k] for r in per_seed])) for k in per_seed[0]}
+            seed_rows.append(_row(f"{name} (std over {len(seeds)} seeds)", std)[0])
+    for name, kind in BASELINES.items():
+        base = PoseBaseline(kind, dm.fps, dm.pitch_min, mean_pose=dm.stats["motion_mean"], dataset=ds,
+                            n_windows=n_win, a=a, judge=judge)  # fmt: skip
+        row, groups = _row(name, _test(trainer, base.to(device), loader))
+        rows.append(row)
+        group_rows += groups
+    rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
+    sampler = sampling["sampler"].upper()
+    protocol = {
+        "sampler": f"{sampler}-{sampling['steps']} (eta {sampling['eta']})" if sampler == "DDIM"
+        else f"{sampler}-{first.hparams.timesteps}",
+        "steps": sampling["steps"] if sampler == "DDIM" else int(first.hparams.timesteps),
+        "seeds": seeds, "n_windows": n_win, "window_frames": int(dm.window), "fps": float(dm.fps),
+        "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by (seed, window index)",
+        "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}), "ard_model": str(a.checkpoint_path),
+        "judge_ard_model": str(judge_path) if judge is not None else "none",
+        "units": "L1, DTW: metres (mean over coordinates, violin-local frame); Jerk: m/frame^3; ARD: L2 over 3P",
+        "checkpoints": {k: str(m.checkpoint_path) for k, m in models.items()},
+    }  # fmt: skip
+    out = Path(str(cfg.out))
+    md, csv = write_table(rows, out, COLUMNS, protocol, title="Table 1 (test split)", float_format=FLOAT_FORMAT,
+                          notes=["DTW is (1/F)·the warping path's sum of per-frame mean-abs costs (docs/paper.md).",
+                                 "Baselines: the training mean pose; the ground truth of another test take."])  # fmt: skip
+    write_table(group_rows, out.with_name(out.name + "_groups"), GROUP_COLUMNS, protocol,
+                title="Per-group L1, DTW and Jerk", float_format=".5f")  # fmt: skip
+    if len(seeds) > 1:
+        write_table(seed_rows, out.with_name(out.name + "_seeds"), COLUMNS, protocol, title="Every seed",
+                    float_format=FLOAT_FORMAT)  # fmt: skip
+    print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
+    print(f"table: {md} ({csv})")
+    return {"rows": rows, "table": str(md)}
+
+
+@utils.task_wrapper
+def _run(cfg: DictConfig) -> dict:
+    utils.print_config_tree(cfg, save_to=Path(cfg.paths.output_dir) / "config.yaml")
+    return evaluate(cfg)
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="evaluate")
+def main(cfg: DictConfig) -> None:
+    _run(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,190 @@
+"""``violin-generate``: an audio file and an M checkpoint in, a violinist playing it out.
+
+    violin-generate audio="my take.flac" ckpt=runs/m/latest.ckpt performer=2 steps=50 mode=inpaint
+
+A pipeline over the project's one way through: the checkpoint loader (:mod:`violin_lightning.checkpoints`),
+the long-form sampler on ``M.sample`` (:mod:`violin_lightning.models.longform`), the writers
+(:mod:`violin_lightning.export`), the preview (:mod:`violin_lightning.render`) and the seam measure
+(:mod:`violin_lightning.metrics.seams`).
+
+**Input.** Any file librosa reads, any sample rate, mono or stereo (channels are averaged). The log-mel
+is computed exactly as training computed it, with the data settings stored in M's checkpoint.
+
+**Outputs** (in a temporary sibling folder renamed to ``out`` at the end, so a failure never leaves a
+folder that looks complete): ``motion.npz``, ``motion.bvh``, ``preview.mp4`` (needs ``ffmpeg``;
+otherwise a ``preview.png`` contact sheet) with ``preview_frame.png``, and ``replay.wav`` /
+``replay.mid``: the notes A reads from the generated motion, sonified, so one can hear whether the
+motion plays the music.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from violin_lightning import checkpoints, export, geometry, render
+from violin_lightning.errors import InputError
+from violin_lightning.metrics.seams import seam_jerk, smooth_seams
+from violin_lightning.models.diffusion import SAMPLERS
+from violin_lightning.models.longform import MODES, SamplerSettings, generate_long, rolls_from_motion_long
+from violin_lightning.utils import atomic_output_dir
+
+#: Peak amplitude below which the input counts as silent.
+SILENCE_PEAK = 1e-4
+GenerateError = InputError  # the error every bad input to generation raises
+
+
+def _say(msg: str) -> None:
+    print(f"violin-generate: {msg}", file=sys.stderr, flush=True)
+
+
+def audio_mel(audio: np.ndarray, sr: int, spec: checkpoints.DataSpec, what: str) -> np.ndarray:
+    from violin_lightning.data.features import mel_spectrogram
+
+    f = spec.features
+    mel = mel_spectrogram(audio, sr, spec.fps, n_mels=spec.n_mels, target_sr=f["sample_rate"], n_fft=f["n_fft"],
+                          fmin=f["fmin"], fmax=f["fmax"])  # fmt: skip
+    need = max(spec.n_prev, 4)
+    if mel.shape[0] < need:
+        raise InputError(f"{what} is {1000 * audio.shape[0] / sr:.1f} ms long, {mel.shape[0]} frames at {spec.fps:g} fps; "
+                         f"at least {need} frames ({1000 * need / spec.fps:.0f} ms) are needed")  # fmt: skip
+    return mel
+
+
+def _replay(tmp: Path, a, how: str, x: np.ndarray, spec, seed: int) -> tuple[dict, int | None, str]:
+    """``replay.wav``/``replay.mid`` from A's reading of ``x``: ``(files, n_notes, message)``."""
+    from violin_lightning.metrics.notes import rolls_to_notes
+
+    if a is None:
+        return {}, None, f"replay.wav skipped: {how}"
+    rolls = rolls_from_motion_long(a, x, spec.window)
+    hp = a.hparams
+    notes = rolls_to_notes(rolls, spec.fps, a.pitch_min, onset_threshold=float(hp.onset_threshold),
+                           frame_threshold=float(hp.frame_threshold))  # fmt: skip
+    return export.write_replay(tmp, notes, len(x) / spec.fps, spec.fps, seed=seed), len(notes), f"replay: {how}; {len(notes)} notes"
+
+
+def generate(
+    audio_path, ckpt, out_dir, performer: int = 0, sampler: str = "ddim", steps: int = 50, eta: float = 0.0,
+    mode: str = "autoregressive", overlap: float = 0.5, seed: int = 0, device: str = "auto", a_ckpt=None,
+    video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16,
+    camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False,
+) -> dict:
+    """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
+    (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,
+    ``fps``, ``window``, ``mode``, ``windows``, ``rounds``, ``seams`` (and ``seams_postfilter``),
+    ``bvh_error_mm``, ``bvh_bone_variation_mm``, ``replay_notes``, ``timings`` (s per stage), ``rtf``
+    (sampling s / audio s), ``rtf_total`` and ``messages``. Bad input raises :class:`InputError`."""
+    from violin_lightning.data.features import read_audio
+
+    t_start, timings, messages = time.perf_counter(), {}, []
+
+    def note(msg: str) -> None:
+        messages.append(msg)
+        _say(msg)
+
+    if mode not in MODES or sampler not in SAMPLERS:
+        raise InputError(f"mode must be one of {MODES} and sampler one of {SAMPLERS}, got {mode!r}, {sampler!r}")
+    if mode == "inpaint" and not 0 < float(overlap) <= 0.5:
+        raise InputError(f"overlap must be in (0, 0.5] (a fraction of the window), got {overlap}")
+    audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
+    t0 = time.perf_counter()
+    audio, sr = read_audio(audio_path)
+    m = checkpoints.load_m(ckpt, checkpoints.resolve_device(device))
+    spec = checkpoints.data_spec(m, window)
+    a, how = checkpoints.find_a(m, a_ckpt)
+    if not 0 <= int(performer) < spec.n_performers:
+        raise InputError(f"performer {performer} is outside 0..{spec.n_performers - 1} for M checkpoint {ckpt}")
+    timings["load"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    mel = audio_mel(audio, sr, spec, f"audio file {audio_path}")
+    timings["features"] = time.perf_counter() - t0
+    duration, F, W = audio.shape[0] / sr, mel.shape[0], spec.window
+    if float(np.abs(audio).max()) < SILENCE_PEAK:
+        note(f"{audio_path} is silent (peak < {SILENCE_PEAK:g}); generating motion for silence")
+    _say(f"{audio_path.name}: {duration:.2f} s at {sr} Hz -> {F} frames at {spec.fps:g} fps; M windows of {W} frames "
+         f"(from {spec.source}); {mode}, {sampler}" + (f"-{steps}" if sampler == "ddim" else "") + f", device {m.device}")  # fmt: skip
+    with atomic_output_dir(out_dir, overwrite) as tmp:
+        t0 = time.perf_counter()
+        lf = generate_long(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
+                           mode=mode, overlap=overlap, batch_windows=int(batch_windows))  # fmt: skip
+        if m.device.type == "cuda":
+            torch.cuda.synchronize()
+        timings["sample"] = time.perf_counter() - t0
+        x = lf.x
+        if not np.isfinite(x).all():
+            raise InputError(f"M checkpoint {ckpt} produced non-finite motion")
+        seams = seam_jerk(x, lf.junctions, lf.blends)
+        smoothed = smooth_seams(x, lf.junctions) if postfilter and lf.junctions else None
+        t0 = time.perf_counter()
+        meta = dict(performer=int(performer), sampler=sampler, steps=int(steps), eta=float(eta), mode=mode, window=W,
+                    overlap_frames=lf.overlap, seed=int(seed), window_starts=np.asarray(lf.starts, np.int64),
+                    junctions=np.asarray(lf.junctions, np.int64), checkpoint=str(ckpt), audio=str(audio_path),
+                    audio_sample_rate=int(sr))  # fmt: skip
+        if smoothed is not None:
+            meta["x_local_smoothed"] = smoothed
+        files = {"motion.npz": export.write_motion_npz(tmp / "motion.npz", x, spec.fps, **meta)}
+        world = geometry.anchor_to_world(x)
+        bvh_err = None
+        if bvh:
+            files["motion.bvh"] = export.write_bvh(tmp / "motion.bvh", world[0], spec.fps)
+            try:
+                bvh_err = export.bvh_roundtrip_error(files["motion.bvh"], world[0])
+            except ImportError:
+                note("bvhio is not installed: the BVH round trip is not checked")
+        timings["export"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if video:
+            more, msg = render.write_preview(tmp, x, world, audio, sr, spec.fps, camera, progress)
+            files.update(more)
+            if msg:
+                note(msg)
+        timings["preview"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        more, n_notes, msg = _replay(tmp, a, how, x, spec, int(seed))
+        files.update(more)
+        (_say if more else note)(msg)
+        timings["replay"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    result = {
+        "out_dir": out_dir, "files": {k: out_dir / v.name for k, v in files.items()}, "n_frames": F,
+        "duration_s": duration, "fps": spec.fps, "window": W, "mode": mode, "windows": len(lf.starts),
+        "rounds": lf.rounds, "seams": seams, "bvh_error_mm": bvh_err,
+        "seams_postfilter": seam_jerk(smoothed, lf.junctions, lf.blends) if smoothed is not None else None,
+        "bvh_bone_variation_mm": export.bone_length_variation(world[0]), "replay_notes": n_notes,
+        "timings": timings, "rtf": timings["sample"] / duration, "rtf_total": timings["total"] / duration,
+        "messages": messages,
+    }  # fmt: skip
+    _say(f"wrote {out_dir} ({', '.join(sorted(result['files']))}); sampling {timings['sample']:.1f} s (RTF "
+         f"{result['rtf']:.2f}), total {timings['total']:.1f} s; seam jerk ratio {seams['ratio']:.2f}"
+         + (f"; BVH round trip {bvh_err['mean_mm']:.2f} mm mean" if bvh_err else ""))  # fmt: skip
+    return result
+
+
+def main() -> None:
+    """``violin-generate audio=... ckpt=...`` (Hydra; see ``conf/generate.yaml``)."""
+    import hydra
+
+    from violin_lightning.train import CONFIG_PATH
+
+    @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="generate")
+    def _hydra_main(cfg) -> None:
+        try:
+            generate(cfg.audio, cfg.ckpt, cfg.out, performer=int(cfg.performer), sampler=cfg.sampler,
+                     steps=int(cfg.steps), eta=float(cfg.eta), mode=cfg.mode, overlap=float(cfg.overlap),
+                     seed=int(cfg.seed), device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video),
+                     window=cfg.get("window"), batch_windows=int(cfg.batch_windows), camera=str(cfg.camera),
+                     postfilter=bool(cfg.postfilter), overwrite=bool(cfg.overwrite))  # fmt: skip
+        except InputError as err:
+            _say(f"error: {err}")
+            raise SystemExit(2) from None
+
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

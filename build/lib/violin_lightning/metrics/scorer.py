@@ -1,0 +1,74 @@
+"""One scorer for generated motion: every measure of the results table, from one set of metric objects.
+
+M's validation and test steps and every row of ``violin-evaluate`` (the M arms and the baselines)
+call :meth:`MotionScorer.update` with predicted windows and the batch they were predicted for, and
+read :meth:`MotionScorer.compute`; so the table and M's ``test/*`` logs are the same numbers.
+
+Keys of :meth:`MotionScorer.compute` (the names M logs under ``val/`` and ``test/``):
+
+* ``l1``, ``dtw``, ``jerk`` (metres, m/frame³) and, per reported group, ``l1_<group>`` ... (``groups``);
+* ``ard`` (by the A given to ``update``) and ``ard_judge`` (by the judge A), when given;
+* ``oracle_note_f1``, ``oracle_onset_f1``, ``oracle_string_accuracy``, ``oracle_semitone_error`` and
+  ``bowing_f1`` (when ``oracle``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from violin_lightning.metrics.classes import ARD, BowingF1, OracleMeasures, group_metrics
+
+
+class MotionScorer(nn.Module):
+    """Every measure of predicted motion ``[B, F, 77, 3]`` (violin-local, metres) against a batch
+    (``motion``, ``midi``, ``mask``). ``groups``: the row groups of L1/DTW/Jerk (``("all",)`` for the
+    plain measures only). ``oracle``: also the oracle's note measures and bowing F1."""
+
+    def __init__(self, fps: float, pitch_min: int, groups: Sequence[str] = ("all",), oracle: bool = True) -> None:
+        super().__init__()
+        self.l1 = group_metrics("l1", groups)
+        self.dtw = group_metrics("dtw", groups)
+        self.jerk = group_metrics("jerk", groups, fps=float(fps))
+        self.ard = ARD()
+        self.ard_judge = ARD()
+        self.oracle = OracleMeasures(fps, pitch_min) if oracle else None
+        self.bowing = BowingF1(fps) if oracle else None
+
+    @torch.no_grad()
+    def update(self, pred: Tensor, batch: dict, a: Any = None, judge: Any = None) -> None:
+        """Score ``pred`` against ``batch``; ``a``/``judge``: the A's that score ARD (None: not scored)."""
+        target, midi = batch["motion"].to(pred), batch["midi"]
+        mask = batch.get("mask")
+        mask = torch.ones(pred.shape[:2], dtype=torch.bool, device=pred.device) if mask is None else mask.bool()
+        self.l1.update(pred, target, mask)
+        self.dtw.update(pred, target, mask)
+        self.jerk.update(pred, mask)
+        for metric, model in ((self.ard, a), (self.ard_judge, judge)):
+            if model is not None:
+                metric.update(pred, midi, mask, a_model=model)
+        if self.oracle is not None:
+            self.oracle.update(pred, target, midi, mask)
+            self.bowing.update(pred, target, mask)
+
+    def compute(self) -> dict[str, float]:
+        """The measures of every window scored since the last :meth:`reset` (see the module docstring)."""
+        out: dict[str, float] = {}
+        for coll in (self.l1, self.dtw, self.jerk):
+            if coll[next(iter(coll.keys()))].update_count:
+                out.update({k: float(v) for k, v in coll.compute().items()})
+        for key, metric in (("ard", self.ard), ("ard_judge", self.ard_judge)):
+            if metric.update_count:
+                out[key] = float(metric.compute())
+        if self.oracle is not None and self.oracle.update_count:
+            out.update({f"oracle_{k}": float(v) for k, v in self.oracle.compute().items()})
+            out["bowing_f1"] = float(self.bowing.compute())
+        return out
+
+    def reset(self) -> None:
+        for m in (self.l1, self.dtw, self.jerk, self.ard, self.ard_judge, self.oracle, self.bowing):
+            if m is not None:
+                m.reset()

@@ -1,0 +1,206 @@
+"""Long-form generation on M's one sampler, :meth:`MotionDiffusionModule.sample`: any length of audio
+cut into windows of M's training length ``W``.
+
+* ``mode="autoregressive"`` (the paper's ``x_prev``): windows follow each other without overlap; each
+  is conditioned on the last ``n_prev`` (4) frames the previous window generated; the first has
+  ``prev_mask`` False. Sequential, one window per call.
+* ``mode="inpaint"`` (EDGE/ELGAR style): windows overlap by ``O`` frames (``1 <= O <= W // 2``). All
+  windows of a round are sampled jointly in one batch with ``chain=O``: at every denoising step the
+  first ``O`` frames of window ``k`` are set to the current x0 estimate of the last ``O`` frames of
+  window ``k−1``, and window ``k``'s clean prefix is window ``k−1``'s estimate of the ``n_prev``
+  frames before it. The first window of a later round is constrained the same way to the finished
+  previous round (``constraint=(mask, value)``). The output cross-fades over each overlap with a
+  raised cosine from window ``k−1``'s frames to window ``k``'s own (unconstrained) prediction, so
+  both ends of the blend join the adjacent frames continuously.
+* A piece shorter than a window (or the end of a piece) is padded with silent mel frames that are
+  masked out (``mask`` False) and trimmed afterwards.
+
+Window ``k``'s sampling noise comes from its own generator, seeded by ``(seed, k)``
+(:func:`violin_lightning.seeding.window_generators`), so in inpaint mode the result does not depend
+on how many windows share a round. :func:`rolls_from_motion_long` reads long motion back through A in
+the same windows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from violin_lightning import skeleton as sk
+from violin_lightning.seeding import window_generators
+
+MODES = ("autoregressive", "inpaint")
+
+
+@dataclass
+class LongForm:
+    """A long-form result: ``x [F, 77, 3]`` (violin-local, metres), window ``starts`` (frames), the
+    frames where the output's source changes (``junctions``) and the cross-faded spans ``blends``."""
+
+    x: np.ndarray
+    mode: str
+    window: int
+    overlap: int
+    starts: list[int]
+    junctions: list[int] = field(default_factory=list)
+    blends: list[tuple[int, int]] = field(default_factory=list)
+    rounds: int = 0
+
+
+@dataclass
+class SamplerSettings:
+    """How each window is sampled: ``sampler`` ("ddim" or "ddpm"), DDIM ``steps`` and ``eta``, the
+    noise ``seed``, and whether to show a progress bar."""
+
+    sampler: str = "ddim"
+    steps: int = 50
+    eta: float = 0.0
+    seed: int = 0
+    progress: bool = True
+
+
+def raised_cosine(n: int) -> np.ndarray:
+    """Cross-fade weights ``[n]`` of the incoming window: ``0.5 − 0.5 cos(π (i + 0.5) / n)``, rising from
+    near 0 to near 1 (the outgoing window gets ``1 − w``)."""
+    i = np.arange(n, dtype=np.float64)
+    return 0.5 - 0.5 * np.cos(np.pi * (i + 0.5) / max(n, 1))
+
+
+def inpaint_starts(n_frames: int, window: int, overlap: int) -> list[int]:
+    """Window starts ``0, H, 2H, ...`` (``H = window − overlap``) until a window reaches ``n_frames``."""
+    H = window - overlap
+    if n_frames <= window:
+        return [0]
+    k = math.ceil((n_frames - window) / H)
+    return [i * H for i in range(k + 1)]
+
+
+def pad_window(mel: np.ndarray, start: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(mel [W, n_mels], valid [W])`` of the window at ``start``; frames past the end are the
+    log-mel of silence and invalid."""
+    from violin_lightning.data.features import SILENCE_LOG_MEL
+
+    seg = mel[start : start + W]
+    n = seg.shape[0]
+    out = np.full((W, mel.shape[1]), SILENCE_LOG_MEL, np.float32)
+    out[:n] = seg
+    valid = np.zeros(W, bool)
+    valid[:n] = True
+    return out, valid
+
+
+def _bar(total: int, desc: str, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", disable=not enabled, dynamic_ncols=True)
+
+
+def _sample(m, s: SamplerSettings, mel, performer, windows, bar, **kw) -> tuple[np.ndarray, np.ndarray]:
+    x0, free = m.sample(
+        torch.from_numpy(mel), torch.full((mel.shape[0],), int(performer)), steps=s.steps, sampler=s.sampler,
+        eta=s.eta, generator=window_generators(s.seed, windows), on_step=bar.update if s.progress else None,
+        return_free=True, **kw,
+    )  # fmt: skip
+    return x0.float().cpu().numpy(), free.float().cpu().numpy()
+
+
+def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings) -> LongForm:
+    """Windows of ``window`` frames one after another, each conditioned on the last ``n_prev`` frames of
+    the previous one (the first with ``prev_mask`` False). ``mel [F, n_mels]`` log-mel (not normalised)."""
+    F, W, npv = mel.shape[0], int(window), int(m.hparams.n_prev)
+    starts = list(range(0, F, W))
+    out = np.zeros((len(starts) * W, sk.N_ROWS, 3), np.float32)
+    evals = m.sampling_evaluations(settings.sampler, settings.steps)
+    with _bar(len(starts) * evals, f"autoregressive, {len(starts)} windows", settings.progress) as bar:
+        for k, s in enumerate(starts):
+            mw, valid = pad_window(mel, s, W)
+            prev = pmask = None
+            if k > 0 and npv > 0:
+                pv = out[max(s - npv, 0) : s]
+                if pv.shape[0] < npv:  # a window shorter than n_prev: repeat its first frame
+                    pv = np.concatenate([np.repeat(pv[:1], npv - pv.shape[0], 0), pv])
+                prev, pmask = torch.from_numpy(pv)[None], torch.ones(1, npv, dtype=torch.bool)
+            x0, _ = _sample(m, settings, mw[None], performer, [k], bar, prev=prev, prev_mask=pmask,
+                            mask=torch.from_numpy(valid)[None])  # fmt: skip
+            out[s : s + W] = x0[0]
+    return LongForm(out[:F], "autoregressive", W, 0, starts, junctions=starts[1:], rounds=len(starts))
+
+
+def generate_inpaint(
+    m, mel: np.ndarray, performer: int, window: int, overlap: int, settings: SamplerSettings, batch_windows: int = 16
+) -> LongForm:
+    """Overlapping windows (``overlap`` frames, ``1 <= overlap <= window // 2``) sampled jointly in rounds of
+    up to ``batch_windows`` (see the module docstring), cross-faded with :func:`raised_cosine`."""
+    F, W, ov, npv = mel.shape[0], int(window), int(overlap), int(m.hparams.n_prev)
+    if not 1 <= ov <= W // 2:
+        raise ValueError(f"overlap must be 1..{W // 2} frames for windows of {W} frames, got {ov}")
+    if batch_windows < 1:
+        raise ValueError(f"batch_windows must be >= 1, got {batch_windows}")
+    starts = inpaint_starts(F, W, ov)
+    K = len(starts)
+    out = np.zeros((starts[-1] + W, sk.N_ROWS, 3), np.float32)
+    rounds = [list(range(i, min(i + batch_windows, K))) for i in range(0, K, batch_windows)]
+    w = raised_cosine(ov)[:, None, None].astype(np.float32)
+    evals = m.sampling_evaluations(settings.sampler, settings.steps)
+    with _bar(len(rounds) * evals, f"inpaint, {K} windows in {len(rounds)} rounds", settings.progress) as bar:
+        for r, ks in enumerate(rounds):
+            B = len(ks)
+            mels, valids = zip(*[pad_window(mel, starts[k], W) for k in ks], strict=True)
+            kw: dict = {"mask": torch.from_numpy(np.stack(valids)), "chain": ov}
+            if r > 0:  # the round's first window continues the finished output
+                s0 = starts[ks[0]]
+                prev = torch.zeros(B, npv, sk.N_ROWS, 3)
+                prev[0] = torch.from_numpy(out[max(s0 - npv, 0) : s0])
+                pmask = torch.zeros(B, npv, dtype=torch.bool)
+                pmask[0] = True
+                cmask = torch.zeros(B, W, 1, 1, dtype=torch.bool)
+                cmask[0, :ov] = True
+                cval = torch.zeros(B, W, sk.N_ROWS, 3)
+                cval[0, :ov] = torch.from_numpy(out[s0 : s0 + ov])
+                kw.update(prev=prev, prev_mask=pmask, constraint=(cmask, cval))
+            x0, free = _sample(m, settings, np.stack(mels), performer, ks, bar, **kw)
+            for b, k in enumerate(ks):
+                s = starts[k]
+                if k == 0:
+                    out[s : s + W] = x0[b]
+                else:
+                    out[s : s + ov] = (1.0 - w) * out[s : s + ov] + w * free[b, :ov]
+                    out[s + ov : s + W] = x0[b, ov:]
+    junctions = sorted({j for s in starts[1:] for j in (s, s + ov) if j < F})
+    blends = [(s, min(s + ov, F)) for s in starts[1:] if s < F]
+    return LongForm(out[:F], "inpaint", W, ov, starts, junctions=junctions, blends=blends, rounds=len(rounds))
+
+
+def generate_long(
+    m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings, mode: str = "autoregressive",
+    overlap: float = 0.5, batch_windows: int = 16,
+) -> LongForm:
+    """Long-form motion for ``mel [F, n_mels]`` in ``mode`` ("autoregressive" or "inpaint"; ``overlap``
+    is a fraction of the window in (0, 0.5])."""
+    if mode == "autoregressive":
+        return generate_autoregressive(m, mel, performer, window, settings)
+    if mode == "inpaint":
+        ov = max(1, min(int(round(float(overlap) * window)), window // 2))
+        return generate_inpaint(m, mel, performer, window, ov, settings, batch_windows)
+    raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+
+
+@torch.no_grad()
+def rolls_from_motion_long(a, x: np.ndarray, window: int) -> np.ndarray:
+    """A's rolls ``[F, 3, P]`` for long motion ``x [F, 77, 3]``, in windows of ``window`` frames (batched;
+    the last padded with its final frame and masked)."""
+    F = len(x)
+    K = math.ceil(F / window)
+    xs = np.zeros((K * window, sk.N_ROWS, 3), np.float32)
+    xs[:F] = x
+    xs[F:] = x[-1]
+    mask = np.zeros(K * window, bool)
+    mask[:F] = True
+    dev = next(a.parameters()).device
+    xt = torch.from_numpy(xs).view(K, window, sk.N_ROWS, 3).to(dev)
+    mt = torch.from_numpy(mask).view(K, window).to(dev)
+    rolls = a.midi_from_motion(xt, mask=mt)
+    return rolls.reshape(K * window, *rolls.shape[2:])[:F].float().cpu().numpy()

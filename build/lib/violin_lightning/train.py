@@ -1,0 +1,73 @@
+"""Thin Hydra entry points: ``violin-train-a`` (A) and ``violin-train-m`` (M).
+
+Each composes the config, prints it, saves it beside the checkpoints, seeds everything,
+instantiates the data module, model, callbacks, loggers and trainer from their ``_target_`` nodes,
+fits (and tests), and returns the metric a sweeper optimises.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from violin_lightning import checkpoints, utils
+
+#: The Hydra configs: the repository's top-level ``conf/`` (``violin_lightning/conf`` links to it in a checkout
+#: and is a copy of it inside the wheel).
+CONFIG_PATH = str(Path(__file__).resolve().parent / "conf")
+
+
+@utils.task_wrapper
+def train(cfg: DictConfig) -> dict:
+    """Fit (and optionally test) the task's model. Returns the logged metrics."""
+    import lightning as L
+
+    out_dir = Path(cfg.paths.output_dir)
+    utils.print_config_tree(cfg, save_to=out_dir / "config.yaml")
+    L.seed_everything(cfg.seed, workers=True)
+
+    datamodule = hydra.utils.instantiate(cfg.data)
+    model = hydra.utils.instantiate(cfg.model)
+    callbacks = utils.instantiate_dict(cfg.get("callbacks"))
+    loggers = utils.instantiate_dict(cfg.get("logger"))
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+
+    ckpt_path = cfg.get("ckpt_path")
+    if ckpt_path:  # refused before anything is built when the safe loader would refuse it
+        checkpoints.read_checkpoint(ckpt_path, "ckpt_path")
+    trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=True)
+    metrics = {k: v for k, v in trainer.callback_metrics.items()}
+
+    ckpt_cb = trainer.checkpoint_callback
+    last = Path(ckpt_cb.dirpath) / "last.ckpt" if ckpt_cb is not None and ckpt_cb.dirpath else None
+    if last is not None and last.exists():
+        utils.log.info("checkpoint: %s", last)
+        if cfg.get("link_name"):
+            link = utils.link_stable(last, Path(cfg.paths.runs_dir) / cfg.task_name / f"{cfg.link_name}.ckpt")
+            utils.log.info("linked as %s", link)
+
+    if cfg.get("test"):
+        trainer.test(model, datamodule=datamodule, ckpt_path="last" if last is not None and last.exists() else None,
+                     weights_only=True)
+        metrics.update(trainer.callback_metrics)
+
+    # The TensorBoard HParams view compares runs (e.g. the λ_ARD arms) on their final metrics.
+    hparams = utils.hparams_for_logging(cfg)
+    final = {k: float(v) for k, v in metrics.items() if k.startswith(("val/", "test/"))}
+    for lg in loggers:
+        if hasattr(lg, "log_hyperparams"):
+            lg.log_hyperparams(hparams, metrics=final)
+
+    value = utils.metric_value(metrics, cfg.get("optimized_metric"))
+    utils.log.info("%s = %s", cfg.get("optimized_metric"), value)
+    return {k: (float(v) if hasattr(v, "item") else v) for k, v in metrics.items()} | {"optimized": value}
+
+
+def _main(cfg: DictConfig) -> float | None:
+    return train(cfg)["optimized"]
+
+
+main_a = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_a")(_main)
+main_m = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_m")(_main)

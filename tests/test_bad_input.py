@@ -1,0 +1,307 @@
+"""The bad-input matrix: every case is one clear message naming the option or file, raised before any
+heavy work, with nothing written; the console scripts print it on one line and exit 2.
+
+The validation functions are tested in-process (:data:`CASES`); a few subprocess tests check the
+one-line output and exit code of each console script; a crafted checkpoint whose ``__reduce__``
+writes a file is passed to every loader and never runs. ``docs/bad_input.md`` is this matrix,
+rendered by :func:`render_table` (``python -m tests.test_bad_input`` rewrites it).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile as sf
+import torch
+
+from tests.test_generate import a_ckpt, m_ckpt, write_audio  # noqa: F401 - fixtures
+from violin_lightning import cli, validate
+from violin_lightning.errors import InputError
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs" / "bad_input.md"
+BIN = Path(sys.executable).parent
+
+
+@dataclass(frozen=True)
+class Case:
+    command: str  # console script
+    args: tuple[str, ...]  # its arguments; {tmp}, {m_ckpt}, {a_ckpt}, {crafted}, {audio}, {file} are filled in
+    what: str  # the input, in words
+    expect: str  # a part of the one-line message
+
+
+HYDRA = {"violin-train-a": ("train_a", validate.check_train), "violin-train-m": ("train_m", validate.check_train),
+         "violin-evaluate": ("evaluate", validate.check_evaluate), "violin-generate": ("generate", validate.check_generate)}  # fmt: skip
+GEN = ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen")
+EVAL = ("ckpt={m_ckpt}", "a_ckpt={a_ckpt}", "data.window=24", "data.n_mels=16")
+
+CASES: list[Case] = [
+    # trainers
+    Case("violin-train-a", ("model.d_model=-1",), "a negative width", "model.d_model must be >= 1, got -1"),
+    Case("violin-train-a", ("model.n_heads=3",), "heads that do not divide the width", "model.d_model (32) must be divisible by model.n_heads (3)"),
+    Case("violin-train-a", ("data.window=0",), "an empty window", "data.window must be >= 1, got 0"),
+    Case("violin-train-a", ("data.window=4",), "a window no longer than the prefix", "data.window (4) must be longer than data.n_prev (4) frames"),
+    Case("violin-train-a", ("data.batch_size=0",), "an empty batch", "data.batch_size must be >= 1, got 0"),
+    Case("violin-train-a", ("model.dropout=1.5",), "dropout above 1", "model.dropout must be < 1, got 1.5"),
+    Case("violin-train-a", ("trainer.max_steps=0",), "no training steps", "trainer.max_steps must be >= 1, got 0"),
+    Case("violin-train-a", ("model.lr=0",), "a zero learning rate", "model.lr must be > 0, got 0"),
+    Case("violin-train-a", ("data.fps=0",), "a zero frame rate", "data.fps must be >= 1, got 0"),
+    Case("violin-train-a", ("data.pitch_max=40",), "a pitch range that ends before it starts", "data.pitch_max must be >= 55, got 40"),
+    Case("violin-train-a", ("model.d_modl=64",), "a mistyped key", "Could not override 'model.d_modl'"),
+    Case("violin-train-a", ("data=nope",), "an unknown config group option", "Could not find 'data/nope'"),
+    Case("violin-train-a", ("ckpt_path={tmp}/missing.ckpt",), "a resume checkpoint that does not exist", "ckpt_path: checkpoint"),
+    Case("violin-train-a", ("ckpt_path={crafted}",), "a crafted resume checkpoint", "was refused"),
+    Case("violin-train-a", ("data=takes", "data.data_dir={tmp}/typo"), "recorded takes in a mistyped folder", "does not exist (data=takes reads recorded takes; nothing is synthesised)"),
+    Case("violin-train-a", ("data=takes", "data.data_dir={tmp}"), "recorded takes in a folder without takes", "holds no takes"),
+    Case("violin-train-m", ("model.lambda_ard=-1",), "a negative λ_ARD", "model.lambda_ard must be >= 0, got -1"),
+    Case("violin-train-m", ("model.timesteps=0",), "no diffusion steps", "model.timesteps must be >= 1, got 0"),
+    Case("violin-train-m", ("model.compute_ard=true", "model.a_checkpoint={tmp}/none.ckpt"), "an A that does not exist", "does not exist; train A first"),
+    Case("violin-train-m", ("model.compute_ard=true", "model.a_checkpoint={m_ckpt}"), "an M checkpoint given as A", "is an M (motion generator) checkpoint, not an A checkpoint"),
+    Case("violin-train-m", ("ckpt_path={crafted}",), "a crafted resume checkpoint", "was refused"),
+    Case("violin-train-m", ("model.val_sampler_steps=0",), "no validation sampling steps", "model.val_sampler_steps must be >= 1, got 0"),
+    # evaluate
+    Case("violin-evaluate", (*EVAL, "n_windows=-1"), "a negative window count", "n_windows must be >= 1, got -1"),
+    Case("violin-evaluate", (*EVAL, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),
+    Case("violin-evaluate", (*EVAL, "sampler=foo"), "an unknown sampler", "sampler must be one of ddim, ddpm; got 'foo'"),
+    Case("violin-evaluate", (*EVAL, "eta=-1"), "a negative eta", "eta must be >= 0, got -1"),
+    Case("violin-evaluate", (*EVAL, "seeds=[]"), "no seeds", "seeds must hold at least one seed"),
+    Case("violin-evaluate", (*EVAL, "device=foo"), "an unknown device", "device: device 'foo' is not a device name"),
+    Case("violin-evaluate", ("ckpt={tmp}/missing.ckpt",), "an M checkpoint that does not exist", "ckpt (M): M checkpoint"),
+    Case("violin-evaluate", ("ckpt={a_ckpt}",), "an A checkpoint given as M", "is an A (audio generator) checkpoint, not an M checkpoint"),
+    Case("violin-evaluate", ("ckpt={crafted}",), "a crafted M checkpoint", "was refused"),
+    Case("violin-evaluate", ("ckpt={m_ckpt}", "a_ckpt={m_ckpt}"), "an M checkpoint given as A", "a_ckpt: "),
+    Case("violin-evaluate", ("ckpt={m_ckpt}", "a_ckpt={crafted}"), "a crafted A checkpoint", "was refused"),
+    Case("violin-evaluate", ("ckpt={m_ckpt}", "judge_a_ckpt={crafted}"), "a crafted judge checkpoint", "was refused"),
+    Case("violin-evaluate", ("ckpt={m_ckpt}", "a_ckpt={a_ckpt}"), "an M trained on other data (16 mel bins, the data 128)", "was trained with n_mels=16 but the data has n_mels=128"),
+    Case("violin-evaluate", ("ckpt={m_ckpt}", "data.window=24", "data.n_mels=16"), "no A for the ARD column", "the ARD column needs A"),
+    # generate
+    Case("violin-generate", ("ckpt={m_ckpt}",), "no audio file", "audio=... is required"),
+    Case("violin-generate", ("audio={tmp}/missing.wav", "ckpt={m_ckpt}"), "an audio file that does not exist", "audio: audio file"),
+    Case("violin-generate", ("audio={file}", "ckpt={m_ckpt}", "out={tmp}/gen"), "a file that is not audio", "could not be read"),
+    Case("violin-generate", (*GEN, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),
+    Case("violin-generate", (*GEN, "eta=-3"), "a negative eta", "eta must be >= 0, got -3"),
+    Case("violin-generate", (*GEN, "camera=foo"), "an unknown camera", "camera must be one of"),
+    Case("violin-generate", (*GEN, "mode=foo"), "an unknown long-form mode", "mode must be one of autoregressive, inpaint"),
+    Case("violin-generate", (*GEN, "overlap=0.7"), "an overlap over half a window", "overlap must be <= 0.5, got 0.7"),
+    Case("violin-generate", (*GEN, "window=0"), "an empty window", "window must be >= 1, got 0"),
+    Case("violin-generate", (*GEN, "window=2"), "a window shorter than the previous frames", "window=2 is too short"),
+    Case("violin-generate", (*GEN, "batch_windows=0"), "no windows per round", "batch_windows must be >= 1, got 0"),
+    Case("violin-generate", (*GEN, "performer=1.7"), "a fractional performer", "performer must be an integer, got 1.7"),
+    Case("violin-generate", (*GEN, "performer=5"), "a performer M does not know", "performer 5 is outside 0..1"),
+    Case("violin-generate", (*GEN, "a_ckpt={m_ckpt}"), "an M checkpoint given as A", "is an M (motion generator) checkpoint, not an A checkpoint"),
+    Case("violin-generate", ("audio={audio}", "ckpt={crafted}", "out={tmp}/gen"), "a crafted M checkpoint", "was refused"),
+    Case("violin-generate", (*GEN, "a_ckpt={crafted}"), "a crafted A checkpoint", "was refused"),
+    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={file}/sub"), "an output folder under a file", "cannot be created"),
+    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}"), "an output folder that is not empty", "exists and is not empty"),
+    # prepare
+    Case("violin-prepare", ("--data-dir", "{tmp}", "--fps", "0"), "a zero frame rate", "--fps must be >= 1, got 0"),
+    Case("violin-prepare", ("--data-dir", "{tmp}", "--n-mels", "0"), "no mel bins", "--n-mels must be >= 1, got 0"),
+    Case("violin-prepare", ("--data-dir", "{tmp}/missing"), "a data folder that does not exist", "does not exist or is not a folder"),
+    Case("violin-prepare", ("--data-dir", "{tmp}", "--val-fraction", "0.6", "--test-fraction", "0.5"), "split fractions that leave no training data", "must be < 1"),
+    Case("violin-prepare", ("--data-dir", "{tmp}/partial"), "a take folder without meta.json", "has motion.npz but no meta.json"),
+    # synth
+    Case("violin-synth", ("{tmp}/synth", "--pieces", "0"), "no pieces", "--pieces must be >= 1, got 0"),
+    Case("violin-synth", ("{tmp}/synth", "--fps", "0"), "a zero frame rate", "--fps must be >= 1, got 0"),
+    Case("violin-synth", ("{tmp}/synth", "--seconds", "-1"), "a negative length", "--seconds must be > 0, got -1"),
+    Case("violin-synth", ("{file}/synth",), "an output folder under a file", "cannot be created"),
+]  # fmt: skip
+
+
+class Evil:
+    """Pickles to ``os.system("touch <marker>")``: loading it with a full unpickler runs that."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory, m_ckpt, a_ckpt):  # noqa: F811 - the imported fixtures
+    tmp = tmp_path_factory.mktemp("bad input")
+    marker = tmp / "PWNED"
+    crafted = tmp / "crafted.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": Evil(marker)}, crafted)
+    (tmp / "not_audio.txt").write_text("hello")
+    (tmp / "partial").mkdir()
+    np.savez(tmp / "partial" / "motion.npz", joints=np.zeros((2, 73, 3)))
+    audio = write_audio(tmp / "in.wav", 0.5)
+    return {"tmp": tmp, "marker": marker, "crafted": crafted, "m_ckpt": m_ckpt, "a_ckpt": a_ckpt, "audio": audio,
+            "file": tmp / "not_audio.txt"}  # fmt: skip
+
+
+def _fill(args: tuple[str, ...], env: dict) -> list[str]:
+    return [a.format(**{k: str(v) for k, v in env.items()}) for a in args]
+
+
+def _run_in_process(case: Case, env: dict) -> str:
+    """The case's message: validation on the composed config, then the command's run in-process (for
+    what is found only after loading); raises AssertionError if nothing is refused."""
+    args = _fill(case.args, env)
+    with pytest.raises((InputError, SystemExit)) as info:
+        if case.command in HYDRA:
+            name, check = HYDRA[case.command]
+            base = [] if case.command == "violin-generate" else ["experiment=smoke"]
+            cfg = cli.compose_command_line(name, [*base, f"paths.root_dir={env['tmp']}", *args])
+            check(cfg)
+            _run_after_checks(case.command, cfg)
+        elif case.command == "violin-prepare":
+            from violin_lightning.data.cache import main
+
+            _argparse_exit(main(args))
+        else:
+            from violin_lightning.data.synthetic import main
+
+            _argparse_exit(main(args))
+    return str(info.value)
+
+
+def _argparse_exit(code: int) -> None:
+    if code != 0:
+        raise SystemExit(code)
+
+
+def _run_after_checks(command: str, cfg) -> None:
+    if command == "violin-generate":
+        from violin_lightning import generate
+
+        generate._run(cfg)
+    elif command == "violin-evaluate":
+        from violin_lightning import evaluate
+
+        evaluate.evaluate(cfg)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"{c.command[7:]}: {c.what}" for c in CASES])
+def test_bad_input_is_refused_with_one_clear_message(case, env, capsys):
+    before = sorted(p.name for p in env["tmp"].iterdir())
+    msg = _run_in_process(case, env)
+    if msg in ("2", "1"):  # an argparse command: the message is on stderr
+        assert msg == "2"
+        msg = capsys.readouterr().err.strip()
+        assert msg.count("\n") == 0 and msg.startswith(f"{case.command}: error: ")
+    assert case.expect in msg, msg
+    assert sorted(p.name for p in env["tmp"].iterdir()) == before  # nothing written
+    assert not env["marker"].exists()
+
+
+def test_check_compatible_names_both_performer_counts(m_ckpt):  # noqa: F811
+    from violin_lightning import checkpoints
+
+    class Data:
+        fps, pitch_min, pitch_max, n_prev, window, n_performers = 30, 55, 102, 4, 24, 6
+        feature_cfg = {"n_mels": 16}
+
+    with pytest.raises(InputError, match="knows 2 performers but the data has 6"):
+        validate.check_compatible(checkpoints.load_m(m_ckpt), Data(), "M")
+
+
+def _script(command: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    exe = [str(BIN / command)] if command.startswith("violin-") else [sys.executable, *command.split()]
+    return subprocess.run([*exe, *args], capture_output=True, text=True, timeout=300, cwd=cwd)
+
+
+def test_a_crafted_checkpoint_never_runs_in_any_loader(env, tmp_path):
+    """The crafted file goes to every loader: each command exits 2 with one line; the file's code
+    never runs (its marker file is never written)."""
+    from violin_lightning import checkpoints
+    from violin_lightning.models.audio_generator import AudioGeneratorModule
+
+    for load in (AudioGeneratorModule.load_frozen, checkpoints.load_a, checkpoints.load_m):
+        with pytest.raises(InputError, match="was refused"):
+            load(env["crafted"])
+    c = str(env["crafted"])
+    runs = [
+        ("violin-generate", [f"audio={env['audio']}", f"ckpt={c}", f"out={tmp_path}/g1"]),
+        ("violin-generate", [f"audio={env['audio']}", f"ckpt={env['m_ckpt']}", f"a_ckpt={c}", f"out={tmp_path}/g2"]),
+        ("violin-evaluate", [f"ckpt={c}", f"paths.root_dir={tmp_path}"]),
+        ("violin-evaluate", [f"ckpt={env['m_ckpt']}", f"a_ckpt={c}", f"paths.root_dir={tmp_path}"]),
+        ("violin-evaluate", [f"ckpt={env['m_ckpt']}", f"judge_a_ckpt={c}", f"paths.root_dir={tmp_path}"]),
+        ("violin-train-a", ["experiment=smoke", f"paths.root_dir={tmp_path}", f"ckpt_path={c}"]),
+        ("violin-train-m", ["experiment=smoke", f"paths.root_dir={tmp_path}", f"ckpt_path={c}"]),
+        (str(ROOT / "scripts" / "compare_a.py"), ["--a", c, "--judge", c, "experiment=smoke", f"paths.root_dir={tmp_path}"]),
+    ]  # fmt: skip
+    for command, args in runs:
+        out = _script(command, args, tmp_path)
+        lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+        assert out.returncode == 2, (command, out.stderr[-1500:])
+        assert len(lines) == 1 and "was refused" in lines[0] and lines[0].split(":")[0] in command, (command, lines)
+        assert not env["marker"].exists(), command
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no run dirs, no data
+
+
+@pytest.mark.parametrize("command, args, expect", [
+    ("violin-train-a", ["experiment=smoke", "model.d_model=-1"], "model.d_model must be >= 1"),
+    ("violin-train-m", ["experiment=smoke", "model.d_modl=3"], "Could not override 'model.d_modl'"),
+    ("violin-evaluate", ["n_windows=-1"], "n_windows must be >= 1"),
+    ("violin-generate", [], "audio=... is required"),
+    ("violin-prepare", ["--data-dir", ".", "--fps", "0"], "--fps must be >= 1"),
+    ("violin-synth", ["out", "--pieces", "0"], "--pieces must be >= 1"),
+])  # fmt: skip
+def test_console_scripts_print_one_line_and_exit_2(command, args, expect, tmp_path):
+    out = _script(command, [*args, *([f"paths.root_dir={tmp_path}"] if command[7] in "tge" else [])], tmp_path)
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert out.returncode == 2 and len(lines) == 1, out.stderr[-1500:]
+    assert lines[0].startswith(f"{command}: error: ") and expect in lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unusual_but_valid_audio_works_with_a_warning(m_ckpt, tmp_path, monkeypatch):  # noqa: F811
+    """8-bit, 96 kHz stereo and silent audio generate motion; the user hears of what is unusual. A
+    WAV whose header claims more samples than it holds is read with a warning that says so."""
+    from violin_lightning import generate
+
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    t = np.arange(int(0.6 * 96000)) / 96000
+    y = 0.2 * np.sin(2 * np.pi * 440 * t)
+    sf.write(tmp_path / "hi.wav", np.stack([y, y], 1), 96000)
+    sf.write(tmp_path / "u8.wav", y[::4], 24000, subtype="PCM_U8")
+    sf.write(tmp_path / "silent.wav", 0 * y, 96000)
+    for name in ("hi.wav", "u8.wav", "silent.wav"):
+        r = generate.generate(tmp_path / name, m_ckpt, tmp_path / f"out-{name}", steps=2, video=False, progress=False)
+        assert (tmp_path / f"out-{name}" / "motion.npz").is_file() and r["n_frames"] == 18
+        assert any("silent" in m for m in r["messages"]) == (name == "silent.wav")
+    long = tmp_path / "truncated.wav"
+    sf.write(long, y[:48000], 96000, subtype="PCM_16")
+    data = long.read_bytes()
+    header = bytearray(data[:44])
+    header[40:44] = (96000 * 2 * 3600).to_bytes(4, "little")  # the data chunk claims an hour
+    long.write_bytes(bytes(header) + data[44:])
+    with pytest.warns(UserWarning, match="header claims 3600.0 s but it holds 0.50 s"):
+        generate.generate(long, m_ckpt, tmp_path / "out-truncated", steps=2, video=False, progress=False)
+
+
+def render_table() -> str:
+    """``docs/bad_input.md``: the matrix as a table (command, input, message)."""
+    rows = [f"| `{c.command}` | {c.what} | `{' '.join(c.args)}` | {c.expect} |" for c in CASES]
+    return "\n".join([
+        "# Bad input: what each command refuses, and the message it prints",
+        "",
+        "Each row is a test (`tests/test_bad_input.py`, generated by `python -m tests.test_bad_input`).",
+        "Every command checks its options and inputs before any heavy work and prints one line,",
+        "`<command>: error: <message>`, exits with code 2 and writes nothing. `{tmp}`, `{m_ckpt}`, ... stand",
+        "for files the test makes; `{crafted}` is a checkpoint whose unpickling would run a shell command.",
+        f"The train and evaluate rows are composed with `experiment=smoke`. {len(CASES)} cases.",
+        "",
+        "| command | input | arguments | message (a part of it) |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+    ])  # fmt: skip
+
+
+def test_docs_table_is_the_matrix():
+    assert DOCS.read_text() == render_table(), "run `python -m tests.test_bad_input` to rewrite docs/bad_input.md"
+
+
+if __name__ == "__main__":
+    DOCS.write_text(render_table())
+    print(f"wrote {DOCS} ({len(CASES)} cases)")

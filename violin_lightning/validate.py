@@ -1,0 +1,300 @@
+"""Validate first: each command's options and inputs, checked before any heavy work (data synthesis,
+model load, audio decode, sampling) by one function per command. Each raises
+:class:`~violin_lightning.errors.InputError` with one message that names the option or file and what
+is wrong; the console scripts turn it into one line on stderr and exit code 2
+(:mod:`violin_lightning.cli`).
+
+    check_train(cfg)      violin-train-a, violin-train-m
+    check_evaluate(cfg)   violin-evaluate
+    check_generate(cfg)   violin-generate
+    check_prepare(args)   violin-prepare
+    check_synth(args)     violin-synth
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from violin_lightning.errors import InputError
+
+CAMERAS = ("side", "front", "top", "left", "back")
+
+
+def _number(name: str, v: Any, *, integer: bool = False, low: float | None = None, high: float | None = None,
+            low_open: bool = False, high_open: bool = False, allow_none: bool = False) -> None:  # fmt: skip
+    """``v`` must be a number (an integer when ``integer``) in the given bounds; ``name`` names it."""
+    if v is None and allow_none:
+        return
+    ok_type = isinstance(v, int) and not isinstance(v, bool) if integer else isinstance(v, (int, float)) and not isinstance(v, bool)
+    if not ok_type or (not integer and not math.isfinite(float(v))):
+        raise InputError(f"{name} must be {'an integer' if integer else 'a finite number'}, got {v!r}")
+    if low is not None and (v <= low if low_open else v < low):
+        raise InputError(f"{name} must be {'>' if low_open else '>='} {low:g}, got {v!r}")
+    if high is not None and (v >= high if high_open else v > high):
+        raise InputError(f"{name} must be {'<' if high_open else '<='} {high:g}, got {v!r}")
+
+
+def _choice(name: str, v: Any, choices: tuple) -> None:
+    if v not in choices:
+        raise InputError(f"{name} must be one of {', '.join(map(str, choices))}; got {v!r}")
+
+
+def _file(name: str, path: Any, what: str) -> Path:
+    p = Path(str(path))
+    if not p.exists():
+        raise InputError(f"{name}: {what} {p} does not exist")
+    if not p.is_file():
+        raise InputError(f"{name}: {what} {p} is not a file")
+    return p
+
+
+def _checkpoint(name: str, path: Any, kind: str) -> Path:
+    """The file exists, the safe loader accepts it, and it is an ``kind`` ("A" or "M") checkpoint."""
+    from violin_lightning import checkpoints
+
+    p = _file(name, path, f"{kind} checkpoint")
+    found = checkpoints.checkpoint_kind(checkpoints.read_checkpoint(p, f"{kind} checkpoint ({name})"))
+    if found != kind:
+        what = {"A": "an A (audio generator)", "M": "an M (motion generator)", None: "not a model"}[found]
+        raise InputError(f"{name}: {p} is {what} checkpoint, not {'an A' if kind == 'A' else 'an M'} checkpoint")
+    return p
+
+
+def _writable_dir(name: str, path: Any) -> None:
+    """``path`` can be created (or is a folder) and its nearest existing parent is writable."""
+    p = Path(str(path))
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{name}: {p} exists and is not a folder")
+    q = p
+    while not q.exists():
+        q = q.parent
+    if not q.is_dir():
+        raise InputError(f"{name}: {p} cannot be created: {q} is a file")
+    if not os.access(q, os.W_OK | os.X_OK):
+        raise InputError(f"{name}: {p} cannot be created: {q} is not writable")
+
+
+# --- data and models ----------------------------------------------------------------------------
+
+
+def check_data(data: DictConfig) -> None:
+    """The data module's settings (``data.*``)."""
+    _number("data.fps", data.fps, integer=True, low=1)
+    _number("data.window", data.window, integer=True, low=1)
+    _number("data.hop", data.get("hop"), integer=True, low=1, allow_none=True)
+    _number("data.n_prev", data.n_prev, integer=True, low=0)
+    _number("data.batch_size", data.batch_size, integer=True, low=1)
+    _number("data.n_mels", data.n_mels, integer=True, low=1)
+    _number("data.sample_rate", data.sample_rate, integer=True, low=1)
+    _number("data.num_workers", data.get("num_workers", 0), integer=True, low=0)
+    _number("data.pitch_min", data.pitch_min, integer=True, low=0, high=127)
+    _number("data.pitch_max", data.pitch_max, integer=True, low=data.pitch_min, high=127)
+    for k in ("val_fraction", "test_fraction"):
+        _number(f"data.{k}", data.get(k, 0.15), low=0, high=1, high_open=True)
+    if data.n_prev >= data.window:
+        raise InputError(f"data.window ({data.window}) must be longer than data.n_prev ({data.n_prev}) frames")
+    root = Path(str(data.data_dir))
+    if data.get("source", "synthetic") == "takes":
+        if not root.is_dir():
+            raise InputError(f"data.data_dir: {root} does not exist (data=takes reads recorded takes; nothing is synthesised)")
+        if not any(p for p in root.rglob("meta.json") if not p.parent.name.startswith(".")):
+            raise InputError(f"data.data_dir: {root} holds no takes (no <take>/meta.json; see the README, 'Takes')")
+
+
+def check_model(model: DictConfig, task: str) -> None:
+    """The model's settings (``model.*``) of A (``task="a"``) or M (``"m"``)."""
+    for k in ("d_model", "n_heads", "d_ff", "n_enc"):
+        _number(f"model.{k}", model[k], integer=True, low=1)
+    _number("model.n_dec", model.n_dec, integer=True, low=0)
+    if model.d_model % model.n_heads:
+        raise InputError(f"model.d_model ({model.d_model}) must be divisible by model.n_heads ({model.n_heads})")
+    _number("model.dropout", model.get("dropout", 0.0), low=0, high=1, high_open=True)
+    _number("model.lr", model.lr, low=0, low_open=True)
+    _number("model.weight_decay", model.get("weight_decay", 0.0), low=0)
+    _number("model.warmup_steps", model.get("warmup_steps", 0), integer=True, low=0)
+    if task == "m":
+        _number("model.timesteps", model.timesteps, integer=True, low=1)
+        _number("model.n_performers", model.n_performers, integer=True, low=1)
+        _number("model.lambda_ard", model.lambda_ard, low=0)  # "model.lambda_ard must be >= 0"
+        _number("model.val_sampler_steps", model.get("val_sampler_steps", 50), integer=True, low=1,
+                high=model.timesteps)  # fmt: skip
+    if task == "a":
+        _number("model.attn_window", model.get("attn_window"), integer=True, low=0, allow_none=True)
+
+
+def check_train(cfg: DictConfig) -> None:
+    """``violin-train-a`` / ``violin-train-m``: data, model, schedule, the resume checkpoint and (for M)
+    the A it needs."""
+    task = str(cfg.task_name)
+    check_data(cfg.data)
+    check_model(cfg.model, task)
+    _number("trainer.max_steps", cfg.trainer.max_steps, integer=True, low=1)
+    vci = cfg.trainer.get("val_check_interval")
+    if isinstance(vci, int):
+        _number("trainer.val_check_interval", vci, integer=True, low=1)
+    if cfg.get("ckpt_path"):
+        from violin_lightning import checkpoints
+
+        checkpoints.read_checkpoint(_file("ckpt_path", cfg.ckpt_path, "checkpoint"), "ckpt_path")
+    if task == "m":
+        two = (cfg.get("callbacks") or {}).get("two_phase") or {}
+        needs_a = bool(cfg.model.compute_ard) or float(cfg.model.lambda_ard) > 0
+        if needs_a:
+            if not cfg.model.get("a_checkpoint"):
+                raise InputError("model.a_checkpoint is not set, and M needs A (compute_ard or lambda_ard > 0); "
+                                 "train A first with `make train-a`")  # fmt: skip
+            if not Path(str(cfg.model.a_checkpoint)).is_file():
+                raise InputError(f"model.a_checkpoint: A checkpoint {cfg.model.a_checkpoint} does not exist; train A "
+                                 "first with `make train-a`, or run with model.compute_ard=false model.lambda_ard=0")  # fmt: skip
+            _checkpoint("model.a_checkpoint", cfg.model.a_checkpoint, "A")
+        if two and two.get("switch_step") is not None:
+            _number("callbacks.two_phase.switch_step", two.switch_step, integer=True, low=0)
+
+
+# --- evaluation and generation ------------------------------------------------------------------
+
+
+def _sampling(cfg: DictConfig, timesteps: int | None = None) -> None:
+    from violin_lightning.models.diffusion import SAMPLERS
+
+    _choice("sampler", cfg.sampler, SAMPLERS)
+    _number("steps", cfg.steps, integer=True, low=1, high=timesteps)
+    _number("eta", cfg.eta, low=0)
+    _number("seed", cfg.get("seed", 0), integer=True, low=0)
+
+
+def check_evaluate(cfg: DictConfig) -> None:
+    """``violin-evaluate``: sampling options, window count, seeds, the checkpoints and the data."""
+    from violin_lightning.evaluate import resolve_arms
+
+    _sampling(cfg)
+    _number("n_windows", cfg.get("n_windows"), integer=True, low=1, allow_none=True)
+    seeds = cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds]
+    if not seeds:
+        raise InputError("seeds must hold at least one seed, got []")
+    for s in seeds:
+        _number("seeds", s, integer=True, low=0)
+    _device("device", cfg.device)
+    check_data(cfg.data)
+    for name, path in resolve_arms(cfg.ckpt).items():
+        _checkpoint(f"ckpt ({name})", path, "M")
+    for key in ("a_ckpt", "judge_a_ckpt"):
+        if cfg.get(key):
+            _checkpoint(key, cfg[key], "A")
+    _writable_dir("out", Path(str(cfg.out)).parent)
+
+
+def check_compatible(m, data: Any, what: str) -> None:
+    """M (loaded) against the data it is evaluated on: fps, window, pitch range, prefix, mel bins and
+    the number of performers (``data``: the data config or a set-up data module). Names both values."""
+    hp = m.hparams
+
+    def theirs(key: str):
+        if isinstance(data, DictConfig):
+            return data.get(key)
+        if key == "n_mels":
+            return getattr(data, "feature_cfg", {}).get("n_mels")
+        return getattr(data, key, None)
+
+    window = (getattr(m, "data_hparams", None) or {}).get("window")
+    for key, mine in (("fps", hp.fps), ("pitch_min", hp.pitch_min), ("pitch_max", hp.pitch_max),
+                      ("n_prev", hp.n_prev), ("n_mels", hp.n_mels), ("window", window)):  # fmt: skip
+        other = theirs(key)
+        if mine is not None and other is not None and abs(float(mine) - float(other)) > 1e-6:
+            raise InputError(f"{what} was trained with {key}={mine:g} but the data has {key}={other:g}")
+    if not isinstance(data, DictConfig) and int(data.n_performers) != int(hp.n_performers):
+        raise InputError(f"{what} knows {hp.n_performers} performers but the data has {data.n_performers}")
+
+
+def _device(name: str, device: Any) -> None:
+    from violin_lightning import checkpoints
+
+    try:
+        checkpoints.resolve_device(str(device))
+    except InputError as err:
+        raise InputError(f"{name}: {err}") from None
+
+
+def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overlap: Any, performer: Any, window: Any,
+                           batch_windows: Any, camera: str, seed: Any = 0) -> None:  # fmt: skip
+    """The sampling, long-form and preview options of ``violin-generate`` (also checked when
+    :func:`violin_lightning.generate.generate` is called from Python)."""
+    from violin_lightning.models.diffusion import SAMPLERS
+    from violin_lightning.models.longform import MODES
+
+    _choice("sampler", sampler, SAMPLERS)
+    _number("steps", steps, integer=True, low=1)
+    _number("eta", eta, low=0)
+    _number("seed", seed, integer=True, low=0)
+    _choice("mode", mode, MODES)
+    _number("overlap", overlap, low=0, low_open=True, high=0.5)
+    _number("performer", performer, integer=True, low=0)
+    _number("window", window, integer=True, low=1, allow_none=True)
+    _number("batch_windows", batch_windows, integer=True, low=1)
+    _choice("camera", camera, CAMERAS)
+
+
+def check_generate(cfg: DictConfig) -> None:
+    """``violin-generate``: the audio file, the checkpoints, the options and the output folder."""
+    if OmegaConf.is_missing(cfg, "audio") or not cfg.audio:
+        raise InputError("audio=... is required: the audio file to generate motion for (quote a path with spaces: "
+                         "\"audio='my take.wav'\")")
+    _file("audio", cfg.audio, "audio file")
+    _checkpoint("ckpt", cfg.ckpt, "M")
+    if cfg.get("a_ckpt"):
+        _checkpoint("a_ckpt", cfg.a_ckpt, "A")
+    check_generate_options(cfg.sampler, cfg.steps, cfg.eta, cfg.mode, cfg.overlap, cfg.performer, cfg.get("window"),
+                           cfg.batch_windows, cfg.camera, cfg.get("seed", 0))  # fmt: skip
+    _device("device", cfg.device)
+    out = Path(str(cfg.out))
+    _writable_dir("out", out)
+    if out.is_dir() and any(out.iterdir()) and not cfg.get("overwrite"):
+        raise InputError(f"out: output folder {out} exists and is not empty; choose another out=... or overwrite=true")
+
+
+def check_window(window: int, n_prev: int, what: str) -> None:
+    """A generation window must hold more frames than the clean prefix."""
+    if window <= n_prev:
+        raise InputError(f"window={window} is too short for {what}: it must be longer than its {n_prev} previous frames")
+
+
+# --- the argparse commands ----------------------------------------------------------------------
+
+
+def check_prepare(args: Any) -> None:
+    """``violin-prepare``: the data folder and the feature settings."""
+    root = Path(args.data_dir)
+    if not root.is_dir():
+        raise InputError(f"--data-dir: {root} does not exist or is not a folder")
+    _number("--fps", args.fps, integer=True, low=1)
+    _number("--sample-rate", args.sample_rate, integer=True, low=1)
+    _number("--n-mels", args.n_mels, integer=True, low=1)
+    _number("--n-fft", args.n_fft, integer=True, low=2, allow_none=True)
+    _number("--fmin", args.fmin, low=0)
+    _number("--fmax", args.fmax, low=args.fmin, low_open=True, allow_none=True)
+    _number("--pitch-min", args.pitch_min, integer=True, low=0, high=127)
+    _number("--pitch-max", args.pitch_max, integer=True, low=args.pitch_min, high=127)
+    _number("--max-gap-frames", args.max_gap_frames, integer=True, low=0)
+    _number("--workers", args.workers, integer=True, low=1)
+    for k in ("val_fraction", "test_fraction"):
+        _number(f"--{k.replace('_', '-')}", getattr(args, k), low=0, high=1, high_open=True)
+    if args.val_fraction + args.test_fraction >= 1:
+        raise InputError(f"--val-fraction + --test-fraction must be < 1, got {args.val_fraction + args.test_fraction:g}")
+    if args.split_file:
+        _file("--split-file", args.split_file, "split file")
+
+
+def check_synth(args: Any) -> None:
+    """``violin-synth``: sizes, rates and the output folder."""
+    _number("--performers", args.performers, integer=True, low=1)
+    _number("--pieces", args.pieces, integer=True, low=1)
+    _number("--seconds", args.seconds, low=0, low_open=True)
+    _number("--fps", args.fps, integer=True, low=1)
+    _number("--sample-rate", args.sample_rate, integer=True, low=1)
+    _number("--workers", args.workers, integer=True, low=1)
+    _writable_dir("out_dir", args.out_dir)
