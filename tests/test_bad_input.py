@@ -60,6 +60,7 @@ CASES: list[Case] = [
     Case("violin-train-a", ("ckpt_path={crafted}",), "a crafted resume checkpoint", "was refused"),
     Case("violin-train-a", ("data=takes", "data.data_dir={tmp}/typo"), "recorded takes in a mistyped folder", "does not exist (data=takes reads recorded takes; nothing is synthesised)"),
     Case("violin-train-a", ("data=takes", "data.data_dir={tmp}"), "recorded takes in a folder without takes", "holds no takes"),
+    Case("violin-train-a", ("data=takes",), "recorded takes with no folder given", "data.data_dir=... is required"),
     Case("violin-train-m", ("model.lambda_ard=-1",), "a negative λ_ARD", "model.lambda_ard must be >= 0, got -1"),
     Case("violin-train-m", ("model.timesteps=0",), "no diffusion steps", "model.timesteps must be >= 1, got 0"),
     Case("violin-train-m", ("model.compute_ard=true", "model.a_checkpoint={tmp}/none.ckpt"), "an A that does not exist", "does not exist; train A first"),
@@ -151,7 +152,7 @@ def _run_in_process(case: Case, env: dict) -> str:
             name, check = HYDRA[case.command]
             base = [] if case.command == "violin-generate" else ["experiment=smoke"]
             cfg = cli.compose_command_line(name, [*base, f"paths.root_dir={env['tmp']}", *args])
-            check(cfg)
+            cli.checked(check, cfg)
             _run_after_checks(case.command, cfg)
         elif case.command == "violin-prepare":
             from violin_lightning.data.cache import main

@@ -353,6 +353,19 @@ def test_failure_midway_leaves_no_folder(m_ckpt, tmp_path, monkeypatch):
     _no_partial(tmp_path, out)
 
 
+def test_a_full_disk_is_one_clear_error_and_leaves_no_folder(m_ckpt, tmp_path, monkeypatch):
+    import errno
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(export, "write_bvh", full)
+    out = tmp_path / "o"
+    with pytest.raises(gen.GenerateError, match=r"writing .*o failed \(No space left on device\); nothing was kept"):
+        gen.generate(write_audio(tmp_path / "a.wav", 0.5), m_ckpt, out, steps=2, video=False, progress=False)
+    _no_partial(tmp_path, out)
+
+
 def test_existing_output_folder_is_refused(m_ckpt, tmp_path):
     out = tmp_path / "o"
     out.mkdir()

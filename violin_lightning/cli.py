@@ -68,6 +68,16 @@ def compose_command_line(config_name: str, argv: list[str]) -> DictConfig:
         GlobalHydra.instance().clear()
 
 
+def checked(check: Callable[[DictConfig], None], cfg: DictConfig) -> None:
+    """``check(cfg)``, with a value left missing (``???``) reported as the option to give."""
+    from omegaconf.errors import MissingMandatoryValue
+
+    try:
+        check(cfg)
+    except MissingMandatoryValue as err:
+        raise InputError(f"{err.full_key}=... is required (it has no value)") from None
+
+
 def hydra_command(prog: str, config_name: str, check: Callable[[DictConfig], None], hydra_main: Callable[[], None],
                   argv: list[str] | None = None) -> None:  # fmt: skip
     """Run ``hydra_main`` (a ``@hydra.main`` function) for ``prog`` with the compose-and-validate steps
@@ -75,7 +85,7 @@ def hydra_command(prog: str, config_name: str, check: Callable[[DictConfig], Non
     args = sys.argv[1:] if argv is None else argv
     try:
         if not any(a.split("=", 1)[0] in _HYDRA_FLAGS for a in args):
-            check(compose_command_line(config_name, args))
+            checked(check, compose_command_line(config_name, args))
         hydra_main()
     except InputError as err:
         say_error(prog, err)

@@ -154,7 +154,7 @@ def evaluate(cfg: DictConfig) -> dict:
 
 @utils.task_wrapper
 def _run(cfg: DictConfig) -> dict:
-    validate.check_evaluate(cfg)
+    cli.checked(validate.check_evaluate, cfg)
     utils.print_config_tree(cfg, save_to=Path(cfg.paths.output_dir) / "config.yaml")
     return evaluate(cfg)
 

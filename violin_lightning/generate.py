@@ -163,7 +163,7 @@ def generate(
 
 
 def _run(cfg) -> dict:
-    validate.check_generate(cfg)
+    cli.checked(validate.check_generate, cfg)
     return generate(cfg.audio, cfg.ckpt, cfg.out, performer=int(cfg.performer), sampler=cfg.sampler, steps=int(cfg.steps),
                     eta=float(cfg.eta), mode=cfg.mode, overlap=float(cfg.overlap), seed=int(cfg.seed),
                     device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video), window=cfg.get("window"),

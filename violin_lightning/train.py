@@ -25,7 +25,7 @@ def train(cfg: DictConfig) -> dict:
     """Fit (and optionally test) the task's model. Returns the logged metrics."""
     import lightning as L
 
-    validate.check_train(cfg)
+    cli.checked(validate.check_train, cfg)
     out_dir = Path(cfg.paths.output_dir)
     utils.print_config_tree(cfg, save_to=out_dir / "config.yaml")
     L.seed_everything(cfg.seed, workers=True)

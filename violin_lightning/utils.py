@@ -141,7 +141,10 @@ def atomic_output_dir(out_dir: Path, overwrite: bool = False):
     os.umask(umask)
     os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary folder
     try:
-        yield tmp
+        try:
+            yield tmp
+        except OSError as err:  # a full disk, a folder that vanished: what was written is removed below
+            raise InputError(f"writing {out_dir} failed ({err.strerror or err}); nothing was kept") from None
         if out_dir.exists():
             old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
             os.replace(out_dir, old)

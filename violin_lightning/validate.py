@@ -98,6 +98,8 @@ def check_data(data: DictConfig) -> None:
         _number(f"data.{k}", data.get(k, 0.15), low=0, high=1, high_open=True)
     if data.n_prev >= data.window:
         raise InputError(f"data.window ({data.window}) must be longer than data.n_prev ({data.n_prev}) frames")
+    if data.get("source", "synthetic") == "takes" and data.get("data_dir") is None:
+        raise InputError("data.data_dir=... is required: data=takes reads the recorded takes in that folder")
     root = Path(str(data.data_dir))
     if data.get("source", "synthetic") == "takes":
         if not root.is_dir():

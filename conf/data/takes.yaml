@@ -4,4 +4,5 @@
 defaults:
   - synthetic
 source: takes
-data_dir: ???
+# The folder of recorded takes: required (data.data_dir=...).
+data_dir: null
