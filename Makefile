@@ -15,7 +15,7 @@ ARGS ?=
 AUDIO ?=
 CKPT ?= runs/m/latest.ckpt
 
-.PHONY: help setup demo data prepare train-a train-m ablate evaluate generate tensorboard \
+.PHONY: help setup demo data prepare train-a train-t train-m ablate evaluate generate tensorboard \
         test test-full bench lint format gpu-check clean
 
 help: ## Show this help
@@ -42,6 +42,9 @@ prepare: setup ## Prepare the feature cache (mel, rolls, violin-local motion) fo
 
 train-a: setup ## Train A (motion -> MIDI) on the demo experiment, then test; links runs/a/latest.ckpt
 	$(VENV)/bin/violin-train-a experiment=$(EXPERIMENT) $(ARGS)
+
+train-t: setup ## Train T (audio -> MIDI, the transcriber of guided generation), then test; links runs/t/latest.ckpt
+	$(VENV)/bin/violin-train-t experiment=$(EXPERIMENT) $(ARGS)
 
 train-m: setup ## Train M (audio -> motion) on the demo experiment; links runs/m/latest.ckpt
 	$(VENV)/bin/violin-train-m experiment=$(EXPERIMENT) $(ARGS)

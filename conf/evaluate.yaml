@@ -11,8 +11,14 @@ defaults:
   - _self_
 
 seed: 0
-# M checkpoint(s) to evaluate: a path, or a mapping {arm name: path}.
+# M checkpoint(s) to evaluate: a path, or a mapping {row name: path, or {ckpt: path, guide: {source, mode,
+# rows}}} (a guided row; ckpt: mean with guide mode snap is the mean pose snapped onto the guide).
 ckpt: ${paths.runs_dir}/m/latest.ckpt
+# T, the transcriber of guided rows whose guide source is t.
+t_ckpt: ${paths.runs_dir}/t/latest.ckpt
+# take: a guided window follows its slice of the guide planned on its whole take's transcription (as
+# long-form generation does); window: each window is transcribed and planned alone.
+guide_context: take
 # The A that scores ARD; null = the A stored in M's checkpoint. judge_a: a second A (another seed).
 a_ckpt: null
 judge_a_ckpt: null
@@ -20,7 +26,9 @@ sampler: ddim
 steps: 50
 eta: 0.0
 seeds: [0]
-# Number of test windows (null = all).
+# The split scored: test (the table), or val (choosing settings without looking at the test pieces).
+split: test
+# Number of windows (null = all).
 n_windows: null
 device: auto
 out: ${paths.output_dir}/table

@@ -24,3 +24,9 @@ device: auto
 video: true           # preview.mp4 (needs ffmpeg; otherwise preview.png)
 camera: side
 postfilter: false     # also store a seam-smoothed copy (x_local_smoothed) in motion.npz
+# The guide the motion follows (guided generation, docs/guided.md): t (T transcribes the audio),
+# tracker (pyin, no training) or none (the paper's unguided M).
+guide: t
+t_ckpt: ${paths.runs_dir}/t/latest.ckpt
+guide_mode: constrain  # constrain (while sampling) or snap (afterwards)
+guide_rows: contact    # contact (left fingertips and bow) or hands (both hands and bow)

@@ -39,7 +39,7 @@ class Case:
 
 HYDRA = {"violin-train-a": ("train_a", validate.check_train), "violin-train-m": ("train_m", validate.check_train),
          "violin-evaluate": ("evaluate", validate.check_evaluate), "violin-generate": ("generate", validate.check_generate)}  # fmt: skip
-GEN = ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen")
+GEN = ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen", "guide=none")
 EVAL = ("ckpt={m_ckpt}", "a_ckpt={a_ckpt}", "data.window=24", "data.n_mels=16")
 
 CASES: list[Case] = [
@@ -85,7 +85,11 @@ CASES: list[Case] = [
     # generate
     Case("violin-generate", ("ckpt={m_ckpt}",), "no audio file", "audio=... is required"),
     Case("violin-generate", ("audio={tmp}/missing.wav", "ckpt={m_ckpt}"), "an audio file that does not exist", "audio: audio file"),
-    Case("violin-generate", ("audio={file}", "ckpt={m_ckpt}", "out={tmp}/gen"), "a file that is not audio", "could not be read"),
+    Case("violin-generate", ("audio={file}", "ckpt={m_ckpt}", "out={tmp}/gen", "guide=none"), "a file that is not audio", "could not be read"),
+    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen", "t_ckpt={tmp}/none.ckpt"), "a transcriber that does not exist", "T checkpoint"),
+    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen", "t_ckpt={m_ckpt}"), "an M checkpoint given as T", "is an M (motion generator) checkpoint, not a T checkpoint"),
+    Case("violin-generate", (*GEN[:3], "guide=foo"), "an unknown guide source", "guide must be one of t, tracker, none"),
+    Case("violin-generate", (*GEN, "guide_mode=foo"), "an unknown guide mode", "guide.mode must be one of constrain, snap"),
     Case("violin-generate", (*GEN, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),
     Case("violin-generate", (*GEN, "eta=-3"), "a negative eta", "eta must be >= 0, got -3"),
     Case("violin-generate", (*GEN, "camera=foo"), "an unknown camera", "camera must be one of"),
@@ -97,10 +101,10 @@ CASES: list[Case] = [
     Case("violin-generate", (*GEN, "performer=1.7"), "a fractional performer", "performer must be an integer, got 1.7"),
     Case("violin-generate", (*GEN, "performer=5"), "a performer M does not know", "performer 5 is outside 0..1"),
     Case("violin-generate", (*GEN, "a_ckpt={m_ckpt}"), "an M checkpoint given as A", "is an M (motion generator) checkpoint, not an A checkpoint"),
-    Case("violin-generate", ("audio={audio}", "ckpt={crafted}", "out={tmp}/gen"), "a crafted M checkpoint", "was refused"),
+    Case("violin-generate", ("audio={audio}", "ckpt={crafted}", "out={tmp}/gen", "guide=none"), "a crafted M checkpoint", "was refused"),
     Case("violin-generate", (*GEN, "a_ckpt={crafted}"), "a crafted A checkpoint", "was refused"),
-    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={file}/sub"), "an output folder under a file", "cannot be created"),
-    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}"), "an output folder that is not empty", "exists and is not empty"),
+    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={file}/sub", "guide=none"), "an output folder under a file", "cannot be created"),
+    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}", "guide=none"), "an output folder that is not empty", "exists and is not empty"),
     # prepare
     Case("violin-prepare", ("--data-dir", "{tmp}", "--fps", "0"), "a zero frame rate", "--fps must be >= 1, got 0"),
     Case("violin-prepare", ("--data-dir", "{tmp}", "--n-mels", "0"), "no mel bins", "--n-mels must be >= 1, got 0"),
@@ -221,8 +225,9 @@ def test_a_crafted_checkpoint_never_runs_in_any_loader(env, tmp_path):
             load(env["crafted"])
     c = str(env["crafted"])
     runs = [
-        ("violin-generate", [f"audio={env['audio']}", f"ckpt={c}", f"out={tmp_path}/g1"]),
-        ("violin-generate", [f"audio={env['audio']}", f"ckpt={env['m_ckpt']}", f"a_ckpt={c}", f"out={tmp_path}/g2"]),
+        ("violin-generate", [f"audio={env['audio']}", f"ckpt={c}", f"out={tmp_path}/g1", "guide=none"]),
+        ("violin-generate", [f"audio={env['audio']}", f"ckpt={env['m_ckpt']}", f"a_ckpt={c}", f"out={tmp_path}/g2", "guide=none"]),
+        ("violin-generate", [f"audio={env['audio']}", f"ckpt={env['m_ckpt']}", f"t_ckpt={c}", f"out={tmp_path}/g3"]),
         ("violin-evaluate", [f"ckpt={c}", f"paths.root_dir={tmp_path}"]),
         ("violin-evaluate", [f"ckpt={env['m_ckpt']}", f"a_ckpt={c}", f"paths.root_dir={tmp_path}"]),
         ("violin-evaluate", [f"ckpt={env['m_ckpt']}", f"judge_a_ckpt={c}", f"paths.root_dir={tmp_path}"]),

@@ -227,7 +227,7 @@ def test_model_spec_and_mel_follow_the_training_config(m_ckpt, tmp_path):
     assert (spec.window, spec.fps, spec.n_prev, spec.n_mels) == (WINDOW, FPS, N_PREV, N_MELS)
     assert spec.features == FEATURES and str(m_ckpt) in spec.source
     y = np.random.default_rng(0).normal(0, 0.1, 44100).astype(np.float32)
-    mel = gen.audio_mel(y, 44100, spec, "noise")
+    mel = spec.mel(y, 44100, "noise")
     ref = features.mel_spectrogram(y, 44100, FPS, n_mels=N_MELS, target_sr=24000, n_fft=512, fmin=50.0)
     np.testing.assert_array_equal(mel, ref)
     assert not np.allclose(mel, features.mel_spectrogram(y, 44100, FPS, n_mels=N_MELS))

@@ -5,7 +5,8 @@
 2. The phase-2 arms are one Hydra multirun over ``model.lambda_ard`` (default: 0 and 1.0, docs/paper.md;
    ``--grid`` takes the {0, 0.1, 0.3, 1, 3} grid of ``hparams_search/lambda_grid``), each resumed
    from ``phase1-end.ckpt`` with its own λ.
-3. ``violin-evaluate`` scores every arm on the test split into one Table-1 layout table.
+3. ``violin-evaluate`` scores every arm on the test split into one Table-1 layout table, with the guided
+   rows when T (``runs/t/latest.ckpt``, ``make train-t``) exists (:func:`guided_rows`).
 
 Usage: ``python -m violin_lightning.ablate experiment=demo [--lambdas 0,1.0] [hydra overrides]``.
 """
@@ -54,8 +55,33 @@ def arm_name(lam: str) -> str:
     return f"M (λ_ARD={lam})" if float(lam) else "M (λ_ARD=0)"
 
 
+def default_guide() -> dict:
+    """The guide ``violin-generate`` follows by default (``conf/generate.yaml``: mode and rows)."""
+    gen = OmegaConf.load(Path(CONFIG_PATH) / "generate.yaml")
+    return {"source": "t", "mode": str(gen.guide_mode), "rows": str(gen.guide_rows)}
+
+
+def guided_rows(arms: dict[str, Path], main_arm: str) -> dict:
+    """The guided rows of the table: the default guided M (the main arm following T's guide, as
+    ``violin-generate`` does), every other arm with the same guide (does L_ARD still help once M is
+    guided?), the upper bound (the true MIDI's guide), the snap on the unguided M, and the snap on the
+    mean pose (what the snap alone buys)."""
+    from violin_lightning.models.guidance import guide_label
+
+    guide = default_guide()
+    label = guide_label(**guide)
+    ckpt = str(arms[main_arm].resolve())
+    rows = {f"{main_arm} + {label}": {"ckpt": ckpt, "guide": guide}}
+    rows |= {f"{k} + {label}": {"ckpt": str(v.resolve()), "guide": guide} for k, v in arms.items() if k != main_arm}
+    rows[f"{main_arm} + {guide_label(**guide | {'source': 'midi'})}"] = {"ckpt": ckpt, "guide": guide | {"source": "midi"}}
+    snap = {"source": "t", "mode": "snap", "rows": "contact"}
+    rows[f"{main_arm} + snap (T)"] = {"ckpt": ckpt, "guide": snap}
+    rows["Mean pose + snap (T)"] = {"ckpt": "mean", "guide": snap}
+    return rows
+
+
 def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retrain: bool = False,
-           evaluate: bool = True) -> Path:
+           evaluate: bool = True, guided: bool = True) -> Path:
     cfg = compose_m(overrides)
     switch = int(cfg.callbacks.two_phase.switch_step)
     runs = Path(cfg.paths.runs_dir)
@@ -89,7 +115,13 @@ def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retra
     print(f"{main_arm}: {arms[main_arm]} (linked as {link})", flush=True)
     if evaluate:
         spec = sweep / "arms.yaml"
-        OmegaConf.save(OmegaConf.create({k: str(v.resolve()) for k, v in arms.items()}), spec)
+        rows: dict = {k: str(v.resolve()) for k, v in arms.items()}
+        t_ckpt = runs / "t" / "latest.ckpt"
+        if guided and t_ckpt.exists():
+            rows |= guided_rows(arms, main_arm)
+        else:
+            print(f"guided rows: none ({'not asked for' if not guided else f'no T at {t_ckpt}; make train-t'})", flush=True)
+        OmegaConf.save(OmegaConf.create(rows), spec)
         run([_bin("violin-evaluate"), *overrides, f"ckpt={spec}", f"out={sweep / 'table'}",
              f"hydra.run.dir={sweep / 'evaluate'}"])  # fmt: skip
     return sweep
@@ -102,10 +134,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--phase1", type=Path, default=None, help="an explicit phase1-end.ckpt to branch from")
     p.add_argument("--retrain-phase1", action="store_true", help="train phase 1 even if its checkpoint exists")
     p.add_argument("--no-evaluate", action="store_true", help="train the arms only")
+    p.add_argument("--no-guided", action="store_true", help="leave the guided rows out of the table")
     p.add_argument("overrides", nargs="*", help="Hydra overrides for violin-train-m, e.g. experiment=demo")
     a = p.parse_args(argv)
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")
-    sweep = ablate(a.overrides, grid_lambdas() if a.grid else a.lambdas, a.phase1, a.retrain_phase1, not a.no_evaluate)
+    sweep = ablate(a.overrides, grid_lambdas() if a.grid else a.lambdas, a.phase1, a.retrain_phase1, not a.no_evaluate,
+                   not a.no_guided)
     print(f"ablation: {sweep}")
     return 0
 

@@ -1,5 +1,5 @@
-"""The one loader of checkpoints: M (the motion generator), A (the audio generator) and the A that an M
-was trained with, plus the device every command runs on.
+"""The one loader of checkpoints: M (the motion generator), A (the audio generator), T (the transcriber)
+and the A that an M was trained with, plus the device every command runs on.
 
 **Loading never runs code.** Every checkpoint is read with ``torch.load(weights_only=True)``, which
 unpickles tensors and plain containers only; our checkpoints hold nothing else (hyperparameters and
@@ -14,6 +14,7 @@ Public API::
     checkpoint_kind(ckpt: dict) -> "A" | "M" | None
     load_m(path, device="cpu") -> MotionDiffusionModule        # eval mode, no grad, EMA weights
     load_a(path, device="cpu", layout=None) -> AudioGeneratorModule
+    load_t(path, device="cpu") -> TranscriberModule              # the transcriber of guided generation
     data_spec(m, window=None) -> DataSpec                       # fps, window, mel settings of M's data
     find_a(m, a_ckpt=None) -> (AudioGeneratorModule | None, message)
     resolve_device("auto" | "cpu" | "cuda" | ...) -> torch.device
@@ -76,11 +77,15 @@ def read_checkpoint(path: os.PathLike | str, what: str = "checkpoint") -> dict:
 
 
 def checkpoint_kind(ckpt: dict) -> str | None:
-    """``"A"`` (an AudioGeneratorModule checkpoint), ``"M"`` (a MotionDiffusionModule one) or None."""
+    """``"A"`` (an AudioGeneratorModule checkpoint), ``"M"`` (a MotionDiffusionModule one), ``"T"`` (a
+    TranscriberModule one) or None."""
     from violin_lightning.models.audio_generator import CHECKPOINT_KEY as A_KEY
+    from violin_lightning.models.transcriber import CHECKPOINT_KEY as T_KEY
 
     if A_KEY in ckpt and "state_dict" in ckpt:
         return "A"
+    if T_KEY in ckpt and isinstance(ckpt.get("hyper_parameters"), dict) and "state_dict" in ckpt:
+        return "T"
     hp, sd = ckpt.get("hyper_parameters"), ckpt.get("state_dict")
     if (
         isinstance(hp, dict)
@@ -94,12 +99,12 @@ def checkpoint_kind(ckpt: dict) -> str | None:
 
 
 def _refuse_kind(path: Path, kind: str | None, want: str) -> None:
-    names = {"A": "an A (AudioGeneratorModule)", "M": "an M (MotionDiffusionModule)"}
+    names = {"A": "an A (AudioGeneratorModule)", "M": "an M (MotionDiffusionModule)", "T": "a T (TranscriberModule)"}
     if kind == want:
         return
     if kind is None:
         raise CheckpointError(f"{path} is not {names[want]} checkpoint: it lacks its hyperparameters or weights")
-    hint = "ckpt=..." if kind == "M" else "a_ckpt=..."
+    hint = {"M": "ckpt=...", "A": "a_ckpt=...", "T": "t_ckpt=..."}[kind]
     raise CheckpointError(f"{path} is {names[kind]} checkpoint, not {names[want]} checkpoint; pass it as {hint}")
 
 
@@ -146,6 +151,25 @@ def load_a(path: os.PathLike | str, device: str | torch.device = "cpu", layout: 
     return AudioGeneratorModule.from_checkpoint(ckpt, path, layout=layout).to(resolve_device(device))
 
 
+def load_t(path: os.PathLike | str, device: str | torch.device = "cpu"):
+    """T (the transcriber) from ``path`` in eval mode with no gradients, on ``device``."""
+    from violin_lightning.models.transcriber import TranscriberModule
+
+    path = Path(path)
+    ckpt = read_checkpoint(path, "T checkpoint")
+    _refuse_kind(path, checkpoint_kind(ckpt), "T")
+    try:
+        t = TranscriberModule(**ckpt["hyper_parameters"])
+        t.load_state_dict(ckpt["state_dict"], strict=True)
+    except (RuntimeError, ValueError, TypeError) as err:
+        raise CheckpointError(f"T checkpoint {path} does not match TranscriberModule: {err}") from None
+    t.checkpoint_path = str(path)
+    t.to(resolve_device(device)).eval()
+    for p in t.parameters():
+        p.requires_grad_(False)
+    return t
+
+
 @dataclass
 class DataSpec:
     """What running M on new audio needs to know about its training data: frame rate, window, clean
@@ -160,6 +184,21 @@ class DataSpec:
     pitch_max: int
     features: dict
     source: str
+
+    def mel(self, audio, sr: int, what: str = "audio"):
+        """The log-mel ``[F, n_mels]`` of ``audio`` (``[S]`` or ``[S, C]`` at ``sr`` Hz) exactly as M's training
+        data computed it; an :class:`InputError` naming ``what`` when it is shorter than M's clean prefix."""
+        from violin_lightning.data.features import mel_spectrogram
+        from violin_lightning.errors import InputError
+
+        f = self.features
+        mel = mel_spectrogram(audio, sr, self.fps, n_mels=self.n_mels, target_sr=f["sample_rate"], n_fft=f["n_fft"],
+                              fmin=f["fmin"], fmax=f["fmax"])  # fmt: skip
+        need = max(self.n_prev, 4)
+        if mel.shape[0] < need:
+            raise InputError(f"{what} is {1000 * len(audio) / sr:.1f} ms long, {mel.shape[0]} frames at {self.fps:g} fps; "
+                             f"at least {need} frames ({1000 * need / self.fps:.0f} ms) are needed")  # fmt: skip
+        return mel
 
 
 def data_spec(m, window: int | None = None) -> DataSpec:

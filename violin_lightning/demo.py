@@ -5,8 +5,10 @@ Stages (each skipped when its output exists, unless ``--force``):
 1. data     synthesise the takes and prepare the feature cache
 2. train-a  train A (motion -> MIDI), link ``runs/a/latest.ckpt``
 3. judge-a  train a second A with another seed, link ``runs/a/judge.ckpt``
-4. ablate   train M phase 1 once, branch the λ_ARD arms from ``phase1-end.ckpt``, evaluate them
-5. report   print the table and where the TensorBoard logs are
+4. train-t  train T, the transcriber that guided generation reads the audio with, link ``runs/t/latest.ckpt``
+5. ablate   train M phase 1 once, branch the λ_ARD arms from ``phase1-end.ckpt``, evaluate them with the
+            guided rows
+6. report   print the table and where the TensorBoard logs are
 
 Usage: ``python -m violin_lightning.demo [--experiment demo] [--force] [--only STAGE ...]``.
 """
@@ -22,12 +24,13 @@ from pathlib import Path
 
 from violin_lightning.ablate import _bin, ablate, run
 
-STAGES = ("data", "train-a", "judge-a", "ablate", "report")
+STAGES = ("data", "train-a", "judge-a", "train-t", "ablate", "report")
 #: Modules each stage needs; a stage whose modules are missing is reported, not faked.
 NEEDS = {
     "data": ("violin_lightning.data.synthetic", "violin_lightning.data.datamodule"),
     "train-a": ("violin_lightning.models.audio_generator",),
     "judge-a": ("violin_lightning.models.audio_generator",),
+    "train-t": ("violin_lightning.models.transcriber",),
     "ablate": ("violin_lightning.models.motion_diffusion", "violin_lightning.evaluate"),
     "report": ("violin_lightning.metrics.table",),
 }
@@ -85,6 +88,9 @@ def main(argv: list[str] | None = None) -> int:
         elif stage == "judge-a":
             if a.force or not (runs / "a" / "judge.ckpt").exists():
                 run([_bin("violin-train-a"), *overrides, "seed=1", "link_name=judge", "test=false"])
+        elif stage == "train-t":
+            if a.force or not (runs / "t" / "latest.ckpt").exists():
+                run([_bin("violin-train-t"), *overrides])
         elif stage == "ablate":
             sweep = ablate(overrides, "0,1.0", retrain=a.force)
             table = sweep / "table.md"

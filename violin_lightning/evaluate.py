@@ -33,30 +33,55 @@ log = logging.getLogger(__name__)
 #: Table 1's columns, then ours, with the ``test/*`` name each is read from.
 KEYS = {"L1": "l1", "DTW": "dtw", "Jerk": "jerk", "ARD": "ard", "ARD (judge)": "ard_judge", "note F1": "oracle_note_f1",
         "onset F1": "oracle_onset_f1", "string acc": "oracle_string_accuracy", "semitone err": "oracle_semitone_error",
-        "bowing F1": "bowing_f1"}  # fmt: skip
+        "bowing F1": "bowing_f1", "judge note F1": "judge_note_f1", "T note F1": "guide_note_f1"}  # fmt: skip
 COLUMNS = ["method", *KEYS, "s/window"]
 FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "ARD": ".4f", "ARD (judge)": ".4f", "note F1": ".3f",
-                "onset F1": ".3f", "string acc": ".3f", "semitone err": ".2f", "bowing F1": ".3f", "s/window": ".2f"}  # fmt: skip
+                "onset F1": ".3f", "string acc": ".3f", "semitone err": ".2f", "bowing F1": ".3f", "judge note F1": ".3f",
+                "T note F1": ".3f", "s/window": ".2f"}  # fmt: skip
 GROUP_COLUMNS = ["method", "metric", *REPORT_GROUPS]
 BASELINES = {"Mean pose": "mean", "Other take (GT)": "other_take", "Ground truth": "ground_truth"}
 
 
-def resolve_arms(ckpt) -> dict[str, str]:
-    """``ckpt`` as ``{row name: checkpoint}``: a checkpoint path (one row, "M"), a mapping, or a
-    ``.yaml``/``.json`` file holding that mapping (names may hold any characters there)."""
+def resolve_arms(ckpt) -> dict[str, dict]:
+    """``ckpt`` as ``{row name: {"ckpt": path, "guide": {...} or None}}``: a checkpoint path (one row, "M"), a
+    mapping, or a ``.yaml``/``.json`` file holding that mapping (names may hold any characters there). A
+    mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}}`` for a guided row
+    (:mod:`violin_lightning.models.guidance`); ``ckpt: mean`` with a guide in ``snap`` mode is the mean pose
+    snapped onto the guide."""
     if isinstance(ckpt, DictConfig):
         ckpt = OmegaConf.to_container(ckpt, resolve=True)
-    if isinstance(ckpt, Mapping):
-        return {str(k): str(v) for k, v in ckpt.items()}
-    path = Path(str(ckpt))
-    if path.suffix in (".yaml", ".yml", ".json"):
+    if not isinstance(ckpt, Mapping):
+        path = Path(str(ckpt))
+        if path.suffix not in (".yaml", ".yml", ".json"):
+            return {"M": {"ckpt": str(path), "guide": None}}
         if not path.is_file():
             raise InputError(f"{path}: the list of checkpoints to evaluate does not exist")
-        arms = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-        if not isinstance(arms, dict) or not arms:
+        ckpt = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+        if not isinstance(ckpt, dict) or not ckpt:
             raise InputError(f"{path}: expected a mapping {{row name: checkpoint path}}")
-        return {str(k): str(v) for k, v in arms.items()}
-    return {"M": str(path)}
+    arms = {}
+    for k, v in ckpt.items():
+        spec = {"ckpt": str(v), "guide": None} if not isinstance(v, Mapping) else {"ckpt": str(v.get("ckpt")), "guide": v.get("guide")}
+        if spec["guide"] is not None and not isinstance(spec["guide"], Mapping):
+            raise InputError(f"ckpt: row {k!r}: guide must be a mapping {{source, mode, rows}}, got {spec['guide']!r}")
+        arms[str(k)] = spec
+    return arms
+
+
+def guidance_for(spec: dict | None, fps: float, pitch_min: int, t=None, context: str = "take", dm=None):
+    """The :class:`~violin_lightning.models.guidance.Guidance` of a row's ``guide`` settings (None: unguided);
+    ``context="take"``: each window's guide is its slice of the whole take's (as in long-form generation),
+    ``"window"``: each window is transcribed and planned alone."""
+    if not spec:
+        return None
+    from violin_lightning.models.guidance import Guidance
+
+    takes = dm.full_take if context == "take" else None
+    try:
+        return Guidance(source=spec.get("source", "t"), mode=spec.get("mode", "constrain"), rows=spec.get("rows", "contact"),
+                        fps=fps, pitch_min=pitch_min, transcriber=t, takes=takes, window=int(dm.window))  # fmt: skip
+    except ValueError as err:
+        raise InputError(f"guide: {err}") from None
 
 
 def _row(name: str, res: dict) -> tuple[dict, list[dict]]:
@@ -82,30 +107,48 @@ def evaluate(cfg: DictConfig) -> dict:
     L.seed_everything(int(cfg.seed), workers=True)
     device = checkpoints.resolve_device(str(cfg.device))
     seeds = [int(s) for s in (cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds])]
-    models = {name: checkpoints.load_m(path, device) for name, path in resolve_arms(cfg.ckpt).items()}
-    for name, m in models.items():
-        validate.check_compatible(m, cfg.data, f"M checkpoint {m.checkpoint_path} ({name})")
-    first = next(iter(models.values()))
+    arms = resolve_arms(cfg.ckpt)
+    loaded: dict[str, object] = {}
+    for spec in arms.values():
+        if spec["ckpt"] != "mean" and spec["ckpt"] not in loaded:
+            loaded[spec["ckpt"]] = checkpoints.load_m(spec["ckpt"], device)
+    for m in loaded.values():
+        validate.check_compatible(m, cfg.data, f"M checkpoint {m.checkpoint_path}")
+    first = next(iter(loaded.values()))
     a, how = checkpoints.find_a(first, cfg.get("a_ckpt"))
     if a is None:
         raise InputError(f"the ARD column needs A: {how}")
     judge_path = cfg.get("judge_a_ckpt") or (Path(cfg.paths.runs_dir) / "a" / "judge.ckpt")
     judge = checkpoints.load_a(judge_path, device, layout=first.layout()) if Path(judge_path).is_file() else None
+    needs_t = any((s["guide"] or {}).get("source", "t") == "t" for s in arms.values() if s["guide"])
+    t = checkpoints.load_t(cfg.t_ckpt, device) if needs_t else None
     dm = hydra.utils.instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("test")
-    for name, m in models.items():
-        validate.check_compatible(m, dm, f"M checkpoint {m.checkpoint_path} ({name})")
-    ds = dm.dataset("test")
+    for m in loaded.values():
+        validate.check_compatible(m, dm, f"M checkpoint {m.checkpoint_path}")
+    split = str(cfg.get("split", "test"))
+    ds = dm.dataset(split)
     n_win = len(ds) if cfg.get("n_windows") is None else min(int(cfg.n_windows), len(ds))
     loader = DataLoader(Subset(ds, range(n_win)), batch_size=dm.eval_batch_size, shuffle=False)
     trainer = hydra.utils.instantiate(cfg.trainer, logger=False, callbacks=[], enable_checkpointing=False,
                                       limit_test_batches=None, enable_model_summary=False)  # fmt: skip
     sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
+    base_kw = dict(mean_pose=dm.stats["motion_mean"], dataset=ds, n_windows=n_win, a=a, judge=judge)
     rows, group_rows, seed_rows = [], [], []
-    for name, m in models.items():
+    for name, spec in arms.items():
+        guidance = guidance_for(spec["guide"], dm.fps, dm.pitch_min, t, cfg.get("guide_context", "take"), dm)
+        if spec["ckpt"] == "mean":  # the mean pose, snapped onto the guide: what the snap alone buys
+            if guidance is None or guidance.mode != "snap":
+                raise InputError(f"ckpt: row {name!r}: 'mean' is the mean pose snapped onto a guide (guide.mode: snap)")
+            row, groups = _row(name, _test(trainer, PoseBaseline("mean", dm.fps, dm.pitch_min, guidance=guidance, **base_kw).to(device), loader))
+            rows.append(row)
+            group_rows += groups
+            continue
+        m = loaded[spec["ckpt"]]
         m.set_audio_generator(a)
         m.set_judge(judge)
+        m.guidance = guidance
         per_seed = []
         for seed in seeds:
             m.test_sampling = sampling | {"seed": seed}
@@ -120,9 +163,7 @@ def evaluate(cfg: DictConfig) -> dict:
             std = {k: float(np.std([r[k] for r in per_seed])) for k in per_seed[0]}
             seed_rows.append(_row(f"{name} (std over {len(seeds)} seeds)", std)[0])
     for name, kind in BASELINES.items():
-        base = PoseBaseline(kind, dm.fps, dm.pitch_min, mean_pose=dm.stats["motion_mean"], dataset=ds,
-                            n_windows=n_win, a=a, judge=judge)  # fmt: skip
-        row, groups = _row(name, _test(trainer, base.to(device), loader))
+        row, groups = _row(name, _test(trainer, PoseBaseline(kind, dm.fps, dm.pitch_min, **base_kw).to(device), loader))
         rows.append(row)
         group_rows += groups
     rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
@@ -131,15 +172,19 @@ def evaluate(cfg: DictConfig) -> dict:
         "sampler": f"{sampler}-{sampling['steps']} (eta {sampling['eta']})" if sampler == "DDIM"
         else f"{sampler}-{first.hparams.timesteps}",
         "steps": sampling["steps"] if sampler == "DDIM" else int(first.hparams.timesteps),
-        "seeds": seeds, "n_windows": n_win, "window_frames": int(dm.window), "fps": float(dm.fps),
+        "seeds": seeds, "split": split, "n_windows": n_win, "window_frames": int(dm.window), "fps": float(dm.fps),
         "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by (seed, window index)",
         "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}), "ard_model": str(a.checkpoint_path),
         "judge_ard_model": str(judge_path) if judge is not None else "none",
         "units": "L1, DTW: metres (mean over coordinates, violin-local frame); Jerk: m/frame^3; ARD: L2 over 3P",
-        "checkpoints": {k: str(m.checkpoint_path) for k, m in models.items()},
+        "checkpoints": {k: v["ckpt"] for k, v in arms.items()},
+        "guides": {k: v["guide"] for k, v in arms.items() if v["guide"]} or "none",
+        "transcriber": str(cfg.t_ckpt) if t is not None else "none",
+        "guide_context": "each window's guide is its slice of its take's guide (the whole take transcribed)"
+        if cfg.get("guide_context", "take") == "take" else "each window transcribed and planned alone",
     }  # fmt: skip
     out = Path(str(cfg.out))
-    md, csv = write_table(rows, out, COLUMNS, protocol, title="Table 1 (test split)", float_format=FLOAT_FORMAT,
+    md, csv = write_table(rows, out, COLUMNS, protocol, title=f"Table 1 ({split} split)", float_format=FLOAT_FORMAT,
                           notes=["DTW is (1/F)·the warping path's sum of per-frame mean-abs costs (docs/paper.md).",
                                  "Baselines: the training mean pose; the ground truth of another test take."])  # fmt: skip
     write_table(group_rows, out.with_name(out.name + "_groups"), GROUP_COLUMNS, protocol,

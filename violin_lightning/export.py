@@ -363,6 +363,14 @@ def bone_length_variation(joints_world: np.ndarray, parents: Sequence[int] = sk.
 REPLAY_SAMPLE_RATE = 24000
 
 
+def write_notes_midi(path: os.PathLike | str, notes: np.ndarray, name: str = "notes") -> Path:
+    """Notes ``[N, 4]`` (onset_s, offset_s, pitch, velocity) as a MIDI file (e.g. ``transcription.mid``)."""
+    from violin_lightning.data.score import Score
+
+    Score.from_array(np.asarray(notes).reshape(-1, 4), name=name).to_pretty_midi().write(str(path))
+    return Path(path)
+
+
 def write_replay(
     folder: os.PathLike | str, notes: np.ndarray, duration: float, fps: float, name: str = "replay", seed: int = 0
 ) -> dict[str, Path]:

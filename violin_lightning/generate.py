@@ -11,7 +11,8 @@ the long-form sampler on ``M.sample`` (:mod:`violin_lightning.models.longform`),
 is computed exactly as training computed it, with the data settings stored in M's checkpoint.
 
 **Outputs** (in a temporary sibling folder renamed to ``out`` at the end, so a failure never leaves a
-folder that looks complete): ``motion.npz``, ``motion.bvh``, ``preview.mp4`` (needs ``ffmpeg``;
+folder that looks complete): ``motion.npz``, ``motion.bvh``, ``transcription.mid`` (the notes the motion was
+guided by: the default ``guide=t`` transcribes the audio with T, ``t_ckpt=...``), ``preview.mp4`` (needs ``ffmpeg``;
 otherwise a ``preview.png`` contact sheet) with ``preview_frame.png``, and ``replay.wav`` /
 ``replay.mid``: the notes A reads from the generated motion, sonified, so one can hear whether the
 motion plays the music.
@@ -29,7 +30,8 @@ import torch
 from violin_lightning import checkpoints, cli, export, geometry, render, validate
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.seams import seam_jerk, smooth_seams
-from violin_lightning.models.longform import SamplerSettings, generate_long, rolls_from_motion_long
+from violin_lightning.models.guidance import guide_for_audio, snap_to_guide
+from violin_lightning.models.longform import SamplerSettings, generate_long, notes_from_motion_long
 from violin_lightning.utils import atomic_output_dir
 
 #: Peak amplitude below which the input counts as silent.
@@ -41,29 +43,11 @@ def _say(msg: str) -> None:
     print(f"violin-generate: {msg}", file=sys.stderr, flush=True)
 
 
-def audio_mel(audio: np.ndarray, sr: int, spec: checkpoints.DataSpec, what: str) -> np.ndarray:
-    from violin_lightning.data.features import mel_spectrogram
-
-    f = spec.features
-    mel = mel_spectrogram(audio, sr, spec.fps, n_mels=spec.n_mels, target_sr=f["sample_rate"], n_fft=f["n_fft"],
-                          fmin=f["fmin"], fmax=f["fmax"])  # fmt: skip
-    need = max(spec.n_prev, 4)
-    if mel.shape[0] < need:
-        raise InputError(f"{what} is {1000 * audio.shape[0] / sr:.1f} ms long, {mel.shape[0]} frames at {spec.fps:g} fps; "
-                         f"at least {need} frames ({1000 * need / spec.fps:.0f} ms) are needed")  # fmt: skip
-    return mel
-
-
 def _replay(tmp: Path, a, how: str, x: np.ndarray, spec, seed: int) -> tuple[dict, int | None, str]:
     """``replay.wav``/``replay.mid`` from A's reading of ``x``: ``(files, n_notes, message)``."""
-    from violin_lightning.metrics.notes import rolls_to_notes
-
     if a is None:
         return {}, None, f"replay.wav skipped: {how}"
-    rolls = rolls_from_motion_long(a, x, spec.window)
-    hp = a.hparams
-    notes = rolls_to_notes(rolls, spec.fps, a.pitch_min, onset_threshold=float(hp.onset_threshold),
-                           frame_threshold=float(hp.frame_threshold))  # fmt: skip
+    notes = notes_from_motion_long(a, x, spec.window)
     return export.write_replay(tmp, notes, len(x) / spec.fps, spec.fps, seed=seed), len(notes), f"replay: {how}; {len(notes)} notes"
 
 
@@ -71,13 +55,17 @@ def generate(
     audio_path, ckpt, out_dir, performer: int = 0, sampler: str = "ddim", steps: int = 50, eta: float = 0.0,
     mode: str = "autoregressive", overlap: float = 0.5, seed: int = 0, device: str = "auto", a_ckpt=None,
     video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16,
-    camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False,
+    camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
+    t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "contact",
 ) -> dict:
     """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
     (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,
     ``fps``, ``window``, ``mode``, ``windows``, ``rounds``, ``seams`` (and ``seams_postfilter``),
     ``bvh_error_mm``, ``bvh_bone_variation_mm``, ``replay_notes``, ``timings`` (s per stage), ``rtf``
-    (sampling s / audio s), ``rtf_total`` and ``messages``. Bad input raises :class:`InputError`."""
+    (sampling s / audio s), ``rtf_total`` and ``messages``. ``guide``: "t" (T from ``t_ckpt`` transcribes the
+    audio), "tracker" or "none"; the motion follows it (``guide_mode`` "constrain" or "snap", ``guide_rows``
+    "contact" or "hands"; :mod:`violin_lightning.models.guidance`) and ``transcription.mid`` is written.
+    Bad input raises :class:`InputError`."""
     from violin_lightning.data.features import read_audio
 
     t_start, timings, messages = time.perf_counter(), {}, []
@@ -86,7 +74,8 @@ def generate(
         messages.append(msg)
         _say(msg)
 
-    validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed)
+    validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed,
+                                    guide, guide_mode, guide_rows)  # fmt: skip
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     t0 = time.perf_counter()
     audio, sr = read_audio(audio_path)
@@ -94,21 +83,29 @@ def generate(
     spec = checkpoints.data_spec(m, window)
     validate.check_window(spec.window, spec.n_prev, f"M checkpoint {ckpt}")
     a, how = checkpoints.find_a(m, a_ckpt)
+    t = checkpoints.load_t(t_ckpt, m.device) if guide == "t" else None
     if not 0 <= int(performer) < spec.n_performers:
         raise InputError(f"performer {performer} is outside 0..{spec.n_performers - 1} for M checkpoint {ckpt}")
     timings["load"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    mel = audio_mel(audio, sr, spec, f"audio file {audio_path}")
+    mel = spec.mel(audio, sr, f"audio file {audio_path}")
     timings["features"] = time.perf_counter() - t0
     duration, F, W = audio.shape[0] / sr, mel.shape[0], spec.window
     if float(np.abs(audio).max()) < SILENCE_PEAK:
         note(f"{audio_path} is silent (peak < {SILENCE_PEAK:g}); generating motion for silence")
     _say(f"{audio_path.name}: {duration:.2f} s at {sr} Hz -> {F} frames at {spec.fps:g} fps; M windows of {W} frames "
          f"(from {spec.source}); {mode}, {sampler}" + (f"-{steps}" if sampler == "ddim" else "") + f", device {m.device}")  # fmt: skip
+    t0 = time.perf_counter()
+    plan, notes, msg = guide_for_audio(guide, audio, sr, mel, spec.fps, W, t, int(seed))
+    note(msg)
+    timings["transcribe"] = time.perf_counter() - t0
     with atomic_output_dir(out_dir, overwrite) as tmp:
         t0 = time.perf_counter()
+        targets = plan.targets(guide_rows) if plan is not None and guide_mode == "constrain" else None
         lf = generate_long(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
-                           mode=mode, overlap=overlap, batch_windows=int(batch_windows))  # fmt: skip
+                           mode=mode, overlap=overlap, batch_windows=int(batch_windows), targets=targets)  # fmt: skip
+        if plan is not None and guide_mode == "snap":
+            lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
         if m.device.type == "cuda":
             torch.cuda.synchronize()
         timings["sample"] = time.perf_counter() - t0
@@ -119,12 +116,15 @@ def generate(
         smoothed = smooth_seams(x, lf.junctions) if postfilter and lf.junctions else None
         t0 = time.perf_counter()
         meta = dict(performer=int(performer), sampler=sampler, steps=int(steps), eta=float(eta), mode=mode, window=W,
+                    guide=guide, guide_mode=guide_mode, guide_rows=guide_rows, guided=plan is not None,
                     overlap_frames=lf.overlap, seed=int(seed), window_starts=np.asarray(lf.starts, np.int64),
                     junctions=np.asarray(lf.junctions, np.int64), checkpoint=str(ckpt), audio=str(audio_path),
                     audio_sample_rate=int(sr))  # fmt: skip
         if smoothed is not None:
             meta["x_local_smoothed"] = smoothed
         files = {"motion.npz": export.write_motion_npz(tmp / "motion.npz", x, spec.fps, **meta)}
+        if guide != "none":
+            files["transcription.mid"] = export.write_notes_midi(tmp / "transcription.mid", notes, audio_path.stem)
         world = geometry.anchor_to_world(x)
         bvh_err = None
         if bvh:
@@ -168,7 +168,8 @@ def _run(cfg) -> dict:
                     eta=float(cfg.eta), mode=cfg.mode, overlap=float(cfg.overlap), seed=int(cfg.seed),
                     device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video), window=cfg.get("window"),
                     batch_windows=int(cfg.batch_windows), camera=str(cfg.camera), postfilter=bool(cfg.postfilter),
-                    overwrite=bool(cfg.overwrite))  # fmt: skip
+                    overwrite=bool(cfg.overwrite), guide=str(cfg.guide), t_ckpt=cfg.get("t_ckpt"),
+                    guide_mode=str(cfg.guide_mode), guide_rows=str(cfg.guide_rows))  # fmt: skip
 
 
 def main() -> None:

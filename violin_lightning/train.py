@@ -1,4 +1,4 @@
-"""Thin Hydra entry points: ``violin-train-a`` (A) and ``violin-train-m`` (M).
+"""Thin Hydra entry points: ``violin-train-a`` (A), ``violin-train-m`` (M) and ``violin-train-t`` (T).
 
 Each composes the config, prints it, saves it beside the checkpoints, seeds everything,
 instantiates the data module, model, callbacks, loggers and trainer from their ``_target_`` nodes,
@@ -77,6 +77,7 @@ def _job(cfg: DictConfig) -> float | None:
 
 _hydra_a = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_a")(_job)
 _hydra_m = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_m")(_job)
+_hydra_t = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_t")(_job)
 
 
 def main_a() -> None:
@@ -87,3 +88,8 @@ def main_a() -> None:
 def main_m() -> None:
     """``violin-train-m [overrides]``: train M (``conf/train_m.yaml``)."""
     cli.hydra_command("violin-train-m", "train_m", validate.check_train, _hydra_m)
+
+
+def main_t() -> None:
+    """``violin-train-t [overrides]``: train T, the transcriber (``conf/train_t.yaml``)."""
+    cli.hydra_command("violin-train-t", "train_t", validate.check_train, _hydra_t)

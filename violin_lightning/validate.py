@@ -60,8 +60,9 @@ def _checkpoint(name: str, path: Any, kind: str) -> Path:
     p = _file(name, path, f"{kind} checkpoint")
     found = checkpoints.checkpoint_kind(checkpoints.read_checkpoint(p, f"{kind} checkpoint ({name})"))
     if found != kind:
-        what = {"A": "an A (audio generator)", "M": "an M (motion generator)", None: "not a model"}[found]
-        raise InputError(f"{name}: {p} is {what} checkpoint, not {'an A' if kind == 'A' else 'an M'} checkpoint")
+        what = {"A": "an A (audio generator)", "M": "an M (motion generator)", "T": "a T (transcriber)", None: "not a model"}
+        want = {"A": "an A", "M": "an M", "T": "a T"}[kind]
+        raise InputError(f"{name}: {p} is {what[found]} checkpoint, not {want} checkpoint")
     return p
 
 
@@ -182,13 +183,35 @@ def check_evaluate(cfg: DictConfig) -> None:
     for s in seeds:
         _number("seeds", s, integer=True, low=0)
     _device("device", cfg.device)
+    _choice("guide_context", cfg.get("guide_context", "take"), ("take", "window"))
+    _choice("split", cfg.get("split", "test"), ("test", "val"))
     check_data(cfg.data)
-    for name, path in resolve_arms(cfg.ckpt).items():
-        _checkpoint(f"ckpt ({name})", path, "M")
+    arms = resolve_arms(cfg.ckpt)
+    for name, spec in arms.items():
+        if spec["ckpt"] != "mean":
+            _checkpoint(f"ckpt ({name})", spec["ckpt"], "M")
+        _guide(f"ckpt ({name}): guide", spec["guide"])
+    if any((s["guide"] or {}).get("source", "t") == "t" for s in arms.values() if s["guide"]):
+        _checkpoint("t_ckpt", cfg.t_ckpt, "T")
     for key in ("a_ckpt", "judge_a_ckpt"):
         if cfg.get(key):
             _checkpoint(key, cfg[key], "A")
     _writable_dir("out", Path(str(cfg.out)).parent)
+
+
+def _guide(name: str, spec: Any) -> None:
+    """A guide's settings: ``{source, mode, rows}`` (see :mod:`violin_lightning.models.guidance`)."""
+    from violin_lightning.data.guide import TARGET_ROWS
+    from violin_lightning.models.guidance import MODES, SOURCES
+
+    if not spec:
+        return
+    extra = set(spec) - {"source", "mode", "rows"}
+    if extra:
+        raise InputError(f"{name}: unknown settings {sorted(extra)} (known: source, mode, rows)")
+    _choice(f"{name}.source", spec.get("source", "t"), SOURCES)
+    _choice(f"{name}.mode", spec.get("mode", "constrain"), MODES)
+    _choice(f"{name}.rows", spec.get("rows", "contact"), TARGET_ROWS)
 
 
 def check_compatible(m, data: Any, what: str) -> None:
@@ -223,7 +246,8 @@ def _device(name: str, device: Any) -> None:
 
 
 def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overlap: Any, performer: Any, window: Any,
-                           batch_windows: Any, camera: str, seed: Any = 0) -> None:  # fmt: skip
+                           batch_windows: Any, camera: str, seed: Any = 0, guide: str = "none",
+                           guide_mode: str = "constrain", guide_rows: str = "contact") -> None:  # fmt: skip
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
     :func:`violin_lightning.generate.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS
@@ -239,6 +263,8 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
     _number("window", window, integer=True, low=1, allow_none=True)
     _number("batch_windows", batch_windows, integer=True, low=1)
     _choice("camera", camera, CAMERAS)
+    _choice("guide", guide, ("t", "tracker", "none"))
+    _guide("guide", {"mode": guide_mode, "rows": guide_rows})
 
 
 def check_generate(cfg: DictConfig) -> None:
@@ -251,7 +277,12 @@ def check_generate(cfg: DictConfig) -> None:
     if cfg.get("a_ckpt"):
         _checkpoint("a_ckpt", cfg.a_ckpt, "A")
     check_generate_options(cfg.sampler, cfg.steps, cfg.eta, cfg.mode, cfg.overlap, cfg.performer, cfg.get("window"),
-                           cfg.batch_windows, cfg.camera, cfg.get("seed", 0))  # fmt: skip
+                           cfg.batch_windows, cfg.camera, cfg.get("seed", 0), cfg.guide, cfg.guide_mode, cfg.guide_rows)  # fmt: skip
+    if cfg.guide == "t":
+        if not cfg.get("t_ckpt") or not Path(str(cfg.t_ckpt)).is_file():
+            raise InputError(f"t_ckpt: T checkpoint {cfg.get('t_ckpt')} does not exist; train T with `make train-t`, "
+                             "or generate with guide=tracker (no training) or guide=none (unguided)")  # fmt: skip
+        _checkpoint("t_ckpt", cfg.t_ckpt, "T")
     _device("device", cfg.device)
     out = Path(str(cfg.out))
     _writable_dir("out", out)

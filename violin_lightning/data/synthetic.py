@@ -154,6 +154,12 @@ def performer_styles(n: int = 6, seed: int = 0) -> list[PerformerStyle]:
     return [PerformerStyle(name=f"p{i}", **{k: float(v[i]) for k, v in cols.items()}) for i in range(n)]
 
 
+def neutral_style() -> PerformerStyle:
+    """A performer in the middle of every style range (the guide's default when no performer's style
+    is known)."""
+    return PerformerStyle(name="neutral", **{k: 0.5 * (lo + hi) for k, (lo, hi) in _STYLE_RANGES.items()})
+
+
 # =============================================================================================
 # Smooth building blocks
 # =============================================================================================
@@ -256,7 +262,9 @@ def two_link_elbow(
 
 
 @dataclass
-class _Events:
+class Events:
+    """A score as the violinist plays it: events (a note or a double stop) of a monophonic line."""
+
     start: np.ndarray  # [E] s (performed)
     end: np.ndarray  # [E]
     pitches: list[tuple[int, ...]]
@@ -264,7 +272,10 @@ class _Events:
     slur: np.ndarray  # [E] group id or -1
 
 
-def _group_events(score: Score) -> _Events:
+def group_events(score: Score) -> Events:
+    """The score's notes as :class:`Events`: notes starting within :data:`CHORD_TOLERANCE_S` of each
+    other form one event (at most the top two pitches: a double stop), and each event ends where the
+    next begins."""
     notes = sorted(score.notes, key=lambda n: (n.start, n.pitch))
     groups: list[list[Note]] = []
     for n in notes:
@@ -283,7 +294,21 @@ def _group_events(score: Score) -> _Events:
         slur.append(max(n.slur for n in g))
     start, end = np.array(start), np.array(end)
     end[:-1] = np.minimum(end[:-1], start[1:])  # monophonic line of events
-    return _Events(start, end, pitches, np.array(vel), np.array(slur, np.int64))
+    return Events(start, end, pitches, np.array(vel), np.array(slur, np.int64))
+
+
+def finger_events(ev: Events, fps: float, name: str = "score") -> ins.Fingering:
+    """Make ``ev`` playable at ``fps`` (each event at least a frame long, none overlapping the next;
+    in place) and plan its fingering with :func:`instrument.plan_fingering` (shifts inside slurs cost
+    more). ``ValueError`` naming ``name`` when a pitch cannot be played."""
+    ev.end = np.maximum(ev.end, ev.start + 1.0 / fps)
+    ev.end[:-1] = np.minimum(ev.end[:-1], ev.start[1:])
+    join = np.zeros(len(ev.start), bool)
+    join[1:] = (ev.slur[1:] >= 0) & (ev.slur[1:] == ev.slur[:-1])
+    try:
+        return ins.plan_fingering(ev.pitches, ev.end - ev.start, join)
+    except ValueError as e:
+        raise ValueError(f"score {name!r}: {e}") from e
 
 
 def _rubato_warp(rng: np.random.Generator, times: np.ndarray, amount: float, t_end: float) -> np.ndarray:
@@ -393,7 +418,7 @@ def _string_point(sigma: np.ndarray, semitone: np.ndarray) -> np.ndarray:
     return (1 - f) * ins.stop_point(s0, semitone) + f * ins.stop_point(s0 + 1, semitone)
 
 
-def _contact(sigma: np.ndarray, beta: np.ndarray) -> np.ndarray:
+def contact_of(sigma: np.ndarray, beta: np.ndarray) -> np.ndarray:
     B, _ = ins.string_endpoints()
     u = ins.string_directions()
     s0 = np.clip(np.floor(sigma), 0, 2).astype(np.int64)
@@ -403,25 +428,11 @@ def _contact(sigma: np.ndarray, beta: np.ndarray) -> np.ndarray:
     return Bs + beta[..., None] * us
 
 
-def _inclination(sigma: np.ndarray) -> np.ndarray:
+def inclination_of(sigma: np.ndarray) -> np.ndarray:
     return np.deg2rad(np.interp(sigma, [0, 1, 2, 3], ins.STRING_INCLINATION_DEG))
 
 
-@dataclass
-class _Plan:
-    """Per-frame plans in the violin frame (internal)."""
-
-    bow_a: np.ndarray
-    bow_v: np.ndarray
-    sigma: np.ndarray
-    beta: np.ndarray
-    lift: np.ndarray
-    loud: np.ndarray
-    fingertips: np.ndarray  # [F, 4, 3]
-    hand_base: np.ndarray  # [F]
-
-
-def _bow_plan(ev: _Events, fing: ins.Fingering, style: PerformerStyle, t_end: float, fps: int, rng):
+def bow_plan(ev: Events, fing: ins.Fingering, style: PerformerStyle, t_end: float, fps: int, rng):
     """The bow: per frame contact coordinate ``a``, signed speed, string coordinate, beta, lift."""
     E = len(ev.start)
     tf = np.arange(int(round(t_end * fps)) * OVERSAMPLE) / (fps * OVERSAMPLE)
@@ -562,8 +573,8 @@ def _bow_plan(ev: _Events, fing: ins.Fingering, style: PerformerStyle, t_end: fl
     return a[sl], signed[sl], sigma[sl], beta[sl], lift[sl], loud[sl]
 
 
-def _finger_plan(
-    ev: _Events, fing: ins.Fingering, style: PerformerStyle, t: np.ndarray, rng
+def finger_plan(
+    ev: Events, fing: ins.Fingering, style: PerformerStyle, t: np.ndarray, rng
 ) -> tuple[np.ndarray, np.ndarray]:
     """Left fingertips ``[F, 4, 3]`` (violin frame) and the hand base ``[F]`` (semitones)."""
     E = len(ev.start)
@@ -664,7 +675,7 @@ def _reach(
     return base + (w * g) * d / np.maximum(c, 1e-9)
 
 
-def _left_hand(tips: np.ndarray, hb: np.ndarray) -> dict:
+def left_hand(tips: np.ndarray, hb: np.ndarray) -> dict:
     """Left hand joints (violin frame) from the fingertips and the hand base. The palm is rigid: it
     is translated along the strings with the hand base, over the upper bout in high positions, and
     toward any fingertip that would otherwise be out of reach (smoothly)."""
@@ -687,7 +698,7 @@ def _left_hand(tips: np.ndarray, hb: np.ndarray) -> dict:
     )  # fmt: skip
 
 
-def _right_hand(a: np.ndarray) -> dict:
+def right_hand(a: np.ndarray) -> dict:
     """Right hand joints in the bow frame for contact coordinate ``a [F]``: fingers flex toward the
     frog, the hand pronates toward the tip."""
     g = (a / ins.HAIR_LENGTH - 0.5)[:, None]  # -0.5 at the frog .. +0.5 at the tip
@@ -722,6 +733,7 @@ def synthesize_take(
     audio: str = "numpy",
     styles: Sequence[PerformerStyle] | None = None,
     dtype: type = np.float32,
+    plan: dict | None = None,
 ) -> Take:
     """Perform ``score`` as performer ``performer`` (0..n_performers−1 of :func:`performer_styles`,
     or of ``styles``) and return a :class:`Take` in world coordinates (metres; violin and bow poses
@@ -731,8 +743,9 @@ def synthesize_take(
     stops and the monophonic line as played). ``audio``: ``"numpy"`` (the NumPy violin synthesiser,
     loudness following the bow speed and force), ``"fluidsynth"`` (when installed) or ``"silent"``.
     Deterministic: the same arguments give identical arrays and audio. ``dtype`` of the motion
-    arrays (float32 as on disk; float64 for analysis at high frame rates). Raises ``ValueError``
-    for an empty or unplayable score (naming the piece).
+    arrays (float32 as on disk; float64 for analysis at high frame rates). ``plan``: a dict that
+    receives the performed ``events`` and their ``fingering``. Raises ``ValueError`` for an empty or
+    unplayable score (naming the piece).
     """
     if audio not in _AUDIO_BACKENDS:
         raise ValueError(f"audio must be one of {_AUDIO_BACKENDS}, got {audio!r}")
@@ -751,33 +764,27 @@ def synthesize_take(
             warnings.simplefilter("ignore", category=scores_mod.ScoreWarning)
             score = scores_mod.validate_score(score)
     rng = np.random.default_rng([int(seed), int(performer), 0x51A])
-    ev = _group_events(score)
+    ev = group_events(score)
     t_rel = ev.start - ev.start.min()
     warped = _rubato_warp(
         rng, np.concatenate([t_rel, ev.end - ev.start.min()]), style.rubato, float(ev.end.max())
     )
     E = len(ev.start)
     ev.start, ev.end = warped[:E] + LEAD_IN_S, warped[E:] + LEAD_IN_S
-    ev.end = np.maximum(ev.end, ev.start + 1.0 / fps)
-    ev.end[:-1] = np.minimum(ev.end[:-1], ev.start[1:])
-    dur = ev.end - ev.start
-    join = np.zeros(E, bool)
-    join[1:] = (ev.slur[1:] >= 0) & (ev.slur[1:] == ev.slur[:-1])
-    try:
-        fing = ins.plan_fingering(ev.pitches, dur, join)
-    except ValueError as e:
-        raise ValueError(f"score {score.name!r}: {e}") from e
+    fing = finger_events(ev, fps, score.name)
+    if plan is not None:  # the caller wants the performance's own plan (the guide's tests)
+        plan.update(events=ev, fingering=fing)
     t_end = float(ev.end[-1] + TAIL_S)
     F = int(round(t_end * fps))
     t = np.arange(F) / fps
 
     # --- plans in the violin frame ------------------------------------------------------------
-    a, v, sigma, beta, lift, loud = _bow_plan(ev, fing, style, t_end, fps, rng)
-    tips, hb = _finger_plan(ev, fing, style, t, rng)
-    psi = _inclination(sigma)
+    a, v, sigma, beta, lift, loud = bow_plan(ev, fing, style, t_end, fps, rng)
+    tips, hb = finger_plan(ev, fing, style, t, rng)
+    psi = inclination_of(sigma)
     skew = np.deg2rad(style.bow_skew_deg + 1.5 * spline_noise(rng, t, 0.5, 1.0)[:, 0])
     tilt = np.deg2rad(style.bow_tilt_deg + 6.0 * (0.5 - a / ins.HAIR_LENGTH))
-    bow_v = ins.bow_pose(_contact(sigma, beta), psi, a, skew, tilt, lift)  # [F,4,3] violin frame
+    bow_v = ins.bow_pose(contact_of(sigma, beta), psi, a, skew, tilt, lift)  # [F,4,3] violin frame
 
     # --- body and violin in the world -------------------------------------------------------
     s = style.height
@@ -848,13 +855,13 @@ def synthesize_take(
     joints[:, J["head_top"]] = joints[:, J["head"]] + np.einsum("fij,j->fi", R_h, 0.15 * _HEAD_TOP_DIR)
 
     # --- hands and arms ------------------------------------------------------------------------
-    left = _left_hand(tips, hb)
+    left = left_hand(tips, hb)
     names = list(left)
     pts = geometry.points_to_world(np.stack([left[n] for n in names], 1), violin)
     for k, n in enumerate(names):
         joints[:, J[f"l_{n}"]] = pts[:, k]
     bow_w = geometry.pose_to_world(bow_v, violin)
-    right = _right_hand(a)
+    right = right_hand(a)
     names = list(right)
     pts = geometry.points_to_world(np.stack([right[n] for n in names], 1), bow_w)
     for k, n in enumerate(names):

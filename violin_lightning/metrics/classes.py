@@ -204,7 +204,7 @@ class _WindowMeasures(Metric):
 class TranscriptionMeasures(_WindowMeasures):
     """**note F1** and **onset F1** of predicted rolls (A's reading of motion, or a transcriber's of
     audio) against the true rolls, per window (:func:`~violin_lightning.metrics.notes.transcription_measures`).
-    ``update(pred_rolls [B,F,3,P], midi [B,F,3,P], mask=None)``."""
+    ``update(pred_rolls [B,F,3,P] or a list of notes [N,4] per window, midi [B,F,3,P], mask=None)``."""
 
     names = notes.TRANSCRIPTION_MEASURES
 
@@ -215,8 +215,12 @@ class TranscriptionMeasures(_WindowMeasures):
         self.kw = dict(fps=float(fps), pitch_min=int(pitch_min), onset_threshold=float(onset_threshold),
                        frame_threshold=float(frame_threshold))  # fmt: skip
 
-    def update(self, pred_rolls: Tensor, midi: Tensor, mask: Tensor | None = None) -> None:
-        self._add(*notes._transcription_update(pred_rolls, midi, mask, **self.kw))
+    def update(self, pred_rolls: Tensor | list, midi: Tensor, mask: Tensor | None = None) -> None:
+        """``pred_rolls [B,F,3,P]``, or notes already read: a list of one ``[N, 4]`` array per window."""
+        if isinstance(pred_rolls, list):
+            self._add(*notes._note_list_update(pred_rolls, midi, mask, self.kw["fps"], self.kw["pitch_min"]))
+        else:
+            self._add(*notes._transcription_update(pred_rolls, midi, mask, **self.kw))
 
 
 class OracleMeasures(_WindowMeasures):

@@ -58,6 +58,8 @@ def rolls_to_notes(
     onset_threshold: float = 0.5,
     frame_threshold: float = 0.5,
     min_frames: int = 1,
+    sustained_start: bool = False,
+    orphan_frames: int | None = None,
 ) -> np.ndarray:
     """Notes ``[N, 4]`` float64 (onset_s, offset_s, pitch_midi, velocity_1_127) from rolls
     ``[F, 3, P]`` (channel 0 onset probability, 1 frame probability, 2 velocity/127).
@@ -72,7 +74,10 @@ def rolls_to_notes(
     * Notes shorter than ``min_frames`` frames are dropped.
     * Velocity: the mean of the velocity channel over the note's frames × 127, clipped to [1, 127].
 
-    Sorted by onset, then pitch. Frame activity without an onset peak starts no note."""
+    Sorted by onset, then pitch. Frame activity without an onset peak starts no note, except, with
+    ``sustained_start``, activity at the first frame: a note that began before the window starts one
+    at frame 0; and with ``orphan_frames`` a run of at least that many active frames that no onset peak
+    starts (a transcriber that heard the note but missed its attack) starts a note at its first frame."""
     r = _np(rolls).astype(np.float64, copy=False)
     if r.ndim != 3 or r.shape[1] != 3:
         raise ValueError(f"rolls_to_notes: rolls must be [F, 3, P], got shape {r.shape}")
@@ -84,6 +89,10 @@ def rolls_to_notes(
     nxt = np.vstack([onset[1:], np.full((1, P), -np.inf)])
     peaks = (onset >= onset_threshold) & (onset > prev) & (onset >= nxt)
     active = frame >= frame_threshold
+    if sustained_start and F:
+        peaks[0] |= active[0]
+    if orphan_frames:
+        peaks |= _orphan_starts(active, peaks, int(orphan_frames))
     notes = []
     for p in range(P):
         starts = np.flatnonzero(peaks[:, p])
@@ -100,6 +109,18 @@ def rolls_to_notes(
         return np.zeros((0, 4), dtype=np.float64)
     out = np.asarray(notes, dtype=np.float64)
     return out[np.lexsort((out[:, 2], out[:, 0]))]
+
+
+def _orphan_starts(active: np.ndarray, peaks: np.ndarray, n: int) -> np.ndarray:
+    """``[F, P]``: the first frame of each run of at least ``n`` active frames holding no onset peak."""
+    out = np.zeros_like(active)
+    for p in range(active.shape[1]):
+        f = np.concatenate([[False], active[:, p], [False]])
+        starts, ends = np.flatnonzero(~f[:-1] & f[1:]), np.flatnonzero(f[:-1] & ~f[1:])
+        for s, e in zip(starts, ends):
+            if e - s >= n and not peaks[s:e, p].any():
+                out[s, p] = True
+    return out
 
 
 def _check_notes(n: Any, name: str) -> np.ndarray:
@@ -330,6 +351,19 @@ def _transcription_update(
         ref = rolls_to_notes(gt[i][keep], fps, pitch_min)
         est = rolls_to_notes(pr[i][keep], fps, pitch_min, onset_threshold=onset_threshold, frame_threshold=frame_threshold)
         out.append(note_measures(ref, est))
+    return _sums(out, TRANSCRIPTION_MEASURES)
+
+
+def _note_list_update(
+    est_notes: list, true_rolls: Any, mask: Any = None, fps: float = 60.0, pitch_min: int = 55
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """As :func:`_transcription_update` for notes already read (``est_notes[b] [N, 4]``, e.g. a
+    transcription of window ``b``'s audio), against the notes of the true rolls."""
+    gt = _np(true_rolls).astype(np.float64)
+    if len(est_notes) != gt.shape[0]:
+        raise ValueError(f"{len(est_notes)} note lists for {gt.shape[0]} windows")
+    out = [note_measures(rolls_to_notes(gt[i][keep], fps, pitch_min), est_notes[i])
+           for i, keep in counting_windows(mask, gt.shape[0], gt.shape[1])]  # fmt: skip
     return _sums(out, TRANSCRIPTION_MEASURES)
 
 

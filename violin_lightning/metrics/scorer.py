@@ -9,7 +9,10 @@ Keys of :meth:`MotionScorer.compute` (the names M logs under ``val/`` and ``test
 * ``l1``, ``dtw``, ``jerk`` (metres, m/frame³) and, per reported group, ``l1_<group>`` ... (``groups``);
 * ``ard`` (by the A given to ``update``) and ``ard_judge`` (by the judge A), when given;
 * ``oracle_note_f1``, ``oracle_onset_f1``, ``oracle_string_accuracy``, ``oracle_semitone_error`` and
-  ``bowing_f1`` (when ``oracle``).
+  ``bowing_f1`` (when ``oracle``);
+* ``judge_note_f1``: the judge A's reading of the motion against the true notes (when a judge is given);
+* ``guide_note_f1``: the note F1 of the notes the motion was guided by (a transcription's) against the
+  true notes (when ``guide_notes`` are given).
 """
 
 from __future__ import annotations
@@ -20,7 +23,13 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from violin_lightning.metrics.classes import ARD, BowingF1, OracleMeasures, group_metrics
+from violin_lightning.metrics.classes import (
+    ARD,
+    BowingF1,
+    OracleMeasures,
+    TranscriptionMeasures,
+    group_metrics,
+)
 
 
 class MotionScorer(nn.Module):
@@ -37,10 +46,13 @@ class MotionScorer(nn.Module):
         self.ard_judge = ARD()
         self.oracle = OracleMeasures(fps, pitch_min) if oracle else None
         self.bowing = BowingF1(fps) if oracle else None
+        self.judge_notes = TranscriptionMeasures(fps, pitch_min)
+        self.guide_notes = TranscriptionMeasures(fps, pitch_min)
 
     @torch.no_grad()
-    def update(self, pred: Tensor, batch: dict, a: Any = None, judge: Any = None) -> None:
-        """Score ``pred`` against ``batch``; ``a``/``judge``: the A's that score ARD (None: not scored)."""
+    def update(self, pred: Tensor, batch: dict, a: Any = None, judge: Any = None, guide_notes: list | None = None) -> None:
+        """Score ``pred`` against ``batch``; ``a``/``judge``: the A's that score ARD (None: not scored);
+        ``guide_notes``: the notes the motion was guided by, one array per window."""
         target, midi = batch["motion"].to(pred), batch["midi"]
         mask = batch.get("mask")
         mask = torch.ones(pred.shape[:2], dtype=torch.bool, device=pred.device) if mask is None else mask.bool()
@@ -53,6 +65,10 @@ class MotionScorer(nn.Module):
         if self.oracle is not None:
             self.oracle.update(pred, target, midi, mask)
             self.bowing.update(pred, target, mask)
+        if judge is not None:
+            self.judge_notes.update(judge.midi_from_motion(pred.to(next(judge.parameters()).device), mask=mask.to(next(judge.parameters()).device)), midi, mask)
+        if guide_notes is not None:
+            self.guide_notes.update(list(guide_notes), midi, mask)
 
     def compute(self) -> dict[str, float]:
         """The measures of every window scored since the last :meth:`reset` (see the module docstring)."""
@@ -66,9 +82,13 @@ class MotionScorer(nn.Module):
         if self.oracle is not None and self.oracle.update_count:
             out.update({f"oracle_{k}": float(v) for k, v in self.oracle.compute().items()})
             out["bowing_f1"] = float(self.bowing.compute())
+        for key, metric in (("judge_note_f1", self.judge_notes), ("guide_note_f1", self.guide_notes)):
+            if metric.update_count:
+                out[key] = float(metric.compute()["note_f1"])
         return out
 
     def reset(self) -> None:
-        for m in (self.l1, self.dtw, self.jerk, self.ard, self.ard_judge, self.oracle, self.bowing):
+        for m in (self.l1, self.dtw, self.jerk, self.ard, self.ard_judge, self.oracle, self.bowing, self.judge_notes,
+                  self.guide_notes):  # fmt: skip
             if m is not None:
                 m.reset()

@@ -47,7 +47,6 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.utils.data import DataLoader
 from torchmetrics import MeanMetric
@@ -57,6 +56,7 @@ from violin_lightning import skeleton
 from violin_lightning.metrics.classes import TranscriptionMeasures
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
+from violin_lightning.models.components.rolls import roll_losses, roll_probabilities
 from violin_lightning.models.components.skip_transformer import SkipTransformer
 from violin_lightning.models.components.string_features import (
     N_CANDIDATES,
@@ -465,15 +465,9 @@ class AudioGeneratorModule(L.LightningModule):
         return out
 
     def probabilities(self, logits: Tensor) -> Tensor:
-        """Logits ``[..., 3, P]`` -> the MIDI vector: onset and frame probabilities (sigmoid) and the
-        velocity in [0, 1]. With ``gate_velocity`` the velocity is ``sigmoid(v) * p_frame``, so that it
-        goes to 0 where no note sounds, as in the true rolls (the velocity loss is trained on active
-        frames only and would leave inactive pitches at an arbitrary value, which L_ARD and ARD,
-        summing over all 3·P entries, would count)."""
-        p = torch.sigmoid(logits)
-        if self.hparams.gate_velocity:
-            p = torch.stack([p[..., 0, :], p[..., 1, :], p[..., 2, :] * p[..., 1, :]], dim=-2)
-        return p
+        """Logits ``[..., 3, P]`` -> the MIDI vector (:func:`~violin_lightning.models.components.rolls.roll_probabilities`,
+        the velocity gated by the frame probability with ``gate_velocity``)."""
+        return roll_probabilities(logits, self.hparams.gate_velocity)
 
     def midi_from_motion(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
         """The MIDI vector ``[B, F, 3, P]`` (onset prob, frame prob, velocity in [0, 1]) of the
@@ -483,38 +477,10 @@ class AudioGeneratorModule(L.LightningModule):
 
     # ------------------------------------------------------------------ losses
     def compute_losses(self, logits: Tensor, midi: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
-        """Loss terms for ``logits [B,F,3,P]`` against the rolls ``midi [B,F,3,P]``.
-
-        * ``loss_onset``: BCE-with-logits (``pos_weight = onset_pos_weight``), mean over valid frames
-          and pitches;
-        * ``loss_frame``: BCE-with-logits, mean over valid frames and pitches;
-        * ``loss_velocity``: squared error of ``sigmoid(velocity logit)`` against velocity/127, mean
-          over the valid (frame, pitch) entries where the note is active (0 if there are none);
-        * ``loss``: the weighted sum.
-        """
-        if mask is None:
-            mask = torch.ones(midi.shape[:2], dtype=torch.bool, device=midi.device)
-        m = mask.to(logits.dtype)[..., None].expand(-1, -1, self.n_pitches)  # [B,F,P]
-        n = m.sum().clamp_min(1.0)
-        pw = torch.tensor(self.hparams.onset_pos_weight, dtype=logits.dtype, device=logits.device)
-        bce_on = F.binary_cross_entropy_with_logits(
-            logits[:, :, 0], midi[:, :, 0], pos_weight=pw, reduction="none"
-        )
-        bce_fr = F.binary_cross_entropy_with_logits(logits[:, :, 1], midi[:, :, 1], reduction="none")
-        active = m * (midi[:, :, 1] > 0.5).to(logits.dtype)
-        se_vel = (torch.sigmoid(logits[:, :, 2]) - midi[:, :, 2]) ** 2
-        out = {
-            "loss_onset": (bce_on * m).sum() / n,
-            "loss_frame": (bce_fr * m).sum() / n,
-            "loss_velocity": (se_vel * active).sum() / active.sum().clamp_min(1.0),
-        }
+        """Loss terms for ``logits [B,F,3,P]`` against the rolls ``midi [B,F,3,P]``
+        (:func:`~violin_lightning.models.components.rolls.roll_losses` with A's weights)."""
         hp = self.hparams
-        out["loss"] = (
-            hp.onset_weight * out["loss_onset"]
-            + hp.frame_weight * out["loss_frame"]
-            + hp.velocity_weight * out["loss_velocity"]
-        )
-        return out
+        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight, hp.velocity_weight)
 
     def _step(self, batch: dict) -> tuple[Tensor, dict[str, Tensor]]:
         mask = batch.get("mask")

@@ -7,6 +7,9 @@
 * ``"other_take"``: the ground truth of a window from another take (the next window in the split whose
   take differs): real motion that plays other notes.
 * ``"ground_truth"``: the window's own ground truth (the measures' ceiling).
+
+With a :class:`~violin_lightning.models.guidance.Guidance` in ``"snap"`` mode the prediction is snapped
+onto the guide: the mean pose snapped is the control that shows what the snap alone buys.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ class PoseBaseline(L.LightningModule):
     are scored (``"other_take"`` reads the other take's window among them). ``a``/``judge``: the A's that score ARD (borrowed, never states)."""
 
     def __init__(self, kind: str, fps: float, pitch_min: int, mean_pose: Any = None, dataset: Any = None,
-                 n_windows: int | None = None, a: Any = None, judge: Any = None) -> None:  # fmt: skip
+                 n_windows: int | None = None, a: Any = None, judge: Any = None, guidance: Any = None) -> None:  # fmt: skip
         super().__init__()
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -48,6 +51,7 @@ class PoseBaseline(L.LightningModule):
             takes = [dataset.locate(i)[0] for i in range(n_windows or len(dataset))]
             self.other = other_take_index(takes)
         object.__setattr__(self, "_models", (a, judge))
+        self.guidance = guidance  # a Guidance in "snap" mode: the prediction snapped onto its guide
 
     def predict_windows(self, batch: dict) -> Tensor:
         motion = batch["motion"]
@@ -60,7 +64,11 @@ class PoseBaseline(L.LightningModule):
 
     def test_step(self, batch: dict, batch_idx: int) -> None:
         a, judge = self._models
-        self.scorer.update(self.predict_windows(batch), batch, a=a, judge=judge)
+        pred, notes = self.predict_windows(batch), None
+        if self.guidance is not None:
+            guides, notes = self.guidance.batch_guides(batch)
+            pred = self.guidance.snap(pred, guides)
+        self.scorer.update(pred, batch, a=a, judge=judge, guide_notes=notes if notes is not None and self.guidance.source != "midi" else None)
 
     def on_test_epoch_end(self) -> None:
         for k, v in self.scorer.compute().items():

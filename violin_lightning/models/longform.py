@@ -15,6 +15,9 @@ cut into windows of M's training length ``W``.
 * A piece shorter than a window (or the end of a piece) is padded with silent mel frames that are
   masked out (``mask`` False) and trimmed afterwards.
 
+A guide's rows (``targets``, :meth:`violin_lightning.data.guide.Guide.targets` over the whole piece) are
+imposed in every window at every denoising step, together with the overlap constraint.
+
 Window ``k``'s sampling noise comes from its own generator, seeded by ``(seed, k)``
 (:func:`violin_lightning.seeding.window_generators`), so in inpaint mode the result does not depend
 on how many windows share a round. :func:`rolls_from_motion_long` reads long motion back through A in
@@ -107,10 +110,30 @@ def _sample(m, s: SamplerSettings, mel, performer, windows, bar, **kw) -> tuple[
     return x0.float().cpu().numpy(), free.float().cpu().numpy()
 
 
-def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings) -> LongForm:
+def _targets_window(targets, start: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """The guide's ``(mask [W, 77, 1], value [W, 77, 3])`` for the window at ``start`` (nothing past the end)."""
+    mask, value = targets
+    mw = np.zeros((W, sk.N_ROWS, 1), bool)
+    vw = np.zeros((W, sk.N_ROWS, 3), np.float32)
+    n = min(W, len(mask) - start)
+    mw[:n, :, 0], vw[:n] = mask[start : start + n], value[start : start + n]
+    return mw, vw
+
+
+def _check_targets(targets, F: int) -> None:
+    if targets is not None and len(targets[0]) != F:
+        from violin_lightning.errors import InputError
+
+        raise InputError(f"the guide has {len(targets[0])} frames but the audio has {F}")
+
+
+def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings,
+                            targets=None) -> LongForm:  # fmt: skip
     """Windows of ``window`` frames one after another, each conditioned on the last ``n_prev`` frames of
-    the previous one (the first with ``prev_mask`` False). ``mel [F, n_mels]`` log-mel (not normalised)."""
+    the previous one (the first with ``prev_mask`` False). ``mel [F, n_mels]`` log-mel (not normalised).
+    ``targets``: a guide's ``(mask [F, 77], value [F, 77, 3])`` imposed at every denoising step."""
     F, W, npv = mel.shape[0], int(window), int(m.hparams.n_prev)
+    _check_targets(targets, F)
     starts = list(range(0, F, W))
     out = np.zeros((len(starts) * W, sk.N_ROWS, 3), np.float32)
     evals = m.sampling_evaluations(settings.sampler, settings.steps)
@@ -123,18 +146,25 @@ def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, set
                 if pv.shape[0] < npv:  # a window shorter than n_prev: repeat its first frame
                     pv = np.concatenate([np.repeat(pv[:1], npv - pv.shape[0], 0), pv])
                 prev, pmask = torch.from_numpy(pv)[None], torch.ones(1, npv, dtype=torch.bool)
+            cons = None
+            if targets is not None:
+                cm, cv = _targets_window(targets, s, W)
+                cons = (torch.from_numpy(cm)[None], torch.from_numpy(cv)[None])
             x0, _ = _sample(m, settings, mw[None], performer, [k], bar, prev=prev, prev_mask=pmask,
-                            mask=torch.from_numpy(valid)[None])  # fmt: skip
+                            mask=torch.from_numpy(valid)[None], constraint=cons)  # fmt: skip
             out[s : s + W] = x0[0]
     return LongForm(out[:F], "autoregressive", W, 0, starts, junctions=starts[1:], rounds=len(starts))
 
 
 def generate_inpaint(
-    m, mel: np.ndarray, performer: int, window: int, overlap: int, settings: SamplerSettings, batch_windows: int = 16
+    m, mel: np.ndarray, performer: int, window: int, overlap: int, settings: SamplerSettings, batch_windows: int = 16,
+    targets=None,
 ) -> LongForm:
     """Overlapping windows (``overlap`` frames, ``1 <= overlap <= window // 2``) sampled jointly in rounds of
-    up to ``batch_windows`` (see the module docstring), cross-faded with :func:`raised_cosine`."""
+    up to ``batch_windows`` (see the module docstring), cross-faded with :func:`raised_cosine`.
+    ``targets``: a guide's ``(mask [F, 77], value [F, 77, 3])`` imposed at every denoising step."""
     F, W, ov, npv = mel.shape[0], int(window), int(overlap), int(m.hparams.n_prev)
+    _check_targets(targets, F)
     if not 1 <= ov <= W // 2:
         raise ValueError(f"overlap must be 1..{W // 2} frames for windows of {W} frames, got {ov}")
     if batch_windows < 1:
@@ -150,17 +180,23 @@ def generate_inpaint(
             B = len(ks)
             mels, valids = zip(*[pad_window(mel, starts[k], W) for k in ks], strict=True)
             kw: dict = {"mask": torch.from_numpy(np.stack(valids)), "chain": ov}
+            cmask = torch.zeros(B, W, sk.N_ROWS, 1, dtype=torch.bool)
+            cval = torch.zeros(B, W, sk.N_ROWS, 3)
+            if targets is not None:
+                for b, k in enumerate(ks):
+                    cm, cv = _targets_window(targets, starts[k], W)
+                    cmask[b], cval[b] = torch.from_numpy(cm), torch.from_numpy(cv)
             if r > 0:  # the round's first window continues the finished output
                 s0 = starts[ks[0]]
                 prev = torch.zeros(B, npv, sk.N_ROWS, 3)
                 prev[0] = torch.from_numpy(out[max(s0 - npv, 0) : s0])
                 pmask = torch.zeros(B, npv, dtype=torch.bool)
                 pmask[0] = True
-                cmask = torch.zeros(B, W, 1, 1, dtype=torch.bool)
                 cmask[0, :ov] = True
-                cval = torch.zeros(B, W, sk.N_ROWS, 3)
                 cval[0, :ov] = torch.from_numpy(out[s0 : s0 + ov])
-                kw.update(prev=prev, prev_mask=pmask, constraint=(cmask, cval))
+                kw.update(prev=prev, prev_mask=pmask)
+            if r > 0 or targets is not None:
+                kw["constraint"] = (cmask, cval)
             x0, free = _sample(m, settings, np.stack(mels), performer, ks, bar, **kw)
             for b, k in enumerate(ks):
                 s = starts[k]
@@ -176,15 +212,15 @@ def generate_inpaint(
 
 def generate_long(
     m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings, mode: str = "autoregressive",
-    overlap: float = 0.5, batch_windows: int = 16,
+    overlap: float = 0.5, batch_windows: int = 16, targets=None,
 ) -> LongForm:
     """Long-form motion for ``mel [F, n_mels]`` in ``mode`` ("autoregressive" or "inpaint"; ``overlap``
-    is a fraction of the window in (0, 0.5])."""
+    is a fraction of the window in (0, 0.5]); ``targets``: a guide's rows, imposed while sampling."""
     if mode == "autoregressive":
-        return generate_autoregressive(m, mel, performer, window, settings)
+        return generate_autoregressive(m, mel, performer, window, settings, targets)
     if mode == "inpaint":
         ov = max(1, min(int(round(float(overlap) * window)), window // 2))
-        return generate_inpaint(m, mel, performer, window, ov, settings, batch_windows)
+        return generate_inpaint(m, mel, performer, window, ov, settings, batch_windows, targets)
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
 
 
@@ -204,3 +240,35 @@ def rolls_from_motion_long(a, x: np.ndarray, window: int) -> np.ndarray:
     mt = torch.from_numpy(mask).view(K, window).to(dev)
     rolls = a.midi_from_motion(xt, mask=mt)
     return rolls.reshape(K * window, *rolls.shape[2:])[:F].float().cpu().numpy()
+
+
+def notes_from_motion_long(a, x: np.ndarray, window: int) -> np.ndarray:
+    """The notes ``[N, 4]`` A reads from long motion ``x [F, 77, 3]`` (:func:`rolls_from_motion_long`, A's
+    thresholds)."""
+    from violin_lightning.metrics.notes import rolls_to_notes
+
+    hp = a.hparams
+    return rolls_to_notes(rolls_from_motion_long(a, x, window), float(a.fps), int(a.pitch_min),
+                          float(hp.onset_threshold), float(hp.frame_threshold))  # fmt: skip
+
+
+@torch.no_grad()
+def transcribe_long(t, mel: np.ndarray, window: int) -> np.ndarray:
+    """T's rolls ``[F, 3, P]`` for a whole piece's log-mel ``mel [F, n_mels]``: windows of ``window`` frames
+    overlapping by half, batched, each weighted by a raised cosine (a Hann window) so that every frame is
+    read mostly from the windows it is central in."""
+    F, W = len(mel), int(window)
+    H = max(W // 2, 1)
+    starts = list(range(0, max(F - H, 1), H))
+    wins = [pad_window(mel, s, W) for s in starts]
+    dev = t.head.weight.device
+    x = torch.from_numpy(np.stack([w[0] for w in wins])).to(dev)
+    valid = torch.from_numpy(np.stack([w[1] for w in wins])).to(dev)
+    probs = t.transcribe(x, valid).float().cpu().numpy()
+    w = np.sin(np.pi * (np.arange(W) + 0.5) / W) ** 2 + 1e-3
+    acc = np.zeros((starts[-1] + W, *probs.shape[2:]))
+    tot = np.zeros(starts[-1] + W)
+    for k, s in enumerate(starts):
+        acc[s : s + W] += w[:, None, None] * probs[k]
+        tot[s : s + W] += w
+    return (acc[:F] / tot[:F, None, None]).astype(np.float32)

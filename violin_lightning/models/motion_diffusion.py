@@ -30,6 +30,7 @@ Public API (stable)::
         .sampling_evaluations(sampler, steps) -> int
         .set_judge(a) -> None                   # borrow a judge A for ard_judge in val/test
         .test_sampling: dict                    # sampler, steps, eta, seed of ``test``
+        .guidance: Guidance | None              # how ``test`` follows a guide (models/guidance.py)
         .layout() -> dict                       # skeleton.layout() + pitch range + fps
 
 **Network (paper's input projection).** Noisy motion ``[F, 77·3] -> d`` and mel ``[F, n_mels] -> d``
@@ -420,6 +421,8 @@ class MotionDiffusionModule(L.LightningModule):
         self.test_sampling: dict = {"sampler": "ddim", "steps": hp["val_sampler_steps"], "eta": 0.0,
                                     "seed": hp["val_seed"]}  # fmt: skip
         object.__setattr__(self, "_judge", None)
+        #: How ``test`` follows a guide (:class:`~violin_lightning.models.guidance.Guidance`; None: unguided).
+        self.guidance = None
         self._sample_seconds = 0.0
 
     # ------------------------------------------------------------------ A handling
@@ -785,15 +788,22 @@ class MotionDiffusionModule(L.LightningModule):
         index = batch.get("index")
         index = torch.arange(batch_idx * bs, (batch_idx + 1) * bs) if index is None else index
         t0 = time.perf_counter()
+        guidance = self.guidance if stage == "test" else None
+        notes = guides = cons = None
+        if guidance is not None:  # the guide is read from the batch's audio (or, as the upper bound, its MIDI)
+            guides, notes = guidance.batch_guides(batch)
+            cons = guidance.constraint(guides, batch["motion"]) if guidance.mode == "constrain" else None
         pred = self.sample(
             batch["mel"], batch["performer"], batch.get("prev"), batch.get("prev_mask"), steps=int(cfg["steps"]),
             sampler=str(cfg["sampler"]), eta=float(cfg["eta"]), mask=mask,
-            generator=window_generators(int(cfg["seed"]), index.tolist()),
+            generator=window_generators(int(cfg["seed"]), index.tolist()), constraint=cons,
         )  # fmt: skip
+        if guidance is not None and guidance.mode == "snap":
+            pred = guidance.snap(pred, guides)
         self._sample_seconds += time.perf_counter() - t0
         scorer = self.val_scorer if stage == "val" else self.test_scorer
         a = self._audio_generator if self._audio_generator is not None or not hp.compute_ard else self._require_a()
-        scorer.update(pred, batch, a=a, judge=self._judge)
+        scorer.update(pred, batch, a=a, judge=self._judge, guide_notes=notes if guidance and guidance.source != "midi" else None)
 
     def _log_scores(self, stage: str) -> None:
         scorer = self.val_scorer if stage == "val" else self.test_scorer

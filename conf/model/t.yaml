@@ -1,0 +1,19 @@
+# T, the transcriber: log-mel -> MIDI rolls (onset, frame, velocity), A's output layout.
+_target_: violin_lightning.models.transcriber.TranscriberModule
+d_model: 256
+n_heads: 4
+d_ff: 512
+n_enc: 4
+n_dec: 3
+dropout: 0.1
+# Local attention: each frame attends to the frames within this many of it (null: the whole window).
+attn_window: 4
+# Append the mel's frame-to-frame differences (note attacks).
+mel_deltas: true
+n_mels: ${data.n_mels}
+fps: ${data.fps}
+pitch_min: ${data.pitch_min}
+pitch_max: ${data.pitch_max}
+lr: 1.0e-3
+weight_decay: 0.01
+warmup_steps: 100

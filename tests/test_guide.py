@@ -1,0 +1,98 @@
+"""The guide (notes -> per-frame fingering and bowing) against the synthetic violinist's own plan on
+ground-truth takes, what its rows make the oracle read, and unplayable input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from violin_lightning import geometry
+from violin_lightning import instrument as ins
+from violin_lightning import skeleton as sk
+from violin_lightning.data.features import notes_array
+from violin_lightning.data.guide import guide_from_notes
+from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.synthetic import synthesize_take
+from violin_lightning.metrics.notes import note_f1
+
+FPS = 30
+
+
+@pytest.fixture(scope="module")
+def takes():
+    out = []
+    for seed in range(6):
+        plan: dict = {}
+        take = synthesize_take(generate_melody(seed, 20.0), seed % 6, seed, fps=FPS, audio="silent", dtype=np.float64,
+                               plan=plan)  # fmt: skip
+        out.append((take, plan, geometry.to_model_tensor(take.joints, take.bow, take.violin)))
+    return out
+
+
+@pytest.mark.parametrize("slurs, least", [(True, 0.97), (False, 0.95)])
+def test_guide_agrees_with_the_synthetic_violinists_plan(takes, slurs, least):
+    """From a take's MIDI and slurs (with the neutral style, not the performer's), the guide fingers the
+    events as the synthetic violinist did, and on steady frames (50 ms or more from any change) its stop
+    lies within 1 mm of the plan's vibrato-free stop. Without slurs, as from a transcription, shifts
+    cost what they cost outside slurs, and a few events are fingered otherwise."""
+    agree, total, near, steady = 0, 0, 0, 0
+    for take, plan, x in takes:
+        g = guide_from_notes(notes_array(take.midi), len(x), FPS, slur=take.extra["slur"] if slurs else None)
+        ev, fing = plan["events"], plan["fingering"]
+        t = np.arange(len(x)) / FPS
+        for e in range(len(ev.start)):
+            inside = (t >= ev.start[e] + 0.05) & (t <= ev.end[e] - 0.05)
+            if not inside.any():
+                continue
+            f = np.flatnonzero(inside)
+            total += 1
+            same = (g.strings[f, 0] == fing.strings[e, 0]) & (g.semitone[f, 0] == fing.semitone[e, 0]) & (g.finger[f, 0] == fing.finger[e, 0])
+            agree += bool(same.all())
+            planned = ins.stop_point(int(fing.strings[e, 0]), float(fing.semitone[e, 0]))
+            along = np.abs((g.stop[f, 0] - planned) @ ins.string_directions()[int(fing.strings[e, 0])])
+            near += int((np.nan_to_num(along, nan=1.0) <= 0.001).sum())
+            steady += len(f)
+    assert total > 150
+    assert agree / total >= least, agree / total
+    assert near / steady >= least, near / steady
+
+
+def test_the_guides_rows_play_the_notes(takes):
+    """The guide's fingertips and bow, put into the ground-truth motion, make the oracle read the notes
+    at least as well as the ground truth itself, with the string it plays."""
+    for take, _, x in takes[:3]:
+        notes = notes_array(take.midi)
+        g = guide_from_notes(notes, len(x), FPS)
+        for rows in ("contact", "hands"):
+            mask, value = g.targets(rows)
+            assert mask[:, list(sk.BOW_POSE_ROWS) + list(sk.FINGERTIPS_LEFT)].all()
+            assert mask.sum(1).max() == (8 if rows == "contact" else 4 + 2 * 25)
+            xg = np.where(mask[..., None], value, x)
+            dec, gt = ins.decode(xg, FPS), ins.decode(x, FPS)
+            assert note_f1(notes, dec.notes) >= note_f1(notes, gt.notes) - 0.02
+            both = gt.contact & dec.contact
+            assert np.mean(dec.string[both] == gt.string[both]) > 0.95
+
+
+def test_unplayable_notes_are_repaired_and_counted_never_raised():
+    notes = np.array([[0.1, 0.6, 69, 80], [0.1, 0.6, 73, 80], [0.1, 0.6, 76, 80],  # three at once
+                      [0.8, 1.2, 30, 80], [1.3, 1.6, 110, 80], [5.0, 6.0, 69, 80]])  # fmt: skip
+    g = guide_from_notes(notes, 60, FPS)  # 2 s of frames: the last note lies outside
+    assert g is not None and g.repairs["outside the frames"] == 1
+    assert sum(v for k, v in g.repairs.items() if k != "outside the frames") >= 3
+    assert (g.strings >= 0).any() and (g.strings[:, 1] >= 0).sum() > 0  # a double stop is kept
+    assert guide_from_notes(np.zeros((0, 4)), 60, FPS) is None
+    assert guide_from_notes(np.array([[3.0, 4.0, 69, 80]]), 60, FPS) is None  # nothing inside the frames
+
+
+def test_features_and_flags_follow_the_plan():
+    notes = np.array([[0.2, 0.7, 69, 80], [0.7, 1.2, 71, 80], [1.5, 1.9, 76, 100]])
+    g = guide_from_notes(notes, 75, FPS)
+    assert np.flatnonzero(g.onset).tolist() == [6, 21, 45]
+    assert np.flatnonzero(g.bow_change).tolist() == [21, 45]
+    f = g.features()
+    assert f.shape == (75, 18) and np.isfinite(f).all()
+    for frame in (10, 30, 50):  # the one-hot of the sounding string
+        assert f[frame, g.strings[frame, 0]] == 1.0 and f[frame, :4].sum() == 1.0
+    assert g.strings[10, 0] == 2 and not f[40, :5].any()  # A4 on the A string; a rest
+    assert g.direction[10] == -g.direction[30] != 0  # every note its own stroke

@@ -1,0 +1,202 @@
+"""Notes -> a per-frame fingering and bowing guide: where the violinist should put the finger and the
+bow to play these notes, laid out on motion frames.
+
+:func:`guide_from_notes` plans with the synthetic violinist's own planners (:mod:`.synthetic`): the
+notes are checked and repaired like any score (:func:`~violin_lightning.data.scores.validate_score`:
+octave transposition into the violin's range, at most a double stop, ...; the repairs are counted in
+``Guide.repairs``, never raised), grouped into events (:func:`~.synthetic.group_events`), fingered by
+:func:`~violin_lightning.instrument.plan_fingering` (Viterbi over string and hand position) and bowed
+by :func:`~.synthetic.bow_plan` (stroke directions, speed and contact point from the dynamics, the
+hair budget). Unlike the synthetic violinist it adds no rubato and no lead-in: the notes' times are
+already the performance's. Without slurs (a transcription knows none) every note is its own stroke.
+
+Per frame a :class:`Guide` holds the symbolic plan (sounding strings, stop semitones, stopping
+fingers, the vibrato-free stop points in the violin frame, the bow's inclination, the stroke
+direction, bow changes and onsets, bow speed, bow-bridge distance and contact coordinate) and the
+planned trajectories (left fingertips, hand base, the bow's pose in the violin frame). Its
+:meth:`Guide.targets` turns these into the rows of the model tensor that M's sampler is constrained
+to (:meth:`~violin_lightning.models.motion_diffusion.MotionDiffusionModule.sample`), and
+:meth:`Guide.features` into a conditioning stream.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from violin_lightning import geometry
+from violin_lightning import instrument as ins
+from violin_lightning import skeleton as sk
+
+#: Which rows of the model tensor the guide's targets cover.
+TARGET_ROWS = ("contact", "hands")
+#: Per-frame conditioning features (:meth:`Guide.features`).
+N_FEATURES = 18
+
+
+@dataclass
+class Guide:
+    """A fingering and bowing plan on ``n_frames`` frames at ``fps`` (arrays ``[F, ...]``; violin frame,
+    metres, radians). ``strings``/``semitone``/``finger`` ``[F, 2]``: the sounding string(s), the stop above
+    the open string and the finger (0 open, 1..4), second column -1 unless a double stop, -1 where
+    nothing sounds; ``stop [F, 2, 3]`` the vibrato-free stop points (NaN where none)."""
+
+    fps: float
+    notes: np.ndarray
+    strings: np.ndarray
+    semitone: np.ndarray
+    finger: np.ndarray
+    stop: np.ndarray
+    inclination: np.ndarray
+    direction: np.ndarray
+    bow_change: np.ndarray
+    onset: np.ndarray
+    speed: np.ndarray
+    beta: np.ndarray
+    contact: np.ndarray
+    lift: np.ndarray
+    fingertips: np.ndarray
+    hand_base: np.ndarray
+    bow_pose: np.ndarray
+    repairs: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.strings.shape[0])
+
+    def window(self, start: int, n: int) -> Guide:
+        """The guide of frames ``start .. start + n`` (a window of a longer piece; frames past the end
+        repeat the last one, as a window's padding does), its notes shifted to the window's time."""
+        idx = np.minimum(np.arange(start, start + n), self.n_frames - 1)
+        t0, t1 = start / self.fps, (start + n) / self.fps
+        notes = self.notes[(self.notes[:, 1] > t0) & (self.notes[:, 0] < t1)].copy()
+        notes[:, :2] = np.clip(notes[:, :2] - t0, 0.0, t1 - t0)
+        per_frame = {k: getattr(self, k)[idx] for k in ("strings", "semitone", "finger", "stop", "inclination",
+                     "direction", "bow_change", "onset", "speed", "beta", "contact", "lift", "fingertips",
+                     "hand_base", "bow_pose")}  # fmt: skip
+        return Guide(fps=self.fps, notes=notes, repairs=dict(self.repairs), **per_frame)
+
+    def targets(self, rows: str = "contact") -> tuple[np.ndarray, np.ndarray]:
+        """``(mask [F, 77] bool, value [F, 77, 3])`` in the violin-local model tensor. ``rows``:
+        ``"contact"`` constrains the left fingertips and the bow's pose (what plays the note);
+        ``"hands"`` also the rest of both hands (the left hand shaped around its fingertips, the right
+        hand holding the frog), as the synthetic violinist builds them."""
+        if rows not in TARGET_ROWS:
+            raise ValueError(f"rows must be one of {TARGET_ROWS}, got {rows!r}")
+        from violin_lightning.data.synthetic import left_hand, right_hand
+
+        F = self.n_frames
+        mask = np.zeros((F, sk.N_ROWS), bool)
+        value = np.zeros((F, sk.N_ROWS, 3))
+        value[:, list(sk.BOW_POSE_ROWS)] = self.bow_pose
+        mask[:, list(sk.BOW_POSE_ROWS)] = True
+        if rows == "contact":
+            value[:, list(sk.FINGERTIPS_LEFT)] = self.fingertips
+            mask[:, list(sk.FINGERTIPS_LEFT)] = True
+            return mask, value
+        for side, joints in (("l", left_hand(self.fingertips, self.hand_base)), ("r", right_hand(self.contact))):
+            names = list(joints)
+            pts = np.stack([joints[n] for n in names], 1)
+            if side == "r":  # the right hand is built in the bow's frame
+                pts = geometry.points_to_world(pts, self.bow_pose)
+            rows_ = sk.idx(*(f"{side}_{n}" for n in names))
+            value[:, rows_] = pts
+            mask[:, rows_] = True
+        return mask, value
+
+    def features(self) -> np.ndarray:
+        """``[F, N_FEATURES]`` float32 per-frame conditioning: the sounding string (one-hot), whether a
+        string sounds and a double stop, the stop semitone and finger (scaled), the inclination, the
+        stroke direction and speed, bow changes and onsets, beta and the contact coordinate (scaled),
+        and the lift."""
+        F = self.n_frames
+        lo = self.strings[:, 0]
+        out = np.zeros((F, N_FEATURES), np.float32)
+        out[np.arange(F)[lo >= 0], lo[lo >= 0]] = 1.0
+        out[:, 4] = lo >= 0
+        out[:, 5] = self.strings[:, 1] >= 0
+        out[:, 6:8] = np.where(self.strings >= 0, self.semitone / 12.0, 0.0)
+        out[:, 8:10] = np.where(self.strings >= 0, self.finger / 4.0, 0.0)
+        out[:, 10] = self.inclination
+        out[:, 11] = self.direction
+        out[:, 12] = self.speed / 0.3
+        out[:, 13] = self.bow_change
+        out[:, 14] = self.onset
+        out[:, 15] = (self.beta - 0.03) / 0.02
+        out[:, 16] = self.contact / ins.HAIR_LENGTH - 0.5
+        out[:, 17] = self.lift / 0.03
+        return out
+
+
+def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np.ndarray | None = None):
+    """The notes inside the frames, as a validated :class:`Score`, and the repair counts."""
+    from violin_lightning.data.score import Score
+    from violin_lightning.data.scores import ScoreError, ScoreWarning, validate_score
+
+    end = n_frames / fps
+    n = np.asarray(notes, np.float64).reshape(-1, 4)
+    slur = np.full(len(n), -1) if slur is None else np.asarray(slur, np.int64)
+    dropped = int((n[:, 0] >= end).sum())
+    slur, n = slur[n[:, 0] < end], n[n[:, 0] < end].copy()
+    n[:, 1] = np.minimum(n[:, 1], end)
+    if not len(n):
+        return None, {"outside the frames": dropped}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ScoreWarning)
+        try:
+            score = validate_score(Score.from_array(n, name=name, slur=slur))
+        except ScoreError:
+            return None, {"outside the frames": dropped, "unplayable": len(n)}
+    repairs = {str(k): int(v) for k, v in (score.meta.get("validation") or {}).items() if k != "policy"}
+    if dropped:
+        repairs["outside the frames"] = dropped
+    if caught and not repairs:
+        repairs["repaired"] = len(caught)
+    return score, repairs
+
+
+def guide_from_notes(notes: np.ndarray, n_frames: int, fps: float, style=None, seed: int = 0,
+                     name: str = "guide", slur: np.ndarray | None = None) -> Guide | None:  # fmt: skip
+    """The :class:`Guide` for ``notes [N, 4]`` (onset_s, offset_s, pitch, velocity) on ``n_frames`` frames
+    at ``fps``; ``style``: a :class:`~.synthetic.PerformerStyle` (default :func:`~.synthetic.neutral_style`);
+    ``seed`` seeds the small planned variations (vibrato phase); ``slur``: a slur group per note (-1: none),
+    where the score has them (a transcription has none: every note is then its own stroke). None when no
+    playable note falls in the frames (generation is then unguided)."""
+    from violin_lightning.data import synthetic as syn
+
+    score, repairs = _validated(notes, n_frames, fps, name, slur)
+    if score is None:
+        return None
+    style = syn.neutral_style() if style is None else style
+    rng = np.random.default_rng([int(seed), 0x6D1])
+    ev = syn.group_events(score)
+    fing = syn.finger_events(ev, fps, name)
+    t = np.arange(n_frames) / fps
+    a, v, sigma, beta, lift, _ = syn.bow_plan(ev, fing, style, n_frames / fps, int(round(fps)), rng)
+    tips, hb = syn.finger_plan(ev, fing, style, t, rng)
+    psi = syn.inclination_of(sigma)
+    tilt = np.deg2rad(style.bow_tilt_deg + 6.0 * (0.5 - a / ins.HAIR_LENGTH))
+    bow = ins.bow_pose(syn.contact_of(sigma, beta), psi, a, np.deg2rad(style.bow_skew_deg), tilt, lift)
+    e = np.searchsorted(ev.start, t + 0.5 / fps, side="right") - 1  # the event each frame belongs to
+    on = (e >= 0) & (t < ev.end[np.maximum(e, 0)] - 0.5 / fps)
+    ei = np.maximum(e, 0)
+    strings = np.where(on[:, None], fing.strings[ei], -1)
+    semis = np.where(strings >= 0, fing.semitone[ei], -1).astype(np.float64)
+    stop = np.full((n_frames, 2, 3), np.nan)
+    ok = strings >= 0
+    stop[ok] = ins.stop_point(strings[ok], semis[ok])
+    onset = np.zeros(n_frames, bool)
+    start_frames = np.clip(np.round(ev.start * fps).astype(int), 0, n_frames - 1)
+    onset[start_frames] = True
+    change = np.zeros(n_frames, bool)
+    slurred = np.zeros(len(ev.start), bool)
+    slurred[1:] = (ev.slur[1:] >= 0) & (ev.slur[1:] == ev.slur[:-1])
+    change[start_frames[1:][~slurred[1:]]] = True  # a stroke's start after the first is a bow change
+    return Guide(
+        fps=float(fps), notes=np.asarray([[n.start, n.end, n.pitch, n.velocity] for n in score.notes], np.float64),
+        strings=strings, semitone=semis, finger=np.where(ok, fing.finger[ei], -1), stop=stop, inclination=psi,
+        direction=np.sign(np.where(np.abs(v) > 1e-6, v, 0.0)), bow_change=change, onset=onset, speed=v, beta=beta,
+        contact=a, lift=lift, fingertips=tips, hand_base=hb, bow_pose=bow, repairs=repairs,
+    )  # fmt: skip

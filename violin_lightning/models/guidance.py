@@ -1,0 +1,196 @@
+"""Guided generation: M's motion made to play the notes of a guide (:mod:`violin_lightning.data.guide`).
+
+A :class:`Guidance` says where the guide's notes come from and how the motion follows it:
+
+* ``source``: ``"t"`` (the learned transcriber T reads the audio's mel; the default), ``"tracker"``
+  (the training-free pitch tracker reads the audio; long-form generation only, a window batch has no
+  audio) or ``"midi"`` (the true MIDI: the upper bound a perfect transcription would give). With
+  ``"t"`` or ``"tracker"`` the true MIDI is never read.
+* ``mode``: ``"constrain"`` imposes the guide's rows on M's x0 estimate at every denoising step
+  (:meth:`~violin_lightning.models.motion_diffusion.MotionDiffusionModule.sample`'s ``constraint``, EDGE's
+  replacement), so that M's other rows are denoised around them; ``"snap"`` moves a finished sample
+  onto the guide afterwards (:func:`snap_to_guide`), the simple baseline.
+* ``rows``: which rows (:meth:`~violin_lightning.data.guide.Guide.targets`): ``"contact"`` (the left
+  fingertips and the bow) or ``"hands"`` (both hands and the bow).
+
+M's ``test_step`` and long-form generation use it; the baselines' rows of the table use its snap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from violin_lightning import geometry
+from violin_lightning import skeleton as sk
+
+SOURCES = ("t", "tracker", "midi")
+MODES = ("constrain", "snap")
+
+
+def guide_label(source: str = "t", mode: str = "constrain", rows: str = "contact") -> str:
+    """A guide's name in a table row: ``guide (T)``, ``guide (true MIDI, hands)``, ``snap (T)``, ..."""
+    src = {"t": "T", "tracker": "tracker", "midi": "true MIDI"}[source]
+    return f"{'guide' if mode == 'constrain' else 'snap'} ({src}{', hands' if rows == 'hands' else ''})"
+
+
+@dataclass
+class Guidance:
+    """See the module docstring. ``transcriber``: T (for ``source="t"``); ``fps``/``pitch_min``: the
+    data's; ``seed``: the guide's planned variations."""
+
+    source: str = "t"
+    mode: str = "constrain"
+    rows: str = "contact"
+    fps: float = 30.0
+    pitch_min: int = 55
+    seed: int = 0
+    transcriber: Any = None
+    #: ``take index -> full take`` (:meth:`ViolinDataModule.full_take`): when given, each window's guide is
+    #: its slice of the guide planned on the whole take's transcription (as long-form generation plans it);
+    #: otherwise each window is transcribed and planned alone.
+    takes: Any = None
+    window: int = 120
+
+    def __post_init__(self) -> None:
+        from violin_lightning.data.guide import TARGET_ROWS
+
+        if self.source not in SOURCES or self.mode not in MODES or self.rows not in TARGET_ROWS:
+            raise ValueError(f"guide source must be one of {SOURCES}, mode one of {MODES}, rows one of {TARGET_ROWS}; "
+                             f"got {self.source!r}, {self.mode!r}, {self.rows!r}")  # fmt: skip
+        if self.source == "t" and self.transcriber is None:
+            raise ValueError("guide source 't' needs a transcriber (t_ckpt=...)")
+
+    @property
+    def label(self) -> str:
+        """How a table row names it: ``guide (T)``, ``snap (true MIDI)``, ..."""
+        return guide_label(self.source, self.mode, self.rows)
+
+    def window_notes(self, batch: dict) -> list[np.ndarray]:
+        """The notes ``[N, 4]`` each window of ``batch`` plays, read from its mel by T (``"t"``) or from its
+        true rolls (``"midi"``); a note sounding at a window's first frame starts there."""
+        from violin_lightning.metrics.notes import rolls_to_notes
+
+        mask = batch["mask"].bool()
+        if self.source == "t":
+            return self.transcriber.notes(batch["mel"].to(self.transcriber.head.weight.device), mask.to(self.transcriber.head.weight.device))
+        if self.source == "midi":
+            rolls, keep = batch["midi"].float().cpu().numpy(), mask.cpu().numpy()
+            return [rolls_to_notes(rolls[b][keep[b]], self.fps, self.pitch_min, sustained_start=True) for b in range(len(rolls))]
+        raise ValueError("the tracker reads audio: it guides long-form generation, not a batch of windows")
+
+    def guides(self, notes: list[np.ndarray], n_frames: int) -> list:
+        """One :class:`~violin_lightning.data.guide.Guide` (or None: no playable note) per window."""
+        from violin_lightning.data.guide import guide_from_notes
+
+        return [guide_from_notes(n, n_frames, self.fps, seed=self.seed) if len(n) else None for n in notes]
+
+    def batch_guides(self, batch: dict) -> tuple[list, list[np.ndarray]]:
+        """``(guides, notes)`` of each window of ``batch``: slices of the whole takes' guides when ``takes``
+        is given (planned once per take, then kept), else each window's own (:meth:`window_notes`)."""
+        F = batch["motion"].shape[1]
+        if self.takes is None:
+            notes = self.window_notes(batch)
+            return self.guides(notes, F), notes
+        cache = self.__dict__.setdefault("_take_guides", {})
+        out = []
+        for t, s in zip(batch["take"].tolist(), batch["start"].tolist()):
+            if t not in cache:
+                cache[t] = self._take_guide(self.takes(t))
+            out.append(None if cache[t] is None else cache[t].window(int(s), F))
+        return out, [np.zeros((0, 4)) if g is None else g.notes for g in out]
+
+    def _take_guide(self, take: dict):
+        from violin_lightning.data.guide import guide_from_notes
+        from violin_lightning.metrics.notes import rolls_to_notes
+        from violin_lightning.models.longform import transcribe_long
+
+        if self.source == "t":
+            notes = self.transcriber.read_notes(transcribe_long(self.transcriber, np.asarray(take["mel"]), self.window))
+        elif self.source == "midi":
+            notes = rolls_to_notes(np.asarray(take["midi"]), self.fps, self.pitch_min)
+        else:
+            raise ValueError("the tracker reads audio; the data module's takes hold features")
+        return guide_from_notes(notes, len(take["mel"]), self.fps, seed=self.seed) if len(notes) else None
+
+    def constraint(self, guides: list, like: Tensor) -> tuple[Tensor, Tensor] | None:
+        """``(mask [B, F, 77, 1], value [B, F, 77, 3])`` for :meth:`MotionDiffusionModule.sample` (windows
+        without a guide are left free); None when no window has one."""
+        if all(g is None for g in guides):
+            return None
+        B, F = like.shape[:2]
+        mask = np.zeros((B, F, sk.N_ROWS), bool)
+        value = np.zeros((B, F, sk.N_ROWS, 3), np.float32)
+        for b, g in enumerate(guides):
+            if g is not None:
+                mask[b], value[b] = g.targets(self.rows)
+        return torch.from_numpy(mask)[..., None].to(like.device), torch.from_numpy(value).to(like)
+
+    def snap(self, pred: Tensor, guides: list) -> Tensor:
+        """:func:`snap_to_guide` on every window with a guide."""
+        out = pred.clone()
+        for b, g in enumerate(guides):
+            if g is not None:
+                out[b] = torch.from_numpy(snap_to_guide(pred[b].double().cpu().numpy(), g)).to(pred)
+        return out
+
+
+def snap_to_guide(x: np.ndarray, guide, sigma: float = 1.5) -> np.ndarray:
+    """Post-hoc inverse kinematics of motion ``x [F, 77, 3]`` (violin-local) onto ``guide``.
+
+    * The bow takes the guide's pose, and the right hand moves with it rigidly (its joints keep their
+      place in the bow's frame: the hand holds the frog as it did).
+    * The left hand is translated as a whole (it keeps its shape) by the mean offset of its fingertips to
+      the guide's fingertips, smoothed over time (Gaussian, ``sigma`` frames, so the motion stays smooth);
+      then each finger bends the rest of the way: its PIP, DIP and tip move by 1/3, 2/3 and all of the
+      remaining offset, so that every fingertip lands on the guide's.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    x = np.asarray(x, np.float64).copy()
+    bow_m = x[:, list(sk.BOW_POSE_ROWS)]
+    r_rows = list(sk.RIGHT_HAND_ROWS) + sk.idx("r_wrist")
+    x[:, r_rows] = geometry.points_to_world(geometry.points_to_local(x[:, r_rows], bow_m), guide.bow_pose)
+    x[:, list(sk.BOW_POSE_ROWS)] = guide.bow_pose
+    tips = list(sk.FINGERTIPS_LEFT)
+    d = guide.fingertips - x[:, tips]  # [F, 4, 3]
+    shift = gaussian_filter1d(d.mean(1), sigma, axis=0, mode="nearest") if len(x) > 1 else d.mean(1)
+    l_rows = list(sk.LEFT_HAND_ROWS) + sk.idx("l_wrist")
+    x[:, l_rows] += shift[:, None]
+    rest = guide.fingertips - x[:, tips]
+    for k, f in enumerate(sk.FINGERS):
+        for w, joint in zip((1 / 3, 2 / 3, 1.0), ("pip", "dip", "tip")):
+            x[:, sk.idx(f"l_{f}_{joint}")[0]] += w * rest[:, k]
+    return x
+
+
+def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray, fps: float, window: int,
+                    transcriber=None, seed: int = 0):  # fmt: skip
+    """The guide of a whole piece for long-form generation: ``(Guide or None, notes [N, 4], message)``.
+    ``source``: ``"t"`` (T reads ``mel [F, n_mels]``, :func:`~violin_lightning.models.longform.transcribe_long`),
+    ``"tracker"`` (the pitch tracker reads ``audio``) or ``"none"``. A transcription without a playable
+    note gives no guide (unguided motion) and says so."""
+    from violin_lightning.data.guide import guide_from_notes
+    from violin_lightning.models.longform import transcribe_long
+    from violin_lightning.models.transcriber import track_notes
+
+    F = len(mel)
+    if source == "none":
+        return None, np.zeros((0, 4)), "unguided (guide=none)"
+    if source == "t":
+        notes = transcriber.read_notes(transcribe_long(transcriber, mel, window))
+        how = f"T ({getattr(transcriber, 'checkpoint_path', 'in memory')})"
+    elif source == "tracker":
+        notes, how = track_notes(audio, sr, fps), "the pitch tracker (pyin)"
+        notes = notes[notes[:, 0] < F / fps]
+    else:
+        raise ValueError(f"guide source must be t, tracker or none, got {source!r}")
+    guide = guide_from_notes(notes, F, fps, seed=seed) if len(notes) else None
+    if guide is None:
+        return None, notes, f"the transcription by {how} holds no playable note: generating unguided motion"
+    fixed = f"; repaired: {guide.repairs}" if guide.repairs else ""
+    return guide, notes, f"guided by the transcription of {how}: {len(guide.notes)} notes{fixed}"
