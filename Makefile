@@ -15,7 +15,7 @@ ARGS ?=
 AUDIO ?=
 CKPT ?= runs/m/latest.ckpt
 
-.PHONY: help setup demo data prepare train-a train-m ablate evaluate generate tensorboard \
+.PHONY: help setup demo data prepare import train-a train-m ablate evaluate generate tensorboard \
         test test-full bench lint format gpu-check clean
 
 help: ## Show this help
@@ -39,6 +39,10 @@ data: setup ## Synthesise the default dataset of takes into data/synthetic
 
 prepare: setup ## Prepare the feature cache (mel, rolls, violin-local motion) for data/synthetic
 	$(VENV)/bin/violin-prepare --data-dir data/synthetic --cache-dir cache $(ARGS)
+
+import: setup ## Import recordings (C3D/TRC/BVH + audio + MIDI) into takes: ARGS="recordings/ --out data/imported"
+	@test -n "$(ARGS)" || { echo 'usage: make import ARGS="<recording or folder> [--out data/imported] [violin-import options]"'; exit 2; }
+	$(VENV)/bin/violin-import $(ARGS)
 
 train-a: setup ## Train A (motion -> MIDI) on the demo experiment, then test; links runs/a/latest.ckpt
 	$(VENV)/bin/violin-train-a experiment=$(EXPERIMENT) $(ARGS)

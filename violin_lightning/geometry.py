@@ -188,24 +188,70 @@ def frame_from_axes(x_axis: np.ndarray, up_hint: np.ndarray) -> np.ndarray:
 # --- Kabsch --------------------------------------------------------------------------------
 
 
-def kabsch(markers: np.ndarray, template: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def kabsch(
+    markers: np.ndarray,
+    template: np.ndarray,
+    weights: np.ndarray | None = None,
+    min_markers: int = 3,
+) -> tuple[np.ndarray, np.ndarray]:
     """Fit the rigid pose that maps a marker ``template [M,3]`` (object frame) onto observed
     ``markers [..., M, 3]`` (world): ``markers ≈ R @ template + t``.
 
     Returns ``(pose [..., 4, 3], rms_residual [...])`` with the residual in the markers' unit.
+
+    **Missing markers.** A marker that is NaN in a frame (any coordinate) is left out of that frame's
+    fit, as is one whose ``weights [..., M]`` entry is 0 (weights, when given, weigh each marker's
+    squared residual; they must be >= 0). The residual is then the RMS over the markers used. A frame
+    with fewer than ``min_markers`` usable markers (default 3, the fewest that fix a rotation) gets a
+    NaN pose and a NaN residual. With no NaN and no weights this is the plain Kabsch fit.
     """
     X = np.asarray(markers, dtype=np.float64)
     T = np.asarray(template, dtype=np.float64)
-    cx = X.mean(axis=-2, keepdims=True)
-    ct = T.mean(axis=-2, keepdims=True)
-    H = np.einsum("mi,...mj->...ij", T - ct, X - cx)  # template^T markers
+    missing = np.isnan(X).any(axis=-1)
+    if weights is None and not missing.any():
+        return _kabsch_complete(X, T)
+    w = np.ones(X.shape[:-1]) if weights is None else np.broadcast_to(np.asarray(weights, np.float64), X.shape[:-1])
+    if (w < 0).any():
+        raise ValueError("kabsch: weights must be >= 0")
+    w = np.where(missing, 0.0, w)
+    n_used = (w > 0).sum(axis=-1)
+    ok = n_used >= max(int(min_markers), 1)
+    Xz = np.where(missing[..., None], 0.0, X)
+    wsum = np.maximum(w.sum(axis=-1, keepdims=True), 1e-300)  # [..., 1]
+    cx = np.einsum("...m,...mi->...i", w, Xz) / wsum  # [..., 3]
+    ct = np.einsum("...m,mi->...i", w, T) / wsum
+    Tc = T - ct[..., None, :]  # [..., M, 3]
+    Xc = Xz - cx[..., None, :]
+    H = np.einsum("...m,...mi,...mj->...ij", w, Tc, Xc)
+    R = _rotation_from_cross_covariance(H)
+    t = cx - np.einsum("...ij,...j->...i", R, ct)
+    fit = np.einsum("...ij,mj->...mi", R, T) + t[..., None, :]
+    sq = np.where(w > 0, ((fit - Xz) ** 2).sum(-1), 0.0)
+    rms = np.sqrt((w * sq).sum(-1) / wsum[..., 0])
+    pose = make_pose(R, t)
+    pose = np.where(ok[..., None, None], pose, np.nan)
+    rms = np.where(ok, rms, np.nan)
+    return pose, rms
+
+
+def _rotation_from_cross_covariance(H: np.ndarray) -> np.ndarray:
+    """The rotation ``R`` (det +1) maximising ``trace(R H)`` for ``H = Σ template·markerᵀ``."""
     U, _, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    d = np.where(d == 0, 1.0, d)
     D = np.zeros(H.shape)
     D[..., 0, 0] = 1
     D[..., 1, 1] = 1
     D[..., 2, 2] = d
-    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    return np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+
+
+def _kabsch_complete(X: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`kabsch` with every marker present and equal weights."""
+    cx = X.mean(axis=-2, keepdims=True)
+    ct = T.mean(axis=-2, keepdims=True)
+    H = np.einsum("mi,...mj->...ij", T - ct, X - cx)  # template^T markers
+    R = _rotation_from_cross_covariance(H)
     t = cx[..., 0, :] - np.einsum("...ij,j->...i", R, ct[0])
     fit = np.einsum("...ij,mj->...mi", R, T) + t[..., None, :]
     rms = np.sqrt(((fit - X) ** 2).sum(-1).mean(-1))

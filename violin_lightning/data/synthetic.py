@@ -1070,7 +1070,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--audio", choices=_AUDIO_BACKENDS, default="numpy", help="audio backend (default numpy)")
     ap.add_argument("--cache-dir", type=Path, default=None, help="cache of extracted corpus parts")
     ap.add_argument("--overwrite", action="store_true", help="replace takes that exist")
+    ap.add_argument(
+        "--markers", default=None,
+        help="also write each take as a marker recording (c3d, trc or c3d,trc) into OUT_DIR/recordings, "
+        "for violin-import (see docs/your_own_data.md)",
+    )  # fmt: skip
+    ap.add_argument("--marker-noise-mm", type=float, default=1.0, help="RMS 3-D marker noise (default 1 mm)")
+    ap.add_argument("--occluded", type=float, default=0.1, help="fraction of markers with occlusion gaps (default 0.1)")
     args = ap.parse_args(argv)
+    formats = tuple(f.strip().lower() for f in (args.markers or "").split(",") if f.strip())
+    if args.markers is not None and (not formats or not set(formats) <= {"c3d", "trc"}):
+        ap.error(f"--markers {args.markers!r}: give c3d, trc or c3d,trc")
     try:
         paths = make_dataset(
             args.out_dir, n_performers=args.performers, n_pieces=args.pieces, piece_seconds=args.seconds,
@@ -1081,6 +1091,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"violin-synth: error: {e}", file=sys.stderr)
         return 2
     print(f"{len(paths)} takes in {args.out_dir}")
+    if args.markers:
+        from violin_lightning.data.importers.synthetic_markers import write_recordings
+
+        rec = write_recordings(
+            paths, args.out_dir / "recordings", formats, args.marker_noise_mm, args.occluded, args.seed, args.overwrite
+        )
+        print(f"{len(rec)} marker recordings in {args.out_dir / 'recordings'}")
     return 0
 
 

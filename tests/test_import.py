@@ -1,0 +1,322 @@
+"""The importer, part 1: C3D and TRC markers -> takes, through the marker map and rigid fits.
+
+Ground truth is the synthetic take the markers were made from (``synthetic_markers``); every
+number is compared with that take, not with a stored result.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from violin_lightning import geometry
+from violin_lightning import skeleton as sk
+from violin_lightning.data import cache
+from violin_lightning.data.importers import markers as mk
+from violin_lightning.data.importers import synthetic_markers as sm
+from violin_lightning.data.importers.errors import RecordingError
+from violin_lightning.data.importers.marker_map import MarkerMap
+from violin_lightning.data.importers.recording import ImportOptions, import_recording
+from violin_lightning.data.importers.roundtrip import compare, joint_valid_mask
+from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.synthetic import synthesize_take
+from violin_lightning.data.take import Take
+
+pytest.importorskip("ezc3d")
+
+
+@pytest.fixture(scope="module")
+def take20() -> Take:
+    """A 20 s synthetic take (with audio), the ground truth of the small round trips."""
+    return synthesize_take(generate_melody(21, 20.0, name="m21"), 3, 21, fps=60)
+
+
+@pytest.fixture(scope="module")
+def mmap() -> MarkerMap:
+    return MarkerMap.load()
+
+
+def _nothing_written(out: Path, name: str) -> None:
+    assert not (out / name).exists()
+    if out.exists():
+        assert [p.name for p in out.iterdir()] == []  # no half-written take, no temporary folder
+
+
+# --- geometry.kabsch with missing markers -----------------------------------------------------------
+
+
+def test_kabsch_leaves_missing_markers_out():
+    rng = np.random.default_rng(3)
+    T = np.array(list(sm.VIOLIN_TEMPLATE.values()))
+    R = geometry.rotation_z(rng.uniform(-3, 3, 50)) @ geometry.rotation_x(rng.uniform(-1, 1, 50))
+    pose = geometry.make_pose(R, rng.normal(0, 0.3, (50, 3)))
+    X = geometry.points_to_world(np.broadcast_to(T, (50, 5, 3)), pose) + rng.normal(0, 5e-4, (50, 5, 3))
+    Xm = X.copy()
+    Xm[:, 1] = np.nan  # one marker missing in every frame
+    Xm[10:20, 3] = np.nan  # and another in some
+    fit, rms = geometry.kabsch(Xm, T)
+    # Independent reference: the plain fit on the markers that are present.
+    ref_a, rms_a = geometry.kabsch(X[:10][:, [0, 2, 3, 4]], T[[0, 2, 3, 4]])
+    ref_b, rms_b = geometry.kabsch(X[10:20][:, [0, 2, 4]], T[[0, 2, 4]])
+    np.testing.assert_allclose(fit[:10], ref_a, atol=1e-12)
+    np.testing.assert_allclose(fit[10:20], ref_b, atol=1e-12)
+    np.testing.assert_allclose(rms[:10], rms_a, atol=1e-12)
+    # Zero weights are the same as NaN; fewer than 3 markers is a NaN pose.
+    w = np.ones((50, 5))
+    w[:, 1] = 0
+    w[10:20, 3] = 0
+    fit_w, _ = geometry.kabsch(np.where(np.isnan(Xm), 0.0, Xm), T, weights=w)
+    np.testing.assert_allclose(fit_w, fit, atol=1e-12)
+    Xm[30, [0, 2, 3]] = np.nan
+    fit, rms = geometry.kabsch(Xm, T)
+    assert np.isnan(fit[30]).all() and np.isnan(rms[30]) and np.isfinite(fit[31]).all()
+
+
+# --- readers and writers ----------------------------------------------------------------------------
+
+
+def test_c3d_and_trc_write_and_read_back(tmp_path):
+    rng = np.random.default_rng(0)
+    labels = ["A", "B", "C"]
+    P = rng.normal(0, 0.5, (40, 3, 3))
+    P[5:9, 1] = np.nan
+    c = mk.read_c3d(mk.write_c3d(tmp_path / "x.c3d", labels, P, 120.0, subject="p7"))
+    assert c.labels == labels and c.fps == 120.0 and c.units == "mm" and c.up == "+z" and c.subject == "p7"
+    np.testing.assert_allclose(c.points, P, atol=1e-6)  # float32 in the file: well under a micrometre
+    # TRC: written with +y up (OpenSim's convention, which TRC does not record): --up +y gets it back.
+    path = mk.write_trc(tmp_path / "x.trc", labels, P, 120.0, up="+y")
+    t = mk.read_trc(path, up="+y")
+    assert t.labels == labels and t.fps == 120.0 and t.up_from == "default"
+    np.testing.assert_allclose(t.points, P, atol=1e-6, equal_nan=True)
+    # Read as z up, the axes are turned: y of the file is up in our world.
+    wrong = mk.read_trc(path, up="+z")
+    np.testing.assert_allclose(wrong.points[:, 0, 1], P[:, 0, 2], atol=1e-6)
+    # A unit the file declares wins; metres in the file are read as metres.
+    text = path.read_text().replace("\tmm\t", "\tm\t")
+    (tmp_path / "m.trc").write_text(text)
+    np.testing.assert_allclose(mk.read_trc(tmp_path / "m.trc", up="+y").points, P * 1000.0, atol=1e-3, equal_nan=True)
+
+
+def test_up_rotation_is_proper_and_maps_up_to_z():
+    for axis in ("+x", "-x", "+y", "-y", "+z", "-z"):
+        R = mk.up_rotation(axis, "f")
+        assert np.isclose(np.linalg.det(R), 1.0)
+        i, s = mk.parse_axis(axis, "f")
+        np.testing.assert_allclose(R @ (s * np.eye(3)[i]), [0, 0, 1], atol=1e-12)
+
+
+# --- the round trip ---------------------------------------------------------------------------------
+
+
+def test_noise_free_markers_give_the_take_back(tmp_path, take20, mmap):
+    """No noise, no gaps, the map's templates: every joint within 0.01 mm except the palm points
+    (offsets measured on the synthetic hands; the right hand flexes on the bow), poses exact."""
+    paths, _ = sm.write_recording(take20, tmp_path / "rec", noise_mm=0.0, occluded_fraction=0.0, static=False)
+    res = import_recording(paths["c3d"], tmp_path / "out", ImportOptions())
+    imp = Take.load(res.take_dir)
+    err = np.linalg.norm(imp.joints - take20.joints, axis=-1) * 1e3
+    palm = [sk.JOINT_INDEX[f"{s}_{p}"] for s in "lr" for p in ("palm_index_base", "palm_little_base", "palm_centre")]
+    rest = [i for i in range(sk.J) if i not in palm]
+    assert err[:, rest].max() < 0.01
+    assert err[:, palm].max() < 2.5 and err[:, palm].mean() < 1.0
+    np.testing.assert_allclose(imp.violin, take20.violin, atol=2e-6)
+    np.testing.assert_allclose(imp.bow, take20.bow, atol=2e-6)
+    import soundfile as sf
+
+    np.testing.assert_array_equal(imp.audio, sf.read(paths["audio"], dtype="float32")[0])  # samples untouched
+    np.testing.assert_allclose(imp.audio, take20.audio, atol=1e-4)
+    assert [n.pitch for n in imp.midi.instruments[0].notes] == [n.pitch for n in take20.midi.instruments[0].notes]
+
+
+def test_round_trip_with_noise_and_occlusion(tmp_path, take20, mmap):
+    """The issue's round trip on a 20 s take (the 2-minute ones are in test_import_slow.py):
+    1 mm noise, gaps of 5-30 frames on 10 % of the markers, C3D and TRC."""
+    paths, deg = sm.write_recording(take20, tmp_path / "rec", formats=("c3d", "trc"), noise_mm=1.0, seed=4)
+    assert len(deg.occluded) == round(0.1 * len(sm.marker_labels())) == 9
+    assert all(5 <= e - s <= 30 for runs in deg.occluded.values() for s, e in runs[:-1])
+    res = import_recording(paths["c3d"], tmp_path / "out", ImportOptions())
+    imp = Take.load(res.take_dir)
+    labels = sm.marker_labels()
+    valid = joint_valid_mask(mmap, labels, deg.missing_mask(labels, take20.n_frames))
+    c = compare(take20, imp, valid)
+    assert c["joints_mm"]["mean"] < 2.0
+    assert c["violin"]["rotation_deg"]["mean"] < 0.5 and c["violin"]["translation_mm"]["mean"] < 1.0
+    assert c["bow"]["translation_mm"]["mean"] < 1.0
+    assert c["bow"]["about_stick_deg"]["mean"] < 1.0
+    assert c["bow"]["about_y_deg"]["mean"] < 0.5 and c["bow"]["about_z_deg"]["mean"] < 0.5
+    assert abs(c["note_f1"]["difference"]) <= 0.03
+    # Where markers were missing the joints are gaps (NaN), never silently wrong.
+    assert np.isnan(imp.joints[~valid]).any()
+    # TRC gives the same take (its numbers are rounded to 0.1 micrometre).
+    res_t = import_recording(paths["trc"], tmp_path / "out", ImportOptions(name="trc", up="+y"))
+    np.testing.assert_allclose(Take.load(res_t.take_dir).joints, imp.joints, atol=2e-6)
+    # The report is in the take and in meta.json.
+    assert (res.take_dir / "import_report.txt").read_text() == res.text
+    meta = json.loads((res.take_dir / "meta.json").read_text())
+    assert meta["extra"]["import"]["take_gaps"]["frames"] == res.report["take_gaps"]["frames"]
+
+
+def test_gaps_follow_the_pipeline_rules(tmp_path, take20, mmap):
+    """A marker gap of up to max_gap_frames is filled (the joint is finite and close); a longer one
+    leaves exactly its frames NaN in the joints that need the marker, and the cache masks them."""
+    labels, P = sm.marker_positions(take20)
+    k = labels.index("LKNE")
+    P[100:110, k] = np.nan  # 10 frames: filled
+    P[300:330, k] = np.nan  # 30 frames: a gap
+    rec = tmp_path / "rec"
+    sm.write_recording(take20, rec, noise_mm=0.0, occluded_fraction=0.0, static=False)
+    mk.write_c3d(rec / f"{take20.name}.c3d", labels, P, 60.0)
+    res = import_recording(rec / f"{take20.name}.c3d", tmp_path / "out", ImportOptions(max_gap_frames=12))
+    imp = Take.load(res.take_dir)
+    knee = imp.joints[:, sk.JOINT_INDEX["l_knee"]]
+    assert np.isfinite(knee[100:110]).all()
+    assert np.abs(knee[100:110] - take20.joints[100:110, sk.JOINT_INDEX["l_knee"]]).max() < 1e-4
+    bad = np.flatnonzero(np.isnan(imp.joints).any((1, 2)))
+    assert bad.tolist() == list(range(300, 330))
+    # The report agrees with the data pipeline's own gap handling of the saved take.
+    _, _, _, valid, rep = cache.fill_gaps(imp.joints, imp.violin, imp.bow, 12)
+    assert rep["masked_frames"] == res.report["take_gaps"]["masked_frames"] == 30
+    assert (~valid).sum() == 30
+    assert res.report["marker_gaps"]["LKNE"] == {"runs": 2, "frames": 40, "filled_runs": 1, "longest": 30}
+
+
+def test_static_trial_calibrates_the_templates(tmp_path, take20, mmap):
+    paths, _ = sm.write_recording(take20, tmp_path / "rec", noise_mm=1.0, occluded_fraction=0.0)
+    res = import_recording(paths["c3d"], tmp_path / "out", ImportOptions())
+    assert "calibrated" in res.report["templates"]["violin"]["template"]
+    # Calibrated from 2 s of 1 mm noise: within half a millimetre of the layout the markers were placed by.
+    assert res.report["templates"]["violin"]["differs_from_map_mm"] < 0.5
+    assert res.report["templates"]["bow"]["differs_from_map_mm"] < 0.8
+
+
+# --- bad input: one clear error, nothing written -----------------------------------------------------
+
+
+@pytest.fixture
+def recording(tmp_path, take20):
+    paths, _ = sm.write_recording(take20, tmp_path / "rec", noise_mm=0.5, occluded_fraction=0.0, formats=("c3d", "trc"))
+    return paths
+
+
+def _rewrite_c3d(paths, edit):
+    md = mk.read_c3d(paths["c3d"])
+    labels, P = edit(list(md.labels), md.points.copy())
+    mk.write_c3d(paths["c3d"], labels, P, md.fps)
+
+
+def _import_error(paths, tmp_path, fmt="c3d", out="out", **kw) -> str:
+    out = tmp_path / out
+    with pytest.raises(RecordingError) as e:
+        import_recording(paths[fmt], out, ImportOptions(**kw))
+    _nothing_written(out, kw.get("name") or paths[fmt].stem)
+    return str(e.value)
+
+
+def test_error_label_the_file_lacks(recording, tmp_path):
+    _rewrite_c3d(recording, lambda L, P: ([("LKNX" if x == "LKNE" else x) for x in L], P))
+    msg = _import_error(recording, tmp_path)
+    assert str(recording["c3d"]) in msg and "'LKNE'" in msg and "l_knee" in msg and "did you mean" in msg
+
+
+def test_error_all_nan_markers_for_a_joint(recording, tmp_path):
+    def edit(L, P):
+        P[:, L.index("RELM")] = np.nan
+        return L, P
+
+    _rewrite_c3d(recording, edit)
+    msg = _import_error(recording, tmp_path)
+    assert str(recording["c3d"]) in msg and "r_elbow" in msg and "RELM" in msg and "every frame" in msg
+
+
+def test_error_fewer_than_3_violin_markers(recording, tmp_path):
+    def edit(L, P):
+        P[:, [L.index("VSCR"), L.index("VUBG")]] = np.nan
+        P[::2, L.index("VEND")] = np.nan
+        P[1::2, L.index("VLBE")] = np.nan
+        return L, P
+
+    _rewrite_c3d(recording, edit)
+    msg = _import_error(recording, tmp_path, use_static=False)
+    assert str(recording["c3d"]) in msg and "violin" in msg and "fewer than 3" in msg and "VSCR" in msg
+
+
+def test_error_map_that_does_not_parse(recording, tmp_path):
+    bad = tmp_path / "bad_map.yaml"
+    bad.write_text("joints:\n  pelvis: {mean: [SACR]\n  l_hip: {mean: [LASI]}\n")
+    msg = _import_error(recording, tmp_path, marker_map=bad)
+    assert str(bad) in msg and "does not parse" in msg and "line" in msg
+    # A map that parses but misses joints is refused too, naming them.
+    half = tmp_path / "half_map.yaml"
+    half.write_text("joints:\n  pelvis: {mean: [SACR]}\nrigid: {}\n")
+    msg = _import_error(recording, tmp_path, marker_map=half)
+    assert str(half) in msg and "have no rule" in msg and "spine1" in msg
+
+
+def test_error_non_rigid_marker_set(recording, tmp_path):
+    def edit(L, P):
+        i, j = L.index("BSTT"), L.index("RIN4")  # the tip marker's label on a fingertip marker
+        P[:, i] = P[:, j]
+        return L, P
+
+    _rewrite_c3d(recording, edit)
+    msg = _import_error(recording, tmp_path, use_static=False)
+    assert str(recording["c3d"]) in msg and "bow" in msg and "rigidly" in msg and "BSTT" in msg and "threshold" in msg
+
+
+def test_error_undeclared_unit(recording, tmp_path):
+    text = recording["trc"].read_text().replace("\tmm\t", "\t\t", 1)
+    recording["trc"].write_text(text)
+    msg = _import_error(recording, tmp_path, fmt="trc", up="+y")
+    assert str(recording["trc"]) in msg and "units" in msg and "--units" in msg
+    # Declared on the command line (or in the map), it imports.
+    res = import_recording(recording["trc"], tmp_path / "out", ImportOptions(up="+y", units="mm"))
+    assert res.report["marker_file"]["units"] == "mm (default)"
+    # The up axis of a TRC is never in the file: without --up or a map's `up:` it is an error too.
+    msg = _import_error(recording, tmp_path, fmt="trc", units="mm", out="out2")
+    assert "up axis" in msg and "--up" in msg
+
+
+def test_error_c3d_with_no_points(recording, tmp_path):
+    import ezc3d
+
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [60]
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [600]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = ["EMG1"]
+    c["data"]["points"] = np.zeros((4, 0, 100))
+    c["data"]["analogs"] = np.zeros((1, 1, 1000))
+    c.write(str(recording["c3d"]))
+    msg = _import_error(recording, tmp_path)
+    assert str(recording["c3d"]) in msg and "no points" in msg
+
+
+def test_error_trc_with_a_ragged_row(recording, tmp_path):
+    lines = recording["trc"].read_text().splitlines()
+    lines[10] = "\t".join(lines[10].split("\t")[:-4])
+    recording["trc"].write_text("\n".join(lines) + "\n")
+    msg = _import_error(recording, tmp_path, fmt="trc", up="+y")
+    assert str(recording["trc"]) in msg and "ragged row at line 11" in msg
+
+
+# --- the command line -------------------------------------------------------------------------------
+
+
+def test_cli_imports_a_folder_and_reports_errors(tmp_path, take20, capsys):
+    from violin_lightning.data.importers.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    assert "--max-gap-frames" in capsys.readouterr().out
+    sm.write_recording(take20, tmp_path / "rec", noise_mm=0.5, occluded_fraction=0.0)
+    assert main([str(tmp_path / "rec"), "--out", str(tmp_path / "takes"), "-q"]) == 0
+    assert Take.load(tmp_path / "takes" / take20.name).performer == take20.performer
+    # A second run refuses to overwrite, naming the take and the option.
+    assert main([str(tmp_path / "rec"), "--out", str(tmp_path / "takes"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "takes" / take20.name) in err and "--overwrite" in err
+    assert main([str(tmp_path / "nowhere.c3d")]) == 2
+    assert "nowhere.c3d: does not exist" in capsys.readouterr().err

@@ -1,0 +1,140 @@
+"""``violin-import``: marker recordings (C3D, TRC) and solved skeletons (BVH) -> takes.
+
+See ``docs/your_own_data.md`` for the walk-through and ``docs/importer.md`` for the formats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
+from violin_lightning.data.importers.marker_map import MAP_DIR
+from violin_lightning.data.importers.markers import MARKER_SUFFIXES
+
+INPUT_SUFFIXES = (*MARKER_SUFFIXES, ".bvh")
+
+
+def find_recordings(inputs: list[Path]) -> list[Path]:
+    """Marker and BVH files named, or found in the folders named (static trials ``*_static.*`` left out)."""
+    out: list[Path] = []
+    for p in inputs:
+        if p.is_dir():
+            found = sorted(
+                q for q in p.iterdir()
+                if q.suffix.lower() in INPUT_SUFFIXES and not q.stem.endswith("_static") and not q.name.startswith(".")
+            )  # fmt: skip
+            if not found:
+                raise RecordingError(p, f"no recordings in this folder (looked for {', '.join(INPUT_SUFFIXES)})")
+            out += found
+        elif p.is_file():
+            if p.suffix.lower() not in INPUT_SUFFIXES:
+                raise RecordingError(p, f"not a recording (known: {', '.join(INPUT_SUFFIXES)})")
+            out.append(p)
+        else:
+            raise RecordingError(p, "does not exist")
+    stems = [q.stem for q in out]
+    dup = sorted({s for s in stems if stems.count(s) > 1})
+    if dup:
+        raise RecordingError(
+            inputs[0], f"two recordings share the name {dup[0]!r} (e.g. a .c3d and a .trc); import them separately with --name"
+        )
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="violin-import",
+        description="Turn recordings (C3D or TRC markers, or BVH skeletons, with their audio and MIDI) into "
+        "takes that data=takes trains on. Each recording's audio, MIDI, sidecar and static trial are "
+        "found by its name: <stem>.wav, <stem>.mid, <stem>.json (performer, piece), <stem>_static.c3d.",
+        epilog="Example: violin-import data/example/recordings --out data/imported   "
+        "(then: violin-train-a data=takes data.data_dir=data/imported)",
+    )
+    ap.add_argument("recordings", nargs="*", type=Path, help="marker/BVH files, or folders of them")
+    ap.add_argument("-o", "--out", type=Path, default=Path("data/imported"), help="folder for the takes (default data/imported)")
+    ap.add_argument("--map", default=None, help="marker map: a name in conf/import or a YAML file (default vl_fullbody_hands)")
+    ap.add_argument("--list-maps", action="store_true", help="list the shipped maps and exit")
+    ap.add_argument("--static", type=Path, default=None, help="static trial to calibrate the violin and bow templates")
+    ap.add_argument("--no-static", action="store_true", help="use the map's templates even if <stem>_static.* exists")
+    ap.add_argument("--audio", type=Path, default=None, help="audio file (one recording only; default <stem>.wav)")
+    ap.add_argument("--midi", type=Path, default=None, help="MIDI file (one recording only; default <stem>.mid)")
+    ap.add_argument("--performer", default=None, help="performer name (default: the sidecar's, or the C3D subject)")
+    ap.add_argument("--piece", default=None, help="piece name (default: the sidecar's, or the file name)")
+    ap.add_argument("--name", default=None, help="take folder name (one recording only; default the file's stem)")
+    ap.add_argument("--units", default=None, help="length unit for files that do not declare one: mm, cm, m")
+    ap.add_argument("--up", default=None, help="up axis for files that do not declare one: +z, +y, -y, ...")
+    ap.add_argument("--fps", type=int, default=60, help="frame rate of the take (default 60, the data config's)")
+    ap.add_argument(
+        "--max-gap-frames", type=int, default=12,
+        help="marker gaps up to this many take frames are filled (default 12, as data.max_gap_frames); longer ones are masked",
+    )  # fmt: skip
+    ap.add_argument("--lowpass-hz", type=float, default=0.0, help="low-pass the markers at this cut-off (default 0: off)")
+    ap.add_argument("--max-residual-mm", type=float, default=None, help="rigid-fit RMS residual over which a frame is a gap (default: the map's)")
+    ap.add_argument("--overwrite", action="store_true", help="replace takes that exist")
+    ap.add_argument("-q", "--quiet", action="store_true", help="print only errors and a summary")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from violin_lightning.data.importers.recording import ImportOptions, import_recording
+
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if args.list_maps:
+        import yaml
+
+        for p in sorted(MAP_DIR.glob("*.yaml")):
+            try:
+                desc = (yaml.safe_load(p.read_text()) or {}).get("description", "")
+            except yaml.YAMLError:
+                desc = "(does not parse)"
+            print(f"{p.stem:24s} {desc}")
+        return 0
+    if not args.recordings:
+        ap.error("name at least one recording (a .c3d/.trc/.bvh file or a folder of them)")
+    try:
+        files = find_recordings(args.recordings)
+    except RecordingError as e:
+        print(f"violin-import: error: {e}", file=sys.stderr)
+        return 2
+    single = len(files) == 1
+    for opt in ("audio", "midi", "name"):
+        if getattr(args, opt) is not None and not single:
+            print(f"violin-import: error: --{opt} names one file but {len(files)} recordings were given", file=sys.stderr)
+            return 2
+    opts = ImportOptions(
+        marker_map=args.map, static=args.static, use_static=not args.no_static, audio=args.audio, midi=args.midi,
+        performer=args.performer, piece=args.piece, name=args.name, units=args.units, up=args.up, fps=args.fps,
+        max_gap_frames=args.max_gap_frames, lowpass_hz=args.lowpass_hz, max_residual_mm=args.max_residual_mm,
+        overwrite=args.overwrite,
+    )  # fmt: skip
+    from tqdm.auto import tqdm
+
+    failed = []
+    bar = tqdm(files, desc="import", unit="recording", disable=single or args.quiet)
+    for f in bar:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RecordingWarning)
+            try:
+                res = import_recording(f, args.out, opts)
+            except RecordingError as e:
+                failed.append(f)
+                print(f"violin-import: error: {e}", file=sys.stderr)
+                continue
+        for w in caught:
+            if issubclass(w.category, RecordingWarning):
+                print(f"violin-import: warning: {w.message}", file=sys.stderr)
+        if not args.quiet:
+            bar.write(res.text.rstrip())
+    ok = len(files) - len(failed)
+    print(f"{ok} of {len(files)} recordings imported into {args.out}" + (f"; {len(failed)} failed" if failed else ""))
+    if failed:
+        return 2 if single else 1
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

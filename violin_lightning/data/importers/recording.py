@@ -1,0 +1,526 @@
+"""One recording (markers + audio + MIDI) -> one take that ``Take.load`` accepts and ``data=takes``
+trains on.
+
+:func:`import_recording` reads the marker file (:mod:`.markers`), checks it against the marker map
+(:mod:`.marker_map`), fills short gaps, optionally low-passes, resamples to the take's frame rate
+(:mod:`.processing`), computes the 73 joints and the violin's and bow's poses (rigid fits to their
+templates, calibrated from a static trial when there is one), puts audio and MIDI on the take's
+clock, and writes the take with a report (``import_report.txt`` in the take, a summary under
+``extra.import`` in ``meta.json``), atomically: on any error nothing is written.
+
+Companion files are found by the marker file's stem unless given: ``<stem>.wav`` (or ``.flac``),
+``<stem>.mid`` (or ``.midi``), ``<stem>.json`` (``performer``, ``piece``) and
+``<stem>_static.c3d`` / ``.trc`` (a static trial).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pretty_midi
+import soundfile as sf
+
+from violin_lightning import skeleton as sk
+from violin_lightning.data.importers import processing as pr
+from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
+from violin_lightning.data.importers.marker_map import MarkerMap, solve_joints
+from violin_lightning.data.importers.markers import MARKER_SUFFIXES, MarkerData, read_markers
+from violin_lightning.data.take import KNOWN_FPS, MIDI_TAIL_S, Take, TakeError
+
+REPORT_FILE = "import_report.txt"
+AUDIO_SUFFIXES = (".wav", ".flac")
+MIDI_SUFFIXES = (".mid", ".midi")
+
+
+@dataclass
+class ImportOptions:
+    """Options of an import (the command line's, see ``violin-import --help``)."""
+
+    marker_map: str | os.PathLike | None = None  # name in conf/import or a YAML path; None: the default
+    static: os.PathLike | None = None  # static trial; None: <stem>_static.* when it exists
+    use_static: bool = True
+    audio: os.PathLike | None = None
+    midi: os.PathLike | None = None
+    performer: str | None = None
+    piece: str | None = None
+    name: str | None = None  # the take's folder name (default: the marker file's stem)
+    units: str | None = None  # for files that do not declare them (overrides the map's)
+    up: str | None = None
+    fps: int = 60
+    max_gap_frames: int = 12
+    lowpass_hz: float = 0.0
+    max_residual_mm: float | None = None  # None: the map's residual_threshold_mm
+    overwrite: bool = False
+    progress: bool = False
+
+
+@dataclass
+class Motion:
+    """The solved motion of a marker recording on the take's frame grid."""
+
+    joints: np.ndarray  # [F, 73, 3]
+    violin: np.ndarray  # [F, 4, 3]
+    bow: np.ndarray  # [F, 4, 3]
+    fps: int
+    report: dict = field(default_factory=dict)
+
+
+# --- companions -------------------------------------------------------------------------------------
+
+
+def _companion(markers: Path, given, suffixes: tuple[str, ...], what: str, option: str, required: bool = True):
+    if given is not None:
+        p = Path(given)
+        if not p.is_file():
+            raise RecordingError(p, f"{what} file (--{option}) does not exist")
+        return p
+    for s in suffixes:
+        p = markers.with_suffix(s)
+        if p.is_file():
+            return p
+    if required:
+        raise RecordingError(
+            markers.with_suffix(suffixes[0]),
+            f"no {what} next to the marker file (looked for {', '.join(markers.stem + s for s in suffixes)}); "
+            f"give it with --{option}",
+        )
+    return None
+
+
+def _static_path(markers: Path, opts: ImportOptions) -> Path | None:
+    if opts.static is not None:
+        p = Path(opts.static)
+        if not p.is_file():
+            raise RecordingError(p, "static trial (--static) does not exist")
+        return p
+    if not opts.use_static:
+        return None
+    for s in MARKER_SUFFIXES:
+        p = markers.with_name(f"{markers.stem}_static{s}")
+        if p.is_file():
+            return p
+    return None
+
+
+def _sidecar(markers: Path) -> dict:
+    p = markers.with_suffix(".json")
+    if not p.is_file():
+        return {}
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise RecordingError(p, f"sidecar is not readable JSON ({e})") from e
+    if not isinstance(d, dict):
+        raise RecordingError(p, "sidecar must be a JSON object (performer, piece)")
+    return d
+
+
+# --- templates --------------------------------------------------------------------------------------
+
+
+def rigid_templates(mmap: MarkerMap, static: MarkerData | None) -> tuple[dict[str, np.ndarray], dict]:
+    """``({object: template [K, 3]}, report)``: from the static trial when given (its landmarks'
+    fit calibrates each template), else the map's."""
+    out, rep = {}, {}
+    for obj, spec in mmap.rigid.items():
+        labels = list(spec.markers)
+        need = [*labels, *spec.landmarks]
+        lacking = [lab for lab in need if static is not None and lab not in static.labels]
+        if static is not None and spec.landmarks and lacking and not spec.template:
+            raise RecordingError(
+                static.path, f"static trial lacks {obj} label(s) {', '.join(lacking)} (map {mmap.path.name}); "
+                f"the {obj} template has no positions to fall back on"
+            )
+        if static is not None and spec.landmarks and not lacking:
+            cols = [static.index(lab) for lab in [*labels, *spec.landmarks]]
+            P = static.points[:, cols]
+            tpl, res = pr.calibrate_template(P, len(labels), np.stack(list(spec.landmarks.values())))
+            if np.isnan(tpl).any():
+                bad = labels[int(np.flatnonzero(np.isnan(tpl).any(1))[0])]
+                raise RecordingError(static.path, f"static trial: {obj} marker {bad!r} could not be calibrated (missing in every frame)")
+            if res * 1e3 > mmap.residual_threshold_mm:
+                raise RecordingError(
+                    static.path,
+                    f"static trial: the {obj} landmarks ({', '.join(spec.landmarks)}) do not match their positions "
+                    f"in the map (RMS residual {res * 1e3:.1f} mm > {mmap.residual_threshold_mm} mm)",
+                )
+            out[obj] = tpl
+            given = np.stack([spec.template[lab] for lab in labels]) if spec.template else None
+            rep[obj] = {"template": f"calibrated from {static.path.name}", "landmark_rms_mm": round(res * 1e3, 3)}
+            if given is not None:
+                rep[obj]["differs_from_map_mm"] = round(float(np.linalg.norm(tpl - given, axis=1).max() * 1e3), 2)
+        elif spec.template:
+            out[obj] = np.stack(list(spec.template.values()))
+            why = f" (the static trial lacks {', '.join(lacking[:3])})" if static is not None and lacking else ""
+            rep[obj] = {"template": f"from the map {mmap.path.name}{why}"}
+        else:
+            raise RecordingError(
+                mmap.path, f"rigid.{obj}: its template has no positions; a static trial is needed to calibrate it (--static)"
+            )
+    return out, rep
+
+
+# --- the motion -------------------------------------------------------------------------------------
+
+
+def solve_motion(
+    md: MarkerData,
+    mmap: MarkerMap,
+    templates: dict[str, np.ndarray],
+    fps: int,
+    source_frames: np.ndarray | None = None,
+    max_gap_frames: int = 12,
+    lowpass_hz: float = 0.0,
+    max_residual_mm: float | None = None,
+) -> Motion:
+    """Joints and poses on the take's grid. ``source_frames [F]``: the (fractional) marker frame of
+    each take frame (default: the same clock, resampled from the file's rate to ``fps``)."""
+    path = md.path
+    mmap.check_labels(md.labels, path)
+    used = mmap.labels()
+    cols = [md.index(lab) for lab in used]
+    P = md.points[:, cols]
+    raw_missing = np.isnan(P).any(-1)
+    # Markers a joint needs that are never present.
+    never = {lab for lab, k in zip(used, range(len(used))) if raw_missing[:, k].all()}
+    if never:
+        for j in sk.JOINTS:
+            dead = [lab for lab in mmap.joint_labels(j) if lab in never]
+            if dead:
+                raise RecordingError(
+                    path, f"joint {j}: marker(s) {', '.join(dead)} are missing (NaN) in every frame (map {mmap.path.name})"
+                )
+    ratio = md.fps / fps
+    max_gap_src = max(int(np.floor(max_gap_frames * ratio + 1e-9)), 0)
+    # The rigid fits leave missing markers out; only markers that joints use are filled.
+    joint_labels = set()
+    for j in sk.JOINTS:
+        joint_labels.update(mmap.joint_labels(j))
+    fill_cols = np.array([lab in joint_labels for lab in used])
+    P, filled, gap_runs = pr.fill_gaps(P, max_gap_src, columns=fill_cols)
+    if lowpass_hz and lowpass_hz > 0:
+        try:
+            P = pr.lowpass(P, md.fps, lowpass_hz)
+        except ValueError as e:
+            raise RecordingError(path, f"--lowpass-hz: {e}") from e
+    if source_frames is None:
+        n = int(np.floor((md.n_frames - 1) / ratio + 1e-9)) + 1
+        source_frames = np.arange(n) * ratio
+    F = len(source_frames)
+    Q = pr.sample_at(P, source_frames)
+    pts = {lab: Q[:, k] for k, lab in enumerate(used)}
+    joints = solve_joints(mmap, pts, F)
+    for j in sk.JOINTS:
+        if np.isnan(joints[:, sk.JOINT_INDEX[j]]).all():
+            labs = mmap.joint_labels(j)
+            raise RecordingError(
+                path, f"joint {j}: its markers ({', '.join(labs)}) are never all present in the take's span; "
+                f"it cannot be computed (map {mmap.path.name})"
+            )
+    threshold = (max_residual_mm if max_residual_mm is not None else mmap.residual_threshold_mm) * 1e-3
+    poses, rigid_rep = {}, {}
+    for obj, spec in mmap.rigid.items():
+        labels = list(spec.markers)
+        X = np.stack([pts[lab] for lab in labels], 1)
+        pose, rms, n_used = pr.rigid_fit(X, templates[obj])
+        fitted = n_used >= pr.MIN_RIGID_MARKERS
+        if not fitted.any():
+            most = int(n_used.max()) if len(n_used) else 0
+            raise RecordingError(
+                path,
+                f"{obj}: fewer than {pr.MIN_RIGID_MARKERS} of its markers ({', '.join(labels)}) are present in every "
+                f"frame (at most {most}); its pose cannot be fitted",
+            )
+        over = fitted & (rms > threshold)
+        if over.sum() > pr.NONRIGID_FRACTION * fitted.sum():
+            worst = _worst_marker(X, pose, templates[obj], labels)
+            raise RecordingError(
+                path,
+                f"{obj}: markers {', '.join(labels)} do not move rigidly with the template: RMS residual median "
+                f"{np.nanmedian(rms[fitted]) * 1e3:.1f} mm, over the {threshold * 1e3:.1f} mm threshold in "
+                f"{100.0 * over.sum() / fitted.sum():.0f}% of the frames (largest misfit: {worst}); check the labels "
+                "and the template, or raise --max-residual-mm",
+            )
+        pose[over] = np.nan
+        poses[obj] = pose
+        r = rms[fitted] * 1e3
+        rigid_rep[obj] = {
+            "markers": labels,
+            "rms_mm": {"median": _r(np.median(r)), "p95": _r(np.percentile(r, 95)), "max": _r(r.max())},
+            "threshold_mm": _r(threshold * 1e3),
+            "frames_over_threshold": int(over.sum()),
+            "frames_with_too_few_markers": int((~fitted).sum()),
+            "frames_with_a_missing_marker": int((fitted & (n_used < len(labels))).sum()),
+        }
+    # Marker gap report (in the file's frames).
+    per_marker = {}
+    for k, lab in enumerate(used):
+        rs = gap_runs[k]
+        if rs:
+            per_marker[lab] = {
+                "runs": len(rs), "frames": int(sum(e - s for s, e, _ in rs)),
+                "filled_runs": int(sum(f for *_, f in rs)), "longest": int(max(e - s for s, e, _ in rs)),
+            }  # fmt: skip
+    joint_gaps = {j: int(np.isnan(joints[:, sk.JOINT_INDEX[j]]).any(-1).sum()) for j in sk.JOINTS}
+    report = {
+        "markers_used": len(used),
+        "marker_gaps": per_marker,
+        "marker_gap_frames_filled": int(filled.sum()),
+        "rigid": rigid_rep,
+        "joint_gap_frames": {j: n for j, n in joint_gaps.items() if n},
+    }
+    return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report)
+
+
+def _r(x: float, nd: int = 3) -> float:
+    return round(float(x), nd)
+
+
+def _worst_marker(X: np.ndarray, pose: np.ndarray, template: np.ndarray, labels: list[str]) -> str:
+    from violin_lightning import geometry
+
+    fit = geometry.points_to_world(np.broadcast_to(template, X.shape), pose)
+    with np.errstate(invalid="ignore"):
+        err = np.nanmedian(np.linalg.norm(fit - X, axis=-1), axis=0)
+    k = int(np.nanargmax(err))
+    return f"{labels[k]} off by {err[k] * 1e3:.0f} mm"
+
+
+def take_gaps(joints: np.ndarray, violin: np.ndarray, bow: np.ndarray, max_gap_frames: int) -> dict:
+    """The take's gaps as the data pipeline sees them: runs of frames with any NaN; interior runs of
+    up to ``max_gap_frames`` are interpolated by the cache, the rest masked."""
+    bad = np.isnan(joints).any((1, 2)) | np.isnan(violin).any((1, 2)) | np.isnan(bow).any((1, 2))
+    rs = pr.runs(bad)
+    F = len(bad)
+    fill = [(s, e) for s, e in rs if e - s <= max_gap_frames and s > 0 and e < F]
+    mask = [(s, e) for s, e in rs if (s, e) not in set(fill)]
+    return {
+        "runs": len(rs), "frames": int(bad.sum()), "fraction": _r(bad.mean() if F else 0.0, 4),
+        "interpolated_runs": len(fill), "interpolated_frames": int(sum(e - s for s, e in fill)),
+        "masked_runs": len(mask), "masked_frames": int(sum(e - s for s, e in mask)),
+        "longest": int(max((e - s for s, e in rs), default=0)), "max_gap_frames": int(max_gap_frames),
+        "masked": [[int(s), int(e)] for s, e in mask[:50]],
+    }  # fmt: skip
+
+
+# --- audio and MIDI ---------------------------------------------------------------------------------
+
+
+def read_audio(path: Path) -> tuple[np.ndarray, int]:
+    try:
+        y, sr = sf.read(path, dtype="float32", always_2d=True)
+    except Exception as e:  # soundfile.LibsndfileError (a RuntimeError), OSError ...
+        raise RecordingError(path, f"unreadable audio ({type(e).__name__}: {e})") from e
+    if y.shape[0] == 0:
+        raise RecordingError(path, "audio has no samples")
+    y = y[:, 0] if y.shape[1] == 1 else y.mean(axis=1)
+    if not np.isfinite(y).all():
+        raise RecordingError(path, "audio contains non-finite samples")
+    return np.ascontiguousarray(y, np.float32), int(sr)
+
+
+def read_midi(path: Path) -> pretty_midi.PrettyMIDI:
+    try:
+        return pretty_midi.PrettyMIDI(str(path))
+    except Exception as e:  # mido raises OSError, EOFError, KeyError, ValueError ... on bad files
+        raise RecordingError(path, f"unreadable MIDI ({type(e).__name__}: {e})") from e
+
+
+def map_midi(
+    midi: pretty_midi.PrettyMIDI, offset_s: float, rate: float, t_end: float
+) -> tuple[pretty_midi.PrettyMIDI, dict]:
+    """The MIDI on the take's clock: ``t_take = offset_s + rate * t_midi``; notes that start outside
+    ``[0, t_end)`` are dropped and ends are cut at ``t_end + MIDI_TAIL_S``."""
+    out = pretty_midi.PrettyMIDI(initial_tempo=120.0)
+    kept = dropped = 0
+    for inst in midi.instruments:
+        new = pretty_midi.Instrument(program=inst.program, is_drum=inst.is_drum, name=inst.name)
+        for n in inst.notes:
+            s, e = offset_s + rate * n.start, offset_s + rate * n.end
+            if s < 0 or s >= t_end:
+                dropped += 1
+                continue
+            new.notes.append(pretty_midi.Note(velocity=n.velocity, pitch=n.pitch, start=s, end=min(e, t_end + MIDI_TAIL_S)))
+            kept += 1
+        if new.notes:
+            out.instruments.append(new)
+    return out, {"notes": kept, "notes_dropped_outside_the_take": dropped}
+
+
+# --- writing ----------------------------------------------------------------------------------------
+
+
+def save_take_with_report(take: Take, final: Path, report_text: str, overwrite: bool) -> Path:
+    """``Take.save`` plus ``import_report.txt``, atomically (a staging folder renamed into place)."""
+    final = Path(final)
+    if final.exists() and not overwrite:
+        raise RecordingError(final, "take already exists (pass --overwrite to replace it)")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".import", dir=final.parent))
+    old = None
+    try:
+        inner = staging / f".{final.name}"
+        try:
+            take.save(inner)
+        except TakeError as e:
+            raise RecordingError(final, f"the imported take is not valid: {e.problem}") from e
+        (inner / REPORT_FILE).write_text(report_text)
+        if final.exists():
+            old = staging / ".old"
+            final.rename(old)
+        inner.rename(final)
+    except BaseException:
+        if old is not None and old.exists() and not final.exists():
+            old.rename(final)
+        raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    take.path = final
+    return final
+
+
+# --- the import -------------------------------------------------------------------------------------
+
+
+@dataclass
+class ImportResult:
+    take: Take
+    take_dir: Path
+    report: dict
+    text: str
+
+
+def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str, opts: ImportOptions | None = None) -> ImportResult:
+    """Import one marker recording into ``out_dir / <name>`` (see the module doc)."""
+    opts = opts or ImportOptions()
+    markers_path = Path(markers_path)
+    if opts.fps not in KNOWN_FPS:
+        raise RecordingError(markers_path, f"--fps {opts.fps} is not a take frame rate (known: {KNOWN_FPS})")
+    mmap = MarkerMap.load(opts.marker_map)
+    final = Path(out_dir) / (opts.name or markers_path.stem)
+    if final.exists() and not opts.overwrite:
+        raise RecordingError(final, "take already exists (pass --overwrite to replace it)")
+    units, up = opts.units or mmap.units, opts.up or mmap.up
+    audio_path = _companion(markers_path, opts.audio, AUDIO_SUFFIXES, "audio", "audio")
+    midi_path = _companion(markers_path, opts.midi, MIDI_SUFFIXES, "MIDI", "midi")
+    side = _sidecar(markers_path)
+    md = read_markers(markers_path, units, up)
+    performer = opts.performer or side.get("performer") or md.subject
+    if not performer or not str(performer).strip():
+        raise RecordingError(
+            markers_path, f"no performer: pass --performer or write it in {markers_path.with_suffix('.json').name}"
+        )
+    piece = opts.piece or side.get("piece") or markers_path.stem
+    static_path = _static_path(markers_path, opts)
+    static = read_markers(static_path, units, up) if static_path else None
+    templates, tpl_rep = rigid_templates(mmap, static)
+    audio, sr = read_audio(audio_path)
+    midi = read_midi(midi_path)
+
+    # Clocks: part 1 takes all three as starting together; the take spans the shorter of motion and audio.
+    dur_audio = len(audio) / sr
+    n_take = int(np.floor((md.n_frames - 1) * opts.fps / md.fps + 1e-9)) + 1
+    n_take = min(n_take, int(np.floor(dur_audio * opts.fps + 1e-9)))
+    if n_take < 2:
+        raise RecordingError(audio_path, f"audio lasts {dur_audio:.3f} s: too short for a take")
+    source_frames = np.arange(n_take) * (md.fps / opts.fps)
+    motion = solve_motion(
+        md, mmap, templates, opts.fps, source_frames, opts.max_gap_frames, opts.lowpass_hz, opts.max_residual_mm
+    )
+    t_end = n_take / opts.fps
+    audio_take = audio[: int(round(t_end * sr))]
+    midi_take, midi_rep = map_midi(midi, 0.0, 1.0, t_end)
+    if midi_rep["notes"] == 0:
+        raise RecordingError(midi_path, f"MIDI has no notes in the take's span (0 to {t_end:.2f} s)")
+    gaps = take_gaps(motion.joints, motion.violin, motion.bow, opts.max_gap_frames)
+    report = {
+        "source": str(markers_path),
+        "map": str(mmap.path),
+        "marker_file": {"frames": md.n_frames, "fps": md.fps, "units": f"{md.units} ({md.units_from})",
+                        "up": f"{md.up} ({md.up_from})", "labels": len(md.labels)},  # fmt: skip
+        "static": str(static_path) if static_path else None,
+        "templates": tpl_rep,
+        "audio": {"file": str(audio_path), "seconds": _r(dur_audio), "sample_rate": sr, "trimmed_s": _r(dur_audio - len(audio_take) / sr)},
+        "midi": {"file": str(midi_path), **midi_rep},
+        "fps": opts.fps,
+        "lowpass_hz": float(opts.lowpass_hz or 0.0),
+        **motion.report,
+        "take_gaps": gaps,
+    }
+    take = Take(
+        joints=motion.joints.astype(np.float32), violin=motion.violin.astype(np.float32),
+        bow=motion.bow.astype(np.float32), audio=audio_take, sample_rate=sr, midi=midi_take,
+        performer=str(performer), piece=str(piece), fps=opts.fps, source=f"import:{markers_path.name}",
+        name=final.name, extra={"import": report},
+    )  # fmt: skip
+    text = format_report(report, final)
+    if gaps["fraction"] > 0.5:
+        warnings.warn(f"{final}: {100 * gaps['fraction']:.0f}% of the take's frames are gaps", RecordingWarning, stacklevel=2)
+    save_take_with_report(take, final, text, opts.overwrite)
+    return ImportResult(take=take, take_dir=final, report=report, text=text)
+
+
+def format_report(rep: dict, take_dir: Path) -> str:
+    """The human-readable import report."""
+    mf = rep["marker_file"]
+    lines = [
+        f"import of {rep['source']} -> {take_dir}",
+        f"  map: {rep['map']}",
+        f"  markers: {mf['labels']} labels ({rep['markers_used']} used), {mf['frames']} frames at {mf['fps']:g} fps, "
+        f"units {mf['units']}, up {mf['up']}",
+        f"  take: {rep['fps']} fps; low-pass {'off' if not rep['lowpass_hz'] else str(rep['lowpass_hz']) + ' Hz'}",
+        f"  audio: {rep['audio']['file']} ({rep['audio']['seconds']} s at {rep['audio']['sample_rate']} Hz"
+        + (f", {rep['audio']['trimmed_s']} s trimmed)" if rep["audio"]["trimmed_s"] > 0 else ")"),
+        f"  midi: {rep['midi']['file']} ({rep['midi']['notes']} notes"
+        + (f", {rep['midi']['notes_dropped_outside_the_take']} outside the take dropped)" if rep["midi"]["notes_dropped_outside_the_take"] else ")"),
+    ]
+    if "alignment" in rep:
+        for line in rep.get("alignment_text", []):
+            lines.append("  " + line)
+    for obj, t in rep["templates"].items():
+        extra = f", landmark RMS {t['landmark_rms_mm']} mm" if "landmark_rms_mm" in t else ""
+        extra += f", differs from the map's by up to {t['differs_from_map_mm']} mm" if "differs_from_map_mm" in t else ""
+        lines.append(f"  {obj} template: {t['template']}{extra}")
+    for obj, r in rep["rigid"].items():
+        q = r["rms_mm"]
+        lines.append(
+            f"  {obj} fit ({len(r['markers'])} markers): RMS residual median {q['median']} mm, p95 {q['p95']} mm, "
+            f"max {q['max']} mm (threshold {r['threshold_mm']} mm); gaps: {r['frames_over_threshold']} frames over the "
+            f"threshold, {r['frames_with_too_few_markers']} with fewer than 3 markers; "
+            f"{r['frames_with_a_missing_marker']} frames fitted with a marker missing"
+        )
+    mg = rep["marker_gaps"]
+    if mg:
+        runs = sum(v["runs"] for v in mg.values())
+        filled = sum(v["filled_runs"] for v in mg.values())
+        lines.append(
+            f"  marker gaps: {len(mg)} markers, {runs} runs, {sum(v['frames'] for v in mg.values())} frames; "
+            f"{filled} runs filled ({rep['marker_gap_frames_filled']} frames), {runs - filled} left as gaps"
+        )
+        for lab, v in sorted(mg.items(), key=lambda kv: -kv[1]["frames"]):
+            lines.append(
+                f"    {lab}: {v['runs']} runs, {v['frames']} frames, longest {v['longest']}, {v['filled_runs']} filled"
+            )
+    else:
+        lines.append("  marker gaps: none")
+    jg = rep["joint_gap_frames"]
+    if jg:
+        shown = ", ".join(f"{j} {n}" for j, n in sorted(jg.items(), key=lambda kv: -kv[1])[:12])
+        lines.append(f"  joint gap frames: {shown}" + (f" and {len(jg) - 12} more joints" if len(jg) > 12 else ""))
+    g = rep["take_gaps"]
+    lines.append(
+        f"  take gaps (max_gap_frames {g['max_gap_frames']}): {g['runs']} runs, {g['frames']} frames "
+        f"({100 * g['fraction']:.1f}%), longest {g['longest']}; the cache interpolates {g['interpolated_runs']} runs "
+        f"({g['interpolated_frames']} frames) and masks {g['masked_runs']} runs ({g['masked_frames']} frames)"
+    )
+    if g["masked"]:
+        shown = ", ".join(f"{s}-{e - 1}" for s, e in g["masked"][:10])
+        lines.append(f"    masked frames: {shown}" + (" ..." if g["masked_runs"] > 10 else ""))
+    return "\n".join(lines) + "\n"
