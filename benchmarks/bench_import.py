@@ -37,13 +37,13 @@ def speed(minutes: float, work: Path) -> None:
     paths, deg = sm.write_recording(take, work / "rec", formats=("c3d", "trc"), noise_mm=1.0, seed=9)
     print(f"setup: a {take.duration:.1f} s take ({take.n_frames} frames, {len(sm.marker_labels())} markers) "
           f"synthesised and written in {time.perf_counter() - t0:.1f} s")  # fmt: skip
+    res: dict = {}
     for fmt in ("c3d", "trc"):
         opts = ImportOptions(overwrite=True, name=f"long_{fmt}", up="+y" if fmt == "trc" else None)
-        res = {}
-        tm = measure(lambda fmt=fmt, opts=opts: res.update(r=import_recording(paths[fmt], work / "out", opts)))
+        tm = measure(lambda fmt=fmt, opts=opts: res.update({fmt: import_recording(paths[fmt], work / "out", opts)}))
         print(f"import {fmt.upper()}: {tm.seconds:.2f} s for {take.duration:.0f} s of recording = "
               f"**{take.duration / tm.seconds:.0f}x real time** ({fmt_share(tm)}); target >= 50x")  # fmt: skip
-    imp = Take.load(res["r"].take_dir)
+    imp = Take.load(res["c3d"].take_dir)
     labels = sm.marker_labels()
     valid = joint_valid_mask(MarkerMap.load(), labels, deg.missing_mask(labels, take.n_frames))
     print(f"round trip of the {minutes:g}-minute take:\n  " + format_comparison(compare(take, imp, valid)).replace("\n", "\n  "))
