@@ -150,8 +150,12 @@ def test_round_trip_with_noise_and_occlusion(tmp_path, take20, mmap):
     assert abs(c["note_f1"]["difference"]) <= 0.03
     # Where markers were missing the joints are gaps (NaN), never silently wrong.
     assert np.isnan(imp.joints[~valid]).any()
-    # TRC gives the same take (its numbers are rounded to 0.1 micrometre).
-    res_t = import_recording(paths["trc"], tmp_path / "out", ImportOptions(name="trc", up="+y"))
+    # The C3D carries a timecode (so does the audio): the mocap clock is the audio's exactly.
+    assert res.report["alignment"]["mocap"]["method"] == "timecode"
+    assert res.report["alignment"]["mocap"]["offset_s"] == 0.0
+    # TRC gives the same take (its numbers are rounded to 0.1 micrometre); it has no timecode, so
+    # its clock is given, as the C3D's timecode gave it.
+    res_t = import_recording(paths["trc"], tmp_path / "out", ImportOptions(name="trc", up="+y", offset_mocap=0.0))
     np.testing.assert_allclose(Take.load(res_t.take_dir).joints, imp.joints, atol=2e-6)
     # The report is in the take and in meta.json.
     assert (res.take_dir / "import_report.txt").read_text() == res.text
@@ -169,7 +173,7 @@ def test_gaps_follow_the_pipeline_rules(tmp_path, take20, mmap):
     rec = tmp_path / "rec"
     sm.write_recording(take20, rec, noise_mm=0.0, occluded_fraction=0.0, static=False)
     mk.write_c3d(rec / f"{take20.name}.c3d", labels, P, 60.0)
-    res = import_recording(rec / f"{take20.name}.c3d", tmp_path / "out", ImportOptions(max_gap_frames=12))
+    res = import_recording(rec / f"{take20.name}.c3d", tmp_path / "out", ImportOptions(max_gap_frames=12, offset_mocap=0.0))
     imp = Take.load(res.take_dir)
     knee = imp.joints[:, sk.JOINT_INDEX["l_knee"]]
     assert np.isfinite(knee[100:110]).all()

@@ -154,3 +154,8 @@ rigid:
       BCHF: [0, 0, 0]
       BCHT: [0.65, 0, 0]
       BCSF: [0, 0, 0.018]
+
+# Optional sync event: a clapperboard with a marker on each arm. When a file has both, their
+# meeting is matched with the clap in the audio (see docs/importer.md, "Clocks").
+sync:
+  clap: [CLAP, CLAPB]

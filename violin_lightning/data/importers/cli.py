@@ -18,13 +18,15 @@ INPUT_SUFFIXES = (*MARKER_SUFFIXES, ".bvh")
 
 
 def find_recordings(inputs: list[Path]) -> list[Path]:
-    """Marker and BVH files named, or found in the folders named (static trials ``*_static.*`` left out)."""
+    """Marker and BVH files named, or found in the folders named (static trials ``*_static.*`` and a
+    BVH's instrument markers ``*_instruments.*`` left out)."""
     out: list[Path] = []
     for p in inputs:
         if p.is_dir():
             found = sorted(
                 q for q in p.iterdir()
-                if q.suffix.lower() in INPUT_SUFFIXES and not q.stem.endswith("_static") and not q.name.startswith(".")
+                if q.suffix.lower() in INPUT_SUFFIXES and not q.stem.endswith(("_static", "_instruments"))
+                and not q.name.startswith(".")
             )  # fmt: skip
             if not found:
                 raise RecordingError(p, f"no recordings in this folder (looked for {', '.join(INPUT_SUFFIXES)})")
@@ -73,6 +75,16 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     ap.add_argument("--lowpass-hz", type=float, default=0.0, help="low-pass the markers at this cut-off (default 0: off)")
     ap.add_argument("--max-residual-mm", type=float, default=None, help="rigid-fit RMS residual over which a frame is a gap (default: the map's)")
+    g = ap.add_argument_group("clocks (MIDI and mocap are put on the audio's clock; see docs/importer.md)")
+    g.add_argument("--no-align", action="store_true", help="take audio, MIDI and mocap as starting together")
+    g.add_argument("--max-offset-s", type=float, default=10.0, help="alignment search range, ± seconds (default 10)")
+    g.add_argument("--offset-midi", type=float, default=None, help="audio time (s) of the MIDI's zero: skips its fit")
+    g.add_argument("--drift-midi-ppm", type=float, default=None, help="the MIDI clock's drift (ppm; t_audio = offset + (1 + drift) t_midi)")
+    g.add_argument("--offset-mocap", type=float, default=None, help="audio time (s) of the mocap's first frame: skips its fit")
+    g.add_argument("--drift-mocap-ppm", type=float, default=None, help="the mocap clock's drift (ppm)")
+    b = ap.add_argument_group("BVH recordings")
+    b.add_argument("--bvh-map", default=None, help="BVH map: a name in conf/import or a YAML file (default bvh_violin_lightning)")
+    b.add_argument("--instruments", type=Path, default=None, help="violin and bow markers of a BVH recording (default <stem>_instruments.c3d)")
     ap.add_argument("--overwrite", action="store_true", help="replace takes that exist")
     ap.add_argument("-q", "--quiet", action="store_true", help="print only errors and a summary")
     return ap
@@ -101,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"violin-import: error: {e}", file=sys.stderr)
         return 2
     single = len(files) == 1
-    for opt in ("audio", "midi", "name"):
+    for opt in ("audio", "midi", "name", "instruments"):
         if getattr(args, opt) is not None and not single:
             print(f"violin-import: error: --{opt} names one file but {len(files)} recordings were given", file=sys.stderr)
             return 2
@@ -109,7 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         marker_map=args.map, static=args.static, use_static=not args.no_static, audio=args.audio, midi=args.midi,
         performer=args.performer, piece=args.piece, name=args.name, units=args.units, up=args.up, fps=args.fps,
         max_gap_frames=args.max_gap_frames, lowpass_hz=args.lowpass_hz, max_residual_mm=args.max_residual_mm,
-        overwrite=args.overwrite,
+        overwrite=args.overwrite, align=not args.no_align, max_offset_s=args.max_offset_s, offset_midi=args.offset_midi,
+        drift_midi_ppm=args.drift_midi_ppm, offset_mocap=args.offset_mocap, drift_mocap_ppm=args.drift_mocap_ppm,
+        bvh_map=args.bvh_map, instruments=args.instruments,
     )  # fmt: skip
     from tqdm.auto import tqdm
 

@@ -32,6 +32,9 @@ format and the shipped marker set). Top-level keys:
       names a frame whose +z is the back of the hand: it gives the plane and the palm side of a
       digit held straight (circle radius over :data:`STRAIGHT_RADIUS`);
     * ``{copy: LABEL}`` — a point the file already holds (a joint solved by the recording software).
+``sync`` (optional)
+    ``{clap: [A, B]}``: two markers (a clapperboard's arms, or the hands) whose meeting is a sync
+    event; used when a file has both (see ``align.py``).
 ``rigid``
     ``violin`` and ``bow``, each with ``template`` (its tracking markers, at least 3, with their
     positions in the object's frame of ``instrument.py`` in metres, or all ``null``) and optionally
@@ -105,6 +108,7 @@ class MarkerMap:
     frames: dict[str, FrameSpec]
     joints: dict[str, JointSpec]
     rigid: dict[str, RigidSpec]
+    clap: tuple[str, str] | None = None  # sync.clap: two markers that meet at a clap
 
     # --- loading ------------------------------------------------------------------------------
 
@@ -128,7 +132,7 @@ class MarkerMap:
         path = Path(path)
         if not isinstance(raw, dict):
             raise RecordingError(path, f"marker map must be a YAML mapping, got {type(raw).__name__}")
-        known = {"name", "description", "units", "up", "residual_threshold_mm", "frames", "joints", "rigid"}
+        known = {"name", "description", "units", "up", "residual_threshold_mm", "frames", "joints", "rigid", "sync"}
         extra = sorted(set(raw) - known)
         if extra:
             raise RecordingError(path, f"unknown top-level key(s) {', '.join(extra)} (known: {', '.join(sorted(known))})")
@@ -173,9 +177,16 @@ class MarkerMap:
         extra = sorted(set(rigid_raw) - set(RIGID_OBJECTS))
         if extra:
             raise RecordingError(path, f"rigid: unknown object(s) {', '.join(extra)} (known: violin, bow)")
+        sync = raw.get("sync") or {}
+        if not isinstance(sync, dict) or not set(sync) <= {"clap"}:
+            raise RecordingError(path, f"sync: expected {{clap: [MARKER_A, MARKER_B]}}, got {sync!r}")
+        clap = _labels(path, "sync.clap", sync["clap"], min_n=2)[:2] if "clap" in sync else None
+        if clap is not None and len(set(clap)) != 2:
+            raise RecordingError(path, f"sync.clap: expected two different markers, got {list(clap)}")
         return cls(
             path=path, name=str(raw.get("name") or path.stem), description=str(raw.get("description") or ""),
             units=units, up=up, residual_threshold_mm=float(thr), frames=frames, joints=joints, rigid=rigid,
+            clap=clap,
         )  # fmt: skip
 
     # --- what it needs -----------------------------------------------------------------------------
@@ -190,23 +201,26 @@ class MarkerMap:
             out += self.frames[spec.frame].labels()
         return _unique(out)
 
-    def labels(self, static: bool = False) -> list[str]:
-        """Every label the map uses in a take (``static``: the rigid landmarks instead)."""
+    def labels(self, static: bool = False, rigid_only: bool = False) -> list[str]:
+        """Every label the map uses in a take (``static``: the rigid landmarks instead;
+        ``rigid_only``: the violin's and bow's markers only)."""
         out: list[str] = []
         if static:
             for r in self.rigid.values():
                 out += [*r.markers, *r.landmarks]
             return _unique(out)
-        for j in sk.JOINTS:
+        for j in sk.JOINTS if not rigid_only else ():
             out += self.joint_labels(j)
         for r in self.rigid.values():
             out += list(r.markers)
         return _unique(out)
 
-    def check_labels(self, labels: list[str], path: os.PathLike | str, static: bool = False) -> None:
+    def check_labels(
+        self, labels: list[str], path: os.PathLike | str, static: bool = False, rigid_only: bool = False
+    ) -> None:
         """A :class:`RecordingError` naming the marker file, the map and the first label it lacks."""
         have = set(labels)
-        need = self.labels(static)
+        need = self.labels(static, rigid_only)
         missing = [lab for lab in need if lab not in have]
         if not missing:
             return

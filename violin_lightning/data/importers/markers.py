@@ -54,6 +54,17 @@ class MarkerData:
     subject: str | None = None
     events: list[tuple[str, float]] = field(default_factory=list)  # (label, seconds from the first frame)
     timecode: str | None = None  # "HH:MM:SS:FF" of the first frame, where the file has one
+    timecode_rate: float = 30.0  # timecode frames per second
+    timecode_subframe: float = 0.0  # fraction of a timecode frame at the first frame
+
+    @property
+    def start_timecode_s(self) -> float | None:
+        """Seconds since midnight of the first frame, from its timecode (None without one)."""
+        if not self.timecode:
+            return None
+        from violin_lightning.data.importers.align import parse_timecode
+
+        return parse_timecode(self.timecode, self.timecode_rate, self.path) + self.timecode_subframe / self.timecode_rate
 
     @property
     def n_frames(self) -> int:
@@ -204,11 +215,14 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
             for k, lab in enumerate(ev_labels):
                 events.append((str(lab).strip(), float(60.0 * t[0, k] + t[1, k]) - first / fps))
     timecode = _first_str(_param(params, "TIMECODE", "START"))
+    tc_rate = _param(params, "TIMECODE", "RATE")
+    tc_sub = _param(params, "TIMECODE", "SUBFRAME")
     subject = _first_str(_param(params, "SUBJECTS", "NAMES"))
     return MarkerData(
         path=path, labels=labels, points=world, fps=fps, units=unit, up=_normalise_axis(up_axis, path),
         units_from=units_from, up_from=up_from, first_frame=first, subject=subject, events=events,
-        timecode=timecode,
+        timecode=timecode, timecode_rate=float(np.ravel(tc_rate)[0]) if tc_rate is not None and np.size(tc_rate) else 30.0,
+        timecode_subframe=float(np.ravel(tc_sub)[0]) if tc_sub is not None and np.size(tc_sub) else 0.0,
     )  # fmt: skip
 
 
@@ -219,9 +233,12 @@ def write_c3d(
     fps: float,
     subject: str | None = None,
     events: list[tuple[str, float]] | None = None,
-    timecode: str | None = None,
+    timecode_s: float | None = None,
+    timecode_rate: float = 30.0,
 ) -> Path:
-    """Write points ``[F, M, 3]`` (metres, z up; NaN = missing) as a C3D in millimetres, z up."""
+    """Write points ``[F, M, 3]`` (metres, z up; NaN = missing) as a C3D in millimetres, z up;
+    ``timecode_s``: the first frame's time of day (s), written as ``TIMECODE:START`` ("HH:MM:SS:FF"
+    at ``timecode_rate``), ``TIMECODE:RATE`` and ``TIMECODE:SUBFRAME`` (the fraction of a frame)."""
     import ezc3d
 
     path = Path(path)
@@ -244,8 +261,13 @@ def write_c3d(
         c.add_parameter("EVENT", "CONTEXTS", ["General" for _ in events])
         times = np.array([[e[1] // 60.0 for e in events], [e[1] % 60.0 for e in events]])
         c.add_parameter("EVENT", "TIMES", times.tolist())
-    if timecode:
-        c.add_parameter("TIMECODE", "START", [timecode])
+    if timecode_s is not None:
+        from violin_lightning.data.importers.align import format_timecode
+
+        tc, sub = format_timecode(timecode_s, timecode_rate)
+        c.add_parameter("TIMECODE", "START", [tc])
+        c.add_parameter("TIMECODE", "RATE", [float(timecode_rate)])
+        c.add_parameter("TIMECODE", "SUBFRAME", [float(sub)])
     return _atomic(path, lambda tmp: c.write(str(tmp)))
 
 

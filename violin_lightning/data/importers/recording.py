@@ -1,16 +1,22 @@
-"""One recording (markers + audio + MIDI) -> one take that ``Take.load`` accepts and ``data=takes``
-trains on.
+"""One recording (markers or a BVH, + audio + MIDI) -> one take that ``Take.load`` accepts and
+``data=takes`` trains on.
 
-:func:`import_recording` reads the marker file (:mod:`.markers`), checks it against the marker map
-(:mod:`.marker_map`), fills short gaps, optionally low-passes, resamples to the take's frame rate
-(:mod:`.processing`), computes the 73 joints and the violin's and bow's poses (rigid fits to their
-templates, calibrated from a static trial when there is one), puts audio and MIDI on the take's
-clock, and writes the take with a report (``import_report.txt`` in the take, a summary under
-``extra.import`` in ``meta.json``), atomically: on any error nothing is written.
+:func:`import_recording` reads the marker file (:mod:`.markers`; for a BVH, :mod:`.bvh` and the
+instruments' markers), checks it against the marker map (:mod:`.marker_map`), puts the MIDI and the
+mocap on the audio's clock (:mod:`.align`: a sync event, or correlation with the audio's onsets;
+offset and drift), fills short gaps, optionally low-passes, samples the markers at the take's
+frames (:mod:`.processing`), computes the 73 joints and the violin's and bow's poses (rigid fits to
+their templates, calibrated from a static trial when there is one), and writes the take with a
+report (``import_report.txt`` in the take, everything under ``extra.import`` in ``meta.json``),
+atomically: on any error nothing is written.
 
-Companion files are found by the marker file's stem unless given: ``<stem>.wav`` (or ``.flac``),
-``<stem>.mid`` (or ``.midi``), ``<stem>.json`` (``performer``, ``piece``) and
-``<stem>_static.c3d`` / ``.trc`` (a static trial).
+The take's clock is the audio's: it spans the part of the audio that the mocap covers, its MIDI
+is the MIDI file mapped onto it.
+
+Companion files are found by the recording's stem unless given: ``<stem>.wav`` (or ``.flac``),
+``<stem>.mid`` (or ``.midi``), ``<stem>.json`` (``performer``, ``piece``, optionally
+``audio_timecode``), ``<stem>_static.c3d`` / ``.trc`` (a static trial) and, for a BVH,
+``<stem>_instruments.c3d`` / ``.trc`` (the violin's and bow's markers).
 """
 
 from __future__ import annotations
@@ -59,6 +65,16 @@ class ImportOptions:
     max_residual_mm: float | None = None  # None: the map's residual_threshold_mm
     overwrite: bool = False
     progress: bool = False
+    # Clocks (see align.py): align MIDI and mocap to the audio unless given.
+    align: bool = True
+    max_offset_s: float = 10.0
+    offset_midi: float | None = None  # audio time of the MIDI's zero (s)
+    drift_midi_ppm: float | None = None
+    offset_mocap: float | None = None  # audio time of the mocap's first frame (s)
+    drift_mocap_ppm: float | None = None
+    # BVH recordings.
+    bvh_map: str | os.PathLike | None = None
+    instruments: os.PathLike | None = None
 
 
 @dataclass
@@ -179,18 +195,20 @@ def solve_motion(
     max_gap_frames: int = 12,
     lowpass_hz: float = 0.0,
     max_residual_mm: float | None = None,
+    body: bool = True,
 ) -> Motion:
     """Joints and poses on the take's grid. ``source_frames [F]``: the (fractional) marker frame of
-    each take frame (default: the same clock, resampled from the file's rate to ``fps``)."""
+    each take frame (default: the same clock, resampled from the file's rate to ``fps``).
+    ``body=False``: only the violin and bow (the joints come from elsewhere, e.g. a BVH)."""
     path = md.path
-    mmap.check_labels(md.labels, path)
-    used = mmap.labels()
+    mmap.check_labels(md.labels, path, rigid_only=not body)
+    used = mmap.labels(rigid_only=not body)
     cols = [md.index(lab) for lab in used]
     P = md.points[:, cols]
     raw_missing = np.isnan(P).any(-1)
     # Markers a joint needs that are never present.
     never = {lab for lab, k in zip(used, range(len(used))) if raw_missing[:, k].all()}
-    if never:
+    if never and body:
         for j in sk.JOINTS:
             dead = [lab for lab in mmap.joint_labels(j) if lab in never]
             if dead:
@@ -201,7 +219,7 @@ def solve_motion(
     max_gap_src = max(int(np.floor(max_gap_frames * ratio + 1e-9)), 0)
     # The rigid fits leave missing markers out; only markers that joints use are filled.
     joint_labels = set()
-    for j in sk.JOINTS:
+    for j in sk.JOINTS if body else ():
         joint_labels.update(mmap.joint_labels(j))
     fill_cols = np.array([lab in joint_labels for lab in used])
     P, filled, gap_runs = pr.fill_gaps(P, max_gap_src, columns=fill_cols)
@@ -216,8 +234,8 @@ def solve_motion(
     F = len(source_frames)
     Q = pr.sample_at(P, source_frames)
     pts = {lab: Q[:, k] for k, lab in enumerate(used)}
-    joints = solve_joints(mmap, pts, F)
-    for j in sk.JOINTS:
+    joints = solve_joints(mmap, pts, F) if body else np.full((F, sk.J, 3), np.nan)
+    for j in sk.JOINTS if body else ():
         if np.isnan(joints[:, sk.JOINT_INDEX[j]]).all():
             labs = mmap.joint_labels(j)
             raise RecordingError(
@@ -268,7 +286,7 @@ def solve_motion(
                 "runs": len(rs), "frames": int(sum(e - s for s, e, _ in rs)),
                 "filled_runs": int(sum(f for *_, f in rs)), "longest": int(max(e - s for s, e, _ in rs)),
             }  # fmt: skip
-    joint_gaps = {j: int(np.isnan(joints[:, sk.JOINT_INDEX[j]]).any(-1).sum()) for j in sk.JOINTS}
+    joint_gaps = {j: int(np.isnan(joints[:, sk.JOINT_INDEX[j]]).any(-1).sum()) for j in sk.JOINTS} if body else {}
     report = {
         "markers_used": len(used),
         "marker_gaps": per_marker,
@@ -397,12 +415,131 @@ class ImportResult:
     text: str
 
 
+def _audio_timecode(audio_path: Path, side: dict) -> float | None:
+    from violin_lightning.data.importers.align import bwf_time_reference, parse_timecode
+
+    tc = side.get("audio_timecode")
+    if tc:
+        return parse_timecode(str(tc), float(side.get("audio_timecode_rate", 30.0)), audio_path.with_suffix(".json"))
+    return bwf_time_reference(audio_path)
+
+
+def _rigid_poses_on_source_clock(md: MarkerData, mmap: MarkerMap, templates: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The violin's and bow's poses at every frame of the marker file (raw markers, no filling):
+    what the bow changes are read from before the clocks are known."""
+    out = []
+    for obj in ("violin", "bow"):
+        spec = mmap.rigid[obj]
+        X = md.points[:, [md.index(lab) for lab in spec.markers]]
+        pose, _, _ = pr.rigid_fit(X, templates[obj])
+        out.append(pose)
+    return out[0], out[1]
+
+
+def fit_clocks(
+    opts: ImportOptions,
+    audio: np.ndarray,
+    sr: int,
+    audio_path: Path,
+    midi: pretty_midi.PrettyMIDI,
+    midi_path: Path,
+    mocap_path: Path,
+    mocap_duration: float,
+    violin_src: np.ndarray,
+    bow_src: np.ndarray,
+    src_fps: float,
+    md: MarkerData | None,
+    mmap: MarkerMap,
+    side: dict,
+) -> tuple[object, object, dict]:
+    """``(midi_fit, mocap_fit, report)``: the MIDI's and the mocap's clocks on the audio's."""
+    from violin_lightning.data.importers import align
+
+    dur_audio = len(audio) / sr
+    R = float(opts.max_offset_s)
+    onsets = align.midi_onsets(midi)
+    if len(onsets) == 0:
+        raise RecordingError(midi_path, "MIDI has no notes")
+    if opts.align and opts.offset_midi is None:
+        inside = (onsets >= -R) & (onsets <= dur_audio + R)
+        if not inside.any():
+            raise RecordingError(
+                midi_path,
+                f"MIDI has no notes in the audio's span ({audio_path.name}: 0 to {dur_audio:.1f} s, search range "
+                f"±{R:g} s); its notes lie at {onsets[0]:.1f} to {onsets[-1]:.1f} s. Check the file, or give --offset-midi",
+            )
+    if opts.align and opts.offset_mocap is None and abs(dur_audio - mocap_duration) > R:
+        raise RecordingError(
+            mocap_path,
+            f"lasts {mocap_duration:.1f} s but the audio {audio_path.name} lasts {dur_audio:.1f} s: they differ by "
+            f"{abs(dur_audio - mocap_duration):.1f} s, beyond the alignment search range (±{R:g} s, --max-offset-s). "
+            "Trim them to the same performance, raise --max-offset-s, or give --offset-mocap",
+        )
+    env = rate = None
+    if opts.align and (opts.offset_midi is None or opts.offset_mocap is None or opts.drift_mocap_ppm is None):
+        env, rate = align.onset_envelope(audio, sr)
+
+    def override(clock: str, off: float, ppm: float | None) -> align.ClockFit:
+        return align.ClockFit(clock, float(off), float(ppm or 0.0) * 1e-6, method="override",
+                              drift_method="override" if ppm is not None else "none")  # fmt: skip
+
+    # MIDI.
+    if opts.offset_midi is not None:
+        midi_fit = override("midi", opts.offset_midi, opts.drift_midi_ppm)
+    elif not opts.align:
+        midi_fit = align.ClockFit("midi", 0.0, method="none")
+    else:
+        span = (float(onsets[0]) - 1.0, float(onsets[-1]) + 1.0)
+        midi_fit = align.fit_clock("midi", env, rate, onsets, span, R)
+        if opts.drift_midi_ppm is not None:
+            midi_fit.drift, midi_fit.drift_method = opts.drift_midi_ppm * 1e-6, "override"
+    # Mocap: a sync event, else bow changes.
+    sync = None
+    tc_m = md.start_timecode_s if md is not None else None
+    tc_a = _audio_timecode(audio_path, side) if tc_m is not None else None
+    if tc_m is not None and tc_a is not None:
+        sync = ("timecode", tc_m - tc_a, {"mocap_timecode": md.timecode, "audio_timecode_s": round(tc_a, 4)})
+    elif md is not None and mmap.clap is not None and all(lab in md.labels for lab in mmap.clap) and env is not None:
+        c = align.clap_time(md.get(mmap.clap[0]), md.get(mmap.clap[1]), md.fps)
+        if c is not None:
+            t_a, strength = align.audio_clap_time(audio, sr, c[0] - R, c[0] + R)
+            if np.isfinite(t_a):
+                sync = ("clap", t_a - c[0], {"clap_mocap_s": round(c[0], 4), "clap_audio_s": round(t_a, 4),
+                                             "clap_distance_mm": round(c[1] * 1e3, 1), "clap_strength": round(strength, 1)})  # fmt: skip
+    events = align.bow_change_times(violin_src, bow_src, src_fps)
+    if opts.offset_mocap is not None:
+        mocap_fit = override("mocap", opts.offset_mocap, opts.drift_mocap_ppm)
+    elif not opts.align:
+        mocap_fit = align.ClockFit("mocap", 0.0, method="none")
+    else:
+        fixed = sync[1] if sync is not None else None
+        if len(events) >= 2:
+            mocap_fit = align.fit_clock("mocap", env, rate, events, (0.0, mocap_duration), R, fixed_offset=fixed)
+        else:
+            mocap_fit = align.ClockFit("mocap", fixed or 0.0, method="none", confidence=0.0 if fixed is None else 1.0,
+                                       low_confidence=fixed is None, details={"reason": "no bow changes"})  # fmt: skip
+        if sync is not None:
+            mocap_fit.method = sync[0]
+            mocap_fit.offset_s = sync[1]
+            mocap_fit.details.update(sync[2])
+            mocap_fit.confidence, mocap_fit.low_confidence = max(mocap_fit.confidence, 0.9), False
+        if opts.drift_mocap_ppm is not None:
+            mocap_fit.drift, mocap_fit.drift_method = opts.drift_mocap_ppm * 1e-6, "override"
+    mocap_fit.details["bow_changes"] = int(len(events))
+    midi_fit.details["onsets"] = int(len(onsets))
+    return midi_fit, mocap_fit, {"midi": midi_fit.summary(), "mocap": mocap_fit.summary(), "search_range_s": R}
+
+
 def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str, opts: ImportOptions | None = None) -> ImportResult:
-    """Import one marker recording into ``out_dir / <name>`` (see the module doc)."""
+    """Import one recording (a ``.c3d``/``.trc`` marker file, or a ``.bvh`` with its instruments'
+    markers) into ``out_dir / <name>`` (see the module doc)."""
     opts = opts or ImportOptions()
     markers_path = Path(markers_path)
     if opts.fps not in KNOWN_FPS:
         raise RecordingError(markers_path, f"--fps {opts.fps} is not a take frame rate (known: {KNOWN_FPS})")
+    if not opts.max_offset_s > 0:
+        raise RecordingError(markers_path, f"--max-offset-s must be > 0, got {opts.max_offset_s}")
+    is_bvh = markers_path.suffix.lower() == ".bvh"
     mmap = MarkerMap.load(opts.marker_map)
     final = Path(out_dir) / (opts.name or markers_path.stem)
     if final.exists() and not opts.overwrite:
@@ -411,7 +548,18 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
     audio_path = _companion(markers_path, opts.audio, AUDIO_SUFFIXES, "audio", "audio")
     midi_path = _companion(markers_path, opts.midi, MIDI_SUFFIXES, "MIDI", "midi")
     side = _sidecar(markers_path)
-    md = read_markers(markers_path, units, up)
+    bvh_data = bmap = None
+    if is_bvh:
+        from violin_lightning.data.importers import bvh as bvh_mod
+
+        bmap = bvh_mod.BvhMap.load(opts.bvh_map)
+        bvh_data = bvh_mod.read_bvh(markers_path, bmap)
+        inst = _instruments_path(markers_path, opts)
+        md = read_markers(inst, units, up)
+        mocap_duration = bvh_data.duration
+    else:
+        md = read_markers(markers_path, units, up)
+        mocap_duration = md.duration
     performer = opts.performer or side.get("performer") or md.subject
     if not performer or not str(performer).strip():
         raise RecordingError(
@@ -421,34 +569,68 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
     static_path = _static_path(markers_path, opts)
     static = read_markers(static_path, units, up) if static_path else None
     templates, tpl_rep = rigid_templates(mmap, static)
+    mmap.check_labels(md.labels, md.path, rigid_only=is_bvh)
     audio, sr = read_audio(audio_path)
     midi = read_midi(midi_path)
 
-    # Clocks: part 1 takes all three as starting together; the take spans the shorter of motion and audio.
+    # Clocks: the audio's is the take's; MIDI and mocap are mapped onto it.
+    violin_src, bow_src = _rigid_poses_on_source_clock(md, mmap, templates)
+    midi_fit, mocap_fit, align_rep = fit_clocks(
+        opts, audio, sr, audio_path, midi, midi_path, markers_path, mocap_duration, violin_src, bow_src, md.fps,
+        md, mmap, side,
+    )  # fmt: skip
     dur_audio = len(audio) / sr
-    n_take = int(np.floor((md.n_frames - 1) * opts.fps / md.fps + 1e-9)) + 1
-    n_take = min(n_take, int(np.floor(dur_audio * opts.fps + 1e-9)))
+    last_mocap = (bvh_data.n_frames - 1) / bvh_data.fps if is_bvh else (md.n_frames - 1) / md.fps
+    t0 = max(0.0, float(mocap_fit.to_audio(0.0)))
+    t1 = min(dur_audio, float(mocap_fit.to_audio(last_mocap)))
+    s0 = int(np.ceil(t0 * sr - 1e-6))
+    t0 = s0 / sr
+    n_take = int(np.floor((t1 - t0) * opts.fps + 1e-9)) + 1
+    n_take = min(n_take, int(np.floor((dur_audio - t0) * opts.fps + 1e-9)))
     if n_take < 2:
-        raise RecordingError(audio_path, f"audio lasts {dur_audio:.3f} s: too short for a take")
-    source_frames = np.arange(n_take) * (md.fps / opts.fps)
+        raise RecordingError(
+            markers_path,
+            f"the mocap and the audio {audio_path.name} do not overlap once aligned (mocap offset "
+            f"{mocap_fit.offset_s:+.3f} s); check the files or give --offset-mocap",
+        )
+    t_take = t0 + np.arange(n_take) / opts.fps  # audio time of each take frame
+    t_mocap = mocap_fit.from_audio(t_take)
     motion = solve_motion(
-        md, mmap, templates, opts.fps, source_frames, opts.max_gap_frames, opts.lowpass_hz, opts.max_residual_mm
-    )
+        md, mmap, templates, opts.fps, t_mocap * md.fps, opts.max_gap_frames, opts.lowpass_hz, opts.max_residual_mm,
+        body=not is_bvh,
+    )  # fmt: skip
+    if is_bvh:
+        from violin_lightning.data.importers import bvh as bvh_mod
+
+        J = bvh_mod.map_joints(bmap, bvh_data)
+        motion.joints = pr.sample_at(J, t_mocap * bvh_data.fps)
+        motion.report["bvh"] = {"file": str(markers_path), "map": str(bmap.path), "frames": bvh_data.n_frames,
+                                "fps": bvh_data.fps, "instruments": str(md.path)}  # fmt: skip
     t_end = n_take / opts.fps
-    audio_take = audio[: int(round(t_end * sr))]
-    midi_take, midi_rep = map_midi(midi, 0.0, 1.0, t_end)
+    audio_take = audio[s0 : s0 + int(round(t_end * sr))]
+    # MIDI on the take's clock: t_take = midi_offset + (1 + drift) t_midi - t0.
+    midi_take, midi_rep = map_midi(midi, midi_fit.offset_s - t0, 1.0 + midi_fit.drift, t_end)
     if midi_rep["notes"] == 0:
-        raise RecordingError(midi_path, f"MIDI has no notes in the take's span (0 to {t_end:.2f} s)")
+        raise RecordingError(
+            midi_path,
+            f"MIDI has no notes in the take's span (audio {t0:.2f} to {t0 + t_end:.2f} s) once aligned "
+            f"(offset {midi_fit.offset_s:+.3f} s); check the file or give --offset-midi",
+        )
     gaps = take_gaps(motion.joints, motion.violin, motion.bow, opts.max_gap_frames)
+    align_rep["take_start_in_audio_s"] = round(t0, 6)
+    align_rep["take_seconds"] = round(t_end, 4)
     report = {
         "source": str(markers_path),
         "map": str(mmap.path),
-        "marker_file": {"frames": md.n_frames, "fps": md.fps, "units": f"{md.units} ({md.units_from})",
+        "marker_file": {"file": str(md.path), "frames": md.n_frames, "fps": md.fps, "units": f"{md.units} ({md.units_from})",
                         "up": f"{md.up} ({md.up_from})", "labels": len(md.labels)},  # fmt: skip
         "static": str(static_path) if static_path else None,
         "templates": tpl_rep,
         "audio": {"file": str(audio_path), "seconds": _r(dur_audio), "sample_rate": sr, "trimmed_s": _r(dur_audio - len(audio_take) / sr)},
         "midi": {"file": str(midi_path), **midi_rep},
+        "alignment": align_rep,
+        "alignment_text": [midi_fit.describe(), mocap_fit.describe(),
+                           f"take: audio {t0:.3f} to {t0 + t_end:.3f} s"],  # fmt: skip
         "fps": opts.fps,
         "lowpass_hz": float(opts.lowpass_hz or 0.0),
         **motion.report,
@@ -458,13 +640,36 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
         joints=motion.joints.astype(np.float32), violin=motion.violin.astype(np.float32),
         bow=motion.bow.astype(np.float32), audio=audio_take, sample_rate=sr, midi=midi_take,
         performer=str(performer), piece=str(piece), fps=opts.fps, source=f"import:{markers_path.name}",
-        name=final.name, extra={"import": report},
+        name=final.name, extra={"import": {k: v for k, v in report.items() if k != "alignment_text"}},
     )  # fmt: skip
     text = format_report(report, final)
+    for fit in (midi_fit, mocap_fit):
+        if fit.low_confidence:
+            warnings.warn(
+                f"{final}: low-confidence {fit.clock} alignment ({fit.describe()}); check it, or give "
+                f"--offset-{fit.clock}",
+                RecordingWarning, stacklevel=2,
+            )  # fmt: skip
     if gaps["fraction"] > 0.5:
         warnings.warn(f"{final}: {100 * gaps['fraction']:.0f}% of the take's frames are gaps", RecordingWarning, stacklevel=2)
     save_take_with_report(take, final, text, opts.overwrite)
     return ImportResult(take=take, take_dir=final, report=report, text=text)
+
+
+def _instruments_path(bvh_path: Path, opts: ImportOptions) -> Path:
+    if opts.instruments is not None:
+        p = Path(opts.instruments)
+        if not p.is_file():
+            raise RecordingError(p, "instrument markers file (--instruments) does not exist")
+        return p
+    for s in MARKER_SUFFIXES:
+        p = bvh_path.with_name(f"{bvh_path.stem}_instruments{s}")
+        if p.is_file():
+            return p
+    raise RecordingError(
+        bvh_path.with_name(f"{bvh_path.stem}_instruments.c3d"),
+        "a BVH holds no violin or bow: their markers are needed (looked for this file and .trc); give them with --instruments",
+    )
 
 
 def format_report(rep: dict, take_dir: Path) -> str:
@@ -473,6 +678,11 @@ def format_report(rep: dict, take_dir: Path) -> str:
     lines = [
         f"import of {rep['source']} -> {take_dir}",
         f"  map: {rep['map']}",
+    ]
+    if "bvh" in rep:
+        b = rep["bvh"]
+        lines.append(f"  bvh: {b['frames']} frames at {b['fps']:g} fps, map {b['map']}; instruments from {b['instruments']}")
+    lines += [
         f"  markers: {mf['labels']} labels ({rep['markers_used']} used), {mf['frames']} frames at {mf['fps']:g} fps, "
         f"units {mf['units']}, up {mf['up']}",
         f"  take: {rep['fps']} fps; low-pass {'off' if not rep['lowpass_hz'] else str(rep['lowpass_hz']) + ' Hz'}",

@@ -299,6 +299,55 @@ def static_trial(take: Take, seconds: float = 2.0, noise_mm: float = 1.0, seed: 
     return labels, P + rng.normal(0.0, noise_mm * 1e-3 / np.sqrt(3.0), P.shape)
 
 
+@dataclass
+class Clocks:
+    """The clocks of a synthetic recording (seconds). The audio file is the reference:
+    ``t_audio = mocap_offset_s + (1 + mocap_drift) · t_mocap`` and likewise for the MIDI file.
+
+    ``audio_lead_s`` / ``audio_tail_s`` of room tone surround the take in the audio file (the
+    performer holds the first and last pose there); the mocap file starts at ``mocap_offset_s`` and
+    runs to ``audio_tail_s / 2`` before the audio ends. ``timecode``: both files carry their start
+    timecodes (C3D ``TIMECODE``, a Broadcast WAV ``bext`` chunk), as a timecode-synchronised studio
+    writes them. ``clap``: a clapperboard with a marker on each arm (``CLAP``, ``CLAPB``) claps
+    half a second before the take, in the audio too.
+    """
+
+    audio_lead_s: float = 0.0
+    audio_tail_s: float = 0.0
+    mocap_offset_s: float = 0.0
+    mocap_drift: float = 0.0
+    midi_offset_s: float = 0.0
+    midi_drift: float = 0.0
+    timecode: bool = True
+    clap: bool = False
+    audio_start_timecode_s: float = 36000.0  # 10:00:00:00
+
+    def check(self) -> None:
+        if self.midi_offset_s > self.audio_lead_s + LEAD_IN_FIRST_NOTE_S:
+            raise ValueError(
+                f"midi_offset_s {self.midi_offset_s} would put notes before the MIDI file's start: "
+                f"raise audio_lead_s (now {self.audio_lead_s})"
+            )
+        if self.clap and self.audio_lead_s < 1.0:
+            raise ValueError("a clap needs audio_lead_s >= 1")
+
+
+#: The synthetic violinist's first note starts this late in a take (``synthetic.LEAD_IN_S``).
+LEAD_IN_FIRST_NOTE_S = 0.3
+CLAP_LABELS = ("CLAP", "CLAPB")
+TIMECODE_RATE = 30.0
+
+
+def _resample_markers(P: np.ndarray, fps: float, tau: np.ndarray) -> np.ndarray:
+    """Markers ``P [F, M, 3]`` (take frames) at take times ``tau`` (s): cubic, the ends held."""
+    from scipy.interpolate import CubicSpline
+
+    t = np.arange(len(P)) / fps
+    cs = CubicSpline(t, P.reshape(len(P), -1), axis=0)
+    out = cs(np.clip(tau, 0.0, t[-1]))
+    return out.reshape((len(tau),) + P.shape[1:])
+
+
 def write_recording(
     take: Take,
     out_dir: os.PathLike | str,
@@ -311,31 +360,77 @@ def write_recording(
     seed: int = 0,
     static: bool = True,
     trc_up: str = "+y",
+    clocks: Clocks | None = None,
 ) -> tuple[dict[str, Path], Degradation]:
     """Write ``take`` as a marker recording under ``out_dir`` (see the module doc).
 
     ``formats``: any of ``"c3d"``, ``"trc"`` (TRC is written with ``trc_up`` up, +y by default as
-    OpenSim expects, and does not record it: import it with ``--up``). Returns ``({kind: path},
-    degradation)``. Each file appears complete (written in a temporary folder, then moved).
+    OpenSim expects, and does not record it: import it with ``--up``). ``clocks`` plants offsets and
+    drifts between audio, MIDI and mocap (default: none, with timecodes). Returns ``({kind: path},
+    degradation)``; the degradation's missing runs are in the marker file's frames. Each file
+    appears complete (written in a temporary folder, then moved).
     """
     for f in formats:
         if f not in ("c3d", "trc"):
             raise ValueError(f"unknown marker format {f!r} (c3d, trc)")
+    ck = clocks or Clocks()
+    ck.check()
     out_dir = Path(out_dir)
     name = name or take.name or "take"
+    fps = float(take.fps)
     labels, clean = marker_positions(take)
-    pts, deg = degrade(labels, clean, noise_mm, occluded_fraction, gap_frames, gap_rate_hz, take.fps, seed)
+    sr = int(take.sample_rate)
+    rng = np.random.default_rng([int(seed), 0xA0D])
+    # Audio: lead and tail of room tone around the take.
+    room = lambda n: (1e-4 * rng.standard_normal(n)).astype(np.float32)  # noqa: E731
+    lead, tail = int(round(ck.audio_lead_s * sr)), int(round(ck.audio_tail_s * sr))
+    audio = np.concatenate([room(lead), np.asarray(take.audio, np.float32), room(tail)])
+    dur_audio = len(audio) / sr
+    planted = ck.audio_lead_s or ck.audio_tail_s or ck.mocap_offset_s or ck.mocap_drift or ck.clap
+    if planted:
+        # Mocap frames k at audio time offset + (1 + drift) k / fps, i.e. take time tau = that - lead.
+        end_audio = dur_audio - 0.5 * ck.audio_tail_s
+        n = int(np.floor((end_audio - ck.mocap_offset_s) / (1 + ck.mocap_drift) * fps))
+        t_audio = ck.mocap_offset_s + (1 + ck.mocap_drift) * np.arange(n) / fps
+        clean = _resample_markers(clean, fps, t_audio - ck.audio_lead_s)
+    if ck.clap:
+        t_clap = ck.audio_lead_s - 0.5  # audio time
+        t_mocap = (t_clap - ck.mocap_offset_s) / (1 + ck.mocap_drift)
+        k = np.arange(len(clean))
+        dt = k / fps - t_mocap
+        base = clean[:, labels.index("SACR")].mean(0) + np.array([0.3, 0.6, 0.1])
+        near = np.abs(dt) < 0.5
+        arm = np.full((len(clean), 3), np.nan)
+        board = np.full((len(clean), 3), np.nan)
+        board[near] = base
+        # The arm closes at 1 m/s onto the board and opens again (contact at dt = 0).
+        arm[near] = base + np.abs(dt[near, None]) * np.array([0.0, 0.0, 1.0]) * 1.0
+        clean = np.concatenate([clean, arm[:, None], board[:, None]], 1)
+        labels = labels + list(CLAP_LABELS)
+        i = int(round(t_clap * sr))
+        burst = int(0.015 * sr)
+        audio[i : i + burst] += (0.8 * rng.standard_normal(burst) * np.exp(-np.arange(burst) / (0.004 * sr))).astype(np.float32)
+    pts, deg = degrade(labels, clean, noise_mm, occluded_fraction, gap_frames, gap_rate_hz, fps, seed)
+    # MIDI on its own clock.
+    midi = _midi_on_clock(take.midi, ck.audio_lead_s, ck.midi_offset_s, ck.midi_drift)
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".tmp", dir=out_dir))
     written: dict[str, Path] = {}
     try:
+        tc = ck.audio_start_timecode_s + ck.mocap_offset_s if ck.timecode else None
         if "c3d" in formats:
-            written["c3d"] = mk.write_c3d(tmp / f"{name}.c3d", labels, pts, take.fps, subject=take.performer)
+            written["c3d"] = mk.write_c3d(
+                tmp / f"{name}.c3d", labels, pts, fps, subject=take.performer, timecode_s=tc, timecode_rate=TIMECODE_RATE
+            )
         if "trc" in formats:
-            written["trc"] = mk.write_trc(tmp / f"{name}.trc", labels, pts, take.fps, up=trc_up)
-        sf.write(tmp / f"{name}.wav", np.asarray(take.audio, np.float32), int(take.sample_rate), subtype="PCM_16")
+            written["trc"] = mk.write_trc(tmp / f"{name}.trc", labels, pts, fps, up=trc_up)
+        sf.write(tmp / f"{name}.wav", audio, sr, subtype="PCM_16")
+        if ck.timecode:
+            from violin_lightning.data.importers.align import add_bwf_time_reference
+
+            add_bwf_time_reference(tmp / f"{name}.wav", ck.audio_start_timecode_s)
         written["audio"] = tmp / f"{name}.wav"
-        take.midi.write(str(tmp / f"{name}.mid"))
+        midi.write(str(tmp / f"{name}.mid"))
         written["midi"] = tmp / f"{name}.mid"
         (tmp / f"{name}.json").write_text(json.dumps({"performer": take.performer, "piece": take.piece}, indent=2))
         written["sidecar"] = tmp / f"{name}.json"
@@ -350,6 +445,21 @@ def write_recording(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return final, deg
+
+
+def _midi_on_clock(midi, lead_s: float, offset_s: float, drift: float):
+    """The take's MIDI with times ``(t + lead_s - offset_s) / (1 + drift)``."""
+    import pretty_midi
+
+    out = pretty_midi.PrettyMIDI(initial_tempo=120.0)
+    for inst in midi.instruments:
+        new = pretty_midi.Instrument(program=inst.program, is_drum=inst.is_drum, name=inst.name)
+        for n in inst.notes:
+            s = (n.start + lead_s - offset_s) / (1 + drift)
+            e = (n.end + lead_s - offset_s) / (1 + drift)
+            new.notes.append(pretty_midi.Note(velocity=n.velocity, pitch=n.pitch, start=max(s, 0.0), end=max(e, s + 1e-3)))
+        out.instruments.append(new)
+    return out
 
 
 def write_recordings(

@@ -1,0 +1,82 @@
+# BVH map of violin_lightning's own BVH export (export.write_bvh, `violin-generate` writes it):
+# our 73 joint names, metres, y up, the performer facing -z (Blender's convention).
+kind: bvh
+name: bvh_violin_lightning
+description: the skeleton violin_lightning's BVH exporter writes (our joint names, metres, y up)
+units: m
+up: +y
+forward: -z
+joints:
+  pelvis: pelvis
+  spine1: spine1
+  spine2: spine2
+  spine3: spine3
+  neck: neck
+  head: head
+  head_top: head_top
+  l_hip: l_hip
+  l_knee: l_knee
+  l_ankle: l_ankle
+  l_heel: l_heel
+  l_toe: l_toe
+  r_hip: r_hip
+  r_knee: r_knee
+  r_ankle: r_ankle
+  r_heel: r_heel
+  r_toe: r_toe
+  l_clavicle: l_clavicle
+  l_shoulder: l_shoulder
+  l_elbow: l_elbow
+  l_wrist: l_wrist
+  r_clavicle: r_clavicle
+  r_shoulder: r_shoulder
+  r_elbow: r_elbow
+  r_wrist: r_wrist
+  l_thumb_cmc: l_thumb_cmc
+  l_thumb_mcp: l_thumb_mcp
+  l_thumb_ip: l_thumb_ip
+  l_thumb_tip: l_thumb_tip
+  l_index_mcp: l_index_mcp
+  l_index_pip: l_index_pip
+  l_index_dip: l_index_dip
+  l_index_tip: l_index_tip
+  l_middle_mcp: l_middle_mcp
+  l_middle_pip: l_middle_pip
+  l_middle_dip: l_middle_dip
+  l_middle_tip: l_middle_tip
+  l_ring_mcp: l_ring_mcp
+  l_ring_pip: l_ring_pip
+  l_ring_dip: l_ring_dip
+  l_ring_tip: l_ring_tip
+  l_little_mcp: l_little_mcp
+  l_little_pip: l_little_pip
+  l_little_dip: l_little_dip
+  l_little_tip: l_little_tip
+  l_palm_index_base: l_palm_index_base
+  l_palm_little_base: l_palm_little_base
+  l_palm_centre: l_palm_centre
+  l_hand_back: l_hand_back
+  r_thumb_cmc: r_thumb_cmc
+  r_thumb_mcp: r_thumb_mcp
+  r_thumb_ip: r_thumb_ip
+  r_thumb_tip: r_thumb_tip
+  r_index_mcp: r_index_mcp
+  r_index_pip: r_index_pip
+  r_index_dip: r_index_dip
+  r_index_tip: r_index_tip
+  r_middle_mcp: r_middle_mcp
+  r_middle_pip: r_middle_pip
+  r_middle_dip: r_middle_dip
+  r_middle_tip: r_middle_tip
+  r_ring_mcp: r_ring_mcp
+  r_ring_pip: r_ring_pip
+  r_ring_dip: r_ring_dip
+  r_ring_tip: r_ring_tip
+  r_little_mcp: r_little_mcp
+  r_little_pip: r_little_pip
+  r_little_dip: r_little_dip
+  r_little_tip: r_little_tip
+  r_palm_index_base: r_palm_index_base
+  r_palm_little_base: r_palm_little_base
+  r_palm_centre: r_palm_centre
+  r_hand_back: r_hand_back
