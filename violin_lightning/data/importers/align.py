@@ -9,7 +9,8 @@ between each MIDI onset and the audio onset peak within 40 ms of it (robust to n
 does not show and onsets the MIDI lacks). Over a long take the clocks drift apart, so this is done
 in windows (``WINDOW_S`` long, ``HOP_S`` apart): each window gives a local offset, a robust line
 through them gives the offset and the drift (applied when it exceeds ``DRIFT_SIGNIFICANCE`` standard
-errors; otherwise the offset is the windows' mean). A take shorter than ``MIN_WINDOWS_FOR_DRIFT``
+errors and adds up to more than ``DRIFT_MIN_ACCUMULATED_S`` over the take; otherwise the offset is
+the windows' mean). A take shorter than ``MIN_WINDOWS_FOR_DRIFT``
 windows gets one fit over its whole length and no drift.
 
 **Mocap -> audio.** A sync event wins where there is one:
@@ -51,8 +52,11 @@ from scipy import signal
 WINDOW_S = 30.0
 HOP_S = 15.0
 MIN_WINDOWS_FOR_DRIFT = 4
-#: A fitted drift is applied only when it exceeds this many standard errors.
+#: A fitted drift is applied only when it exceeds this many standard errors and adds up to more than
+#: ``DRIFT_MIN_ACCUMULATED_S`` over the windows' span (less is within the content-dependent bias of
+#: the onset detectors, about ±10 ms, and within a frame or two).
 DRIFT_SIGNIFICANCE = 3.0
+DRIFT_MIN_ACCUMULATED_S = 0.03
 #: A window's refined local offset agrees with the fitted line within this (s); coarse ones within
 #: ``COARSE_INLIER_S``; an event matches an audio onset within ``MATCH_TOL_S``.
 INLIER_S = 0.015
@@ -327,7 +331,9 @@ def fit_clock(
     se = float(np.std(res) / (np.std(c[inl]) * np.sqrt(inl.sum()))) if inl.sum() > 2 else float("nan")
     # A drift that the windows do not tell apart from zero is not applied (it would only tilt the
     # line by the local offsets' noise): the offset is then their mean.
-    significant = bool(np.isfinite(se) and abs(b) > DRIFT_SIGNIFICANCE * se)
+    span = float(c[inl].max() - c[inl].min()) if inl.any() else 0.0
+    b_fit = b
+    significant = bool(np.isfinite(se) and abs(b) > DRIFT_SIGNIFICANCE * se and abs(b) * span > DRIFT_MIN_ACCUMULATED_S)
     if not significant and fixed_offset is None and inl.any():
         a, b = float(np.mean(loc[inl])), 0.0
         res = loc[inl] - a
@@ -345,6 +351,7 @@ def fit_clock(
             "matched": round(matched, 3), "windows": int(len(c)), "inliers": int(inl.sum()),
             "residual_ms": round(float(np.sqrt(np.mean(res**2)) * 1e3), 2),
             "drift_se_ppm": round(se * 1e6, 1) if np.isfinite(se) else None, "drift_significant": significant,
+            "drift_fitted_ppm": round(float(b_fit) * 1e6, 1),
         },
     )  # fmt: skip
 

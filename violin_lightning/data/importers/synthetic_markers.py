@@ -491,3 +491,27 @@ def write_recordings(
         )  # fmt: skip
         out.append(paths[formats[0]])
     return out
+
+
+def write_bvh_recording(
+    take: Take, out_dir: os.PathLike | str, name: str | None = None, noise_mm: float = 1.0, seed: int = 0
+) -> dict[str, Path]:
+    """``take`` as a BVH recording: ``<name>.bvh`` (the joints through ``export.write_bvh``, which
+    fixes bone lengths), ``<name>_instruments.c3d`` (only the violin's and bow's markers), and the
+    audio, MIDI, sidecar and static trial of :func:`write_recording`. Returns ``{kind: path}``."""
+    from violin_lightning import export
+
+    out_dir = Path(out_dir)
+    name = name or take.name or "take"
+    paths, _ = write_recording(take, out_dir, name=name, noise_mm=noise_mm, occluded_fraction=0.0, seed=seed)
+    md = mk.read_c3d(paths.pop("c3d"))
+    keep = [k for k, lab in enumerate(md.labels) if lab in VIOLIN_TEMPLATE or lab in BOW_TEMPLATE]
+    inst = mk.write_c3d(
+        out_dir / f"{name}_instruments.c3d", [md.labels[k] for k in keep], md.points[:, keep], md.fps,
+        subject=take.performer, timecode_s=md.start_timecode_s, timecode_rate=md.timecode_rate,
+    )  # fmt: skip
+    (out_dir / f"{name}.c3d").unlink()
+    bvh_tmp = out_dir / f".{name}.tmp.bvh"
+    export.write_bvh(bvh_tmp, take.joints, take.fps)
+    os.replace(bvh_tmp, out_dir / f"{name}.bvh")
+    return {**paths, "bvh": out_dir / f"{name}.bvh", "instruments": inst}
