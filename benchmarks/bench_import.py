@@ -1,9 +1,11 @@
-"""Importer: speed of ``violin-import`` on a 10-minute recording, and the round trip of 2-minute
-synthetic takes through markers (1 mm noise, gaps on 10 % of the markers) and back.
+"""Importer: speed of ``violin-import`` on a 10-minute recording, the round trip of 2-minute
+synthetic takes through markers (1 mm noise, gaps on 10 % of the markers) and back, and the
+recovery of planted clock offsets (2-minute takes) and drift (the 10-minute take).
 
-Speed target: >= 50x real time on 2 cores (C3D, the shipped map, the static trial, alignment off
-unless the recording needs it). Round trip: joint error where no marker was missing, violin and bow
-pose errors, the oracle's note F1 of the imported motion against the original's.
+Speed target: >= 50x real time on 2 cores (C3D and TRC, the shipped map, the static trial, the
+clocks aligned: the C3D by its timecode, the TRC by correlation). Round trip: joint error where no
+marker was missing, violin and bow pose errors, the oracle's note F1 of the imported motion against
+the original's.
 
 Usage: ``python -m benchmarks.bench_import [--minutes 10] [--takes 3] [--take-minutes 2]``
 """
@@ -84,16 +86,49 @@ def roundtrips(n: int, minutes: float, work: Path) -> None:
         print(f"  {name:36s} {v.mean():.4f} ({worst(v):.4f})   {target}")
 
 
+def alignment(n: int, minutes: float, drift_minutes: float, work: Path) -> None:
+    """Planted clocks: offsets of up to ±2 s on 2-minute takes (correlation, no sync event), and a
+    0.1 % drift of the MIDI's and the mocap's clocks on a 10-minute take."""
+    rng = np.random.default_rng(31)
+    errs = {"mocap": [], "midi": []}
+    for k in range(n):
+        take = synthesize_take(generate_melody(600 + k, minutes * 60.0, name=f"al{k}"), k % 6, 600 + k, fps=60)
+        ck = sm.Clocks(audio_lead_s=2.5, audio_tail_s=2.5, mocap_offset_s=float(rng.uniform(-2, 2)),
+                       midi_offset_s=float(rng.uniform(-2, 2)), timecode=False)  # fmt: skip
+        paths, _ = sm.write_recording(take, work / f"al{k}", clocks=ck, seed=k)
+        al = import_recording(paths["c3d"], work / "al_out", ImportOptions(overwrite=True)).report["alignment"]
+        for clock, planted in (("mocap", ck.mocap_offset_s), ("midi", ck.midi_offset_s)):
+            errs[clock].append(1e3 * (al[clock]["offset_s"] - planted))
+        print(f"take {k}: mocap planted {ck.mocap_offset_s:+.4f} s, error {errs['mocap'][-1]:+.1f} ms; "
+              f"midi planted {ck.midi_offset_s:+.4f} s, error {errs['midi'][-1]:+.1f} ms")  # fmt: skip
+    for clock, e in errs.items():
+        e = np.abs(e)
+        print(f"{clock} offset error over {n} takes: mean {e.mean():.1f} ms, max {e.max():.1f} ms (one frame: 16.7 ms)")
+    take = synthesize_take(generate_melody(990, drift_minutes * 60.0, name="drift"), 3, 990, fps=60)
+    ck = sm.Clocks(audio_lead_s=2.5, audio_tail_s=2.5, mocap_offset_s=0.8, mocap_drift=1e-3, midi_offset_s=-1.3,
+                   midi_drift=-1e-3, timecode=False)  # fmt: skip
+    paths, _ = sm.write_recording(take, work / "drift", clocks=ck, seed=7)
+    al = import_recording(paths["c3d"], work / "al_out", ImportOptions(overwrite=True)).report["alignment"]
+    for clock, planted in (("mocap", ck.mocap_drift), ("midi", ck.midi_drift)):
+        got = al[clock]["drift_ppm"]
+        print(f"drift, {take.duration:.0f} s take, {clock}: planted {planted * 1e6:+.0f} ppm, recovered {got:+.1f} ppm "
+              f"({100 * abs(got * 1e-6 - planted) / abs(planted):.1f}% off; target < 20%); offset error "
+              f"{1e3 * (al[clock]['offset_s'] - (ck.mocap_offset_s if clock == 'mocap' else ck.midi_offset_s)):+.1f} ms")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the speed recording (default 10)")
     ap.add_argument("--takes", type=int, default=3, help="round-trip takes (default 3)")
     ap.add_argument("--take-minutes", type=float, default=2.0, help="length of each round-trip take (default 2)")
+    ap.add_argument("--align-takes", type=int, default=6, help="takes with planted offsets (default 6)")
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="bench_import_"))
     try:
         speed(args.minutes, work)
         roundtrips(args.takes, args.take_minutes, work)
+        print()
+        alignment(args.align_takes, args.take_minutes, args.minutes, work)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -417,11 +417,13 @@ def fit_circles(P: np.ndarray, hint: np.ndarray) -> tuple[np.ndarray, np.ndarray
     Pz = np.where(ok[..., None], P, 0.0)
     c = (Pz * w[..., None]).sum(1) / np.maximum(n, 1)[:, None]
     Q = np.where(ok[..., None], Pz - c[:, None], 0.0)
-    U, S, Vt = np.linalg.svd(Q, full_matrices=False)
-    normal = Vt[:, 2]
-    e1 = Vt[:, 0]
+    # The best-fit plane: eigenvectors of the 3x3 scatter (ascending eigenvalues: normal first).
+    w_eig, V = np.linalg.eigh(np.einsum("fki,fkj->fij", Q, Q))
+    normal = V[:, :, 0].copy()
+    e1 = V[:, :, 2].copy()
     # Nearly collinear points: the plane through the chord and the hint.
-    flat = S[:, 1] < 0.03 * np.maximum(S[:, 0], 1e-12)
+    S = np.sqrt(np.maximum(w_eig, 0.0))
+    flat = S[:, 1] < 0.03 * np.maximum(S[:, 2], 1e-12)
     if flat.any():
         alt = np.cross(e1[flat], hint[flat])
         normal[flat] = alt / np.linalg.norm(alt, axis=-1, keepdims=True)
