@@ -324,3 +324,66 @@ def test_cli_imports_a_folder_and_reports_errors(tmp_path, take20, capsys):
     assert str(tmp_path / "takes" / take20.name) in err and "--overwrite" in err
     assert main([str(tmp_path / "nowhere.c3d")]) == 2
     assert "nowhere.c3d: does not exist" in capsys.readouterr().err
+
+
+# --- the pieces --------------------------------------------------------------------------------------
+
+
+def test_gap_fill_and_lowpass_against_references():
+    from scipy import signal
+
+    from violin_lightning.data.importers import processing as pr
+
+    t = np.arange(200, dtype=np.float64)
+    P = np.stack([0.01 * t, 1e-4 * t**2 - 3e-7 * t**3, np.sin(t / 30.0)], -1)[:, None, :].repeat(2, 1)
+    P[50:60, 0] = np.nan  # filled: a cubic is reproduced exactly in its first two coordinates
+    P[100:130, 0] = np.nan  # longer than max_gap: left
+    P[0:3, 1] = np.nan  # at the start: left
+    Q, was, runs = pr.fill_gaps(P, max_gap=12)
+    truth = np.stack([0.01 * t, 1e-4 * t**2 - 3e-7 * t**3], -1)
+    np.testing.assert_allclose(Q[50:60, 0, :2], truth[50:60], atol=1e-9)
+    assert np.isnan(Q[100:130, 0]).all() and np.isnan(Q[0:3, 1]).all() and was[50:60, 0].all()
+    assert runs[0] == [(50, 60, True), (100, 130, False)] and runs[1] == [(0, 3, False)]
+    # The low-pass filters each run of present samples on its own (scipy's sosfiltfilt per run).
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(300, 1, 3))
+    X[140:150] = np.nan
+    Y = pr.lowpass(X, 60.0, 8.0)
+    sos = signal.butter(2, 8.0 / 30.0, output="sos")
+    np.testing.assert_allclose(Y[:140], signal.sosfiltfilt(sos, X[:140], axis=0), atol=1e-12)
+    np.testing.assert_allclose(Y[150:], signal.sosfiltfilt(sos, X[150:], axis=0), atol=1e-12)
+    assert np.isnan(Y[140:150]).all()
+
+
+def test_copy_kind_and_a_bvh_map_given_as_marker_map(tmp_path, take20):
+    import yaml
+
+    from violin_lightning.data.importers.marker_map import MAP_DIR
+
+    raw = yaml.safe_load((MAP_DIR / "vl_fullbody_hands.yaml").read_text())
+    raw["joints"]["pelvis"] = {"copy": "PELV"}  # a point the recording software solved
+    mp = tmp_path / "copy_map.yaml"
+    mp.write_text(yaml.safe_dump(raw))
+    labels, P = sm.marker_positions(take20)
+    labels.append("PELV")
+    P = np.concatenate([P, take20.joints[:, None, sk.JOINT_INDEX["pelvis"]]], 1)
+    rec = tmp_path / "rec"
+    sm.write_recording(take20, rec, noise_mm=0.0, occluded_fraction=0.0, static=False)
+    mk.write_c3d(rec / f"{take20.name}.c3d", labels, P, 60.0)
+    res = import_recording(rec / f"{take20.name}.c3d", tmp_path / "out", ImportOptions(marker_map=mp, offset_mocap=0.0))
+    got = Take.load(res.take_dir).joints[:, sk.JOINT_INDEX["pelvis"]]
+    np.testing.assert_allclose(got, take20.joints[:, sk.JOINT_INDEX["pelvis"]], atol=2e-6)
+    with pytest.raises(RecordingError, match="this is a BVH map"):
+        import_recording(rec / f"{take20.name}.c3d", tmp_path / "out2", ImportOptions(marker_map="bvh_mixamo"))
+
+
+def test_find_recordings_one_per_name(tmp_path, capsys):
+    from violin_lightning.data.importers.cli import find_recordings
+
+    for name in ("a.c3d", "a.trc", "a_static.c3d", "b.trc", "c.bvh", "c_instruments.c3d", "notes.txt"):
+        (tmp_path / name).write_text("")
+    got = find_recordings([tmp_path])
+    assert [p.name for p in got] == ["a.c3d", "b.trc", "c.bvh"]
+    assert "a.trc skipped" in capsys.readouterr().err
+    with pytest.raises(RecordingError, match="no recordings"):
+        find_recordings([tmp_path / "empty"] if (tmp_path / "empty").mkdir() is None else [])

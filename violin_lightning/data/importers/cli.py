@@ -37,13 +37,23 @@ def find_recordings(inputs: list[Path]) -> list[Path]:
             out.append(p)
         else:
             raise RecordingError(p, "does not exist")
-    stems = [q.stem for q in out]
-    dup = sorted({s for s in stems if stems.count(s) > 1})
+    # One recording per name: a .c3d before a .trc before a .bvh of the same stem and folder.
+    rank = {".c3d": 0, ".trc": 1, ".bvh": 2}
+    best: dict[tuple[Path, str], Path] = {}
+    for q in out:
+        key = (q.parent, q.stem)
+        if key not in best or rank[q.suffix.lower()] < rank[best[key].suffix.lower()]:
+            best[key] = q
+    skipped = [q for q in out if best[(q.parent, q.stem)] != q]
+    for q in skipped:
+        print(f"violin-import: note: {q} skipped ({best[(q.parent, q.stem)].name} has its name; "
+              "name the file to import it instead)", file=sys.stderr)  # fmt: skip
+    chosen = [q for q in out if q not in skipped]
+    names = [q.stem for q in chosen]
+    dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise RecordingError(
-            inputs[0], f"two recordings share the name {dup[0]!r} (e.g. a .c3d and a .trc); import them separately with --name"
-        )
-    return out
+        raise RecordingError(inputs[0], f"two recordings in different folders share the name {dup[0]!r}: import them separately with --name")
+    return chosen
 
 
 def build_parser() -> argparse.ArgumentParser:

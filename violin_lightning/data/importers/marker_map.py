@@ -132,6 +132,8 @@ class MarkerMap:
         path = Path(path)
         if not isinstance(raw, dict):
             raise RecordingError(path, f"marker map must be a YAML mapping, got {type(raw).__name__}")
+        if raw.get("kind") == "bvh":
+            raise RecordingError(path, "this is a BVH map (kind: bvh): give it with --bvh-map, and a marker map with --map")
         known = {"name", "description", "units", "up", "residual_threshold_mm", "frames", "joints", "rigid", "sync"}
         extra = sorted(set(raw) - known)
         if extra:
