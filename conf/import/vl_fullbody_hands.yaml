@@ -22,10 +22,14 @@ frames:
     origin: [C7, CLAV, T6, STRN]
     primary: {axis: x, from: [LCLV], to: [RCLV]}
     secondary: {axis: z, from: [T6, STRN], to: [C7, CLAV]}
+  # The head band is a rigid cluster: fitted each frame, so one occluded band marker costs nothing.
+  # Positions in the head frame (origin at the head joint, z up through the head top).
   head:
-    origin: [LFHD, RFHD, LBHD, RBHD]
-    primary: {axis: x, from: [LFHD, LBHD], to: [RFHD, RBHD]}
-    secondary: {axis: y, from: [LBHD, RBHD], to: [LFHD, RFHD]}
+    cluster:
+      LFHD: [-0.070, 0.085, 0.0]
+      RFHD: [0.070, 0.085, 0.0]
+      LBHD: [-0.070, -0.085, 0.0]
+      RBHD: [0.070, -0.085, 0.0]
   l_foot:
     origin: [LANK, LMED]
     primary: {axis: x, from: [LANK], to: [LMED]}
@@ -55,6 +59,7 @@ joints:
   r_clavicle: {offset: [-0.010, -0.012, -0.010], frame: thorax, from: [RCLV]}
   l_shoulder: {offset: [0.0, 0.0, -0.045], frame: thorax, from: [LSHO]}
   r_shoulder: {offset: [0.0, 0.0, -0.045], frame: thorax, from: [RSHO]}
+  head: {offset: [0.0, 0.0, 0.0], frame: head}
   head_top: {offset: [0.0, 0.0, 0.150], frame: head}
   l_heel: {offset: [0.0, 0.012, -0.010], frame: l_foot, from: [LHEE]}
   r_heel: {offset: [0.0, 0.012, -0.010], frame: r_foot, from: [RHEE]}
@@ -64,7 +69,6 @@ joints:
   spine1: {mean: [L3, ABD]}
   spine2: {mean: [T12, XIPH]}
   spine3: {mean: [T6, STRN]}
-  head: {mean: [LFHD, RFHD, LBHD, RBHD]}
   l_knee: {mean: [LKNE, LKNM]}
   r_knee: {mean: [RKNE, RKNM]}
   l_ankle: {mean: [LANK, LMED]}

@@ -16,7 +16,11 @@ format and the shipped marker set). Top-level keys:
           primary: {axis: x, from: [LCLV], to: [RCLV]}      # exactly this direction
           secondary: {axis: z, from: [T6, STRN], to: [C7, CLAV]}  # orthogonalised against primary
 
-    The third axis completes a right-handed frame.
+    The third axis completes a right-handed frame. Or a rigid cluster, fitted each frame (Kabsch;
+    a missing marker is left out while 3 remain)::
+
+        head:
+          cluster: {LFHD: [-0.07, 0.085, 0], RFHD: [0.07, 0.085, 0], ...}  # positions in the frame (m)
 ``joints``
     One entry per joint of ``skeleton.JOINTS`` (all 73), each of one kind:
 
@@ -70,11 +74,14 @@ STRAIGHT_RADIUS = 1.0
 @dataclass(frozen=True)
 class FrameSpec:
     name: str
-    origin: tuple[str, ...]
-    primary: tuple[str, tuple[str, ...], tuple[str, ...]]  # (axis, from, to)
-    secondary: tuple[str, tuple[str, ...], tuple[str, ...]]
+    origin: tuple[str, ...] = ()
+    primary: tuple[str, tuple[str, ...], tuple[str, ...]] | None = None  # (axis, from, to)
+    secondary: tuple[str, tuple[str, ...], tuple[str, ...]] | None = None
+    cluster: tuple[tuple[str, tuple[float, float, float]], ...] | None = None  # (label, position) pairs
 
     def labels(self) -> list[str]:
+        if self.cluster is not None:
+            return [lab for lab, _ in self.cluster]
         return _unique([*self.origin, *self.primary[1], *self.primary[2], *self.secondary[1], *self.secondary[2]])
 
 
@@ -298,8 +305,17 @@ def _axis_spec(path: Path, where: str, v) -> tuple[str, tuple[str, ...], tuple[s
 
 def _frame(path: Path, name: str, v) -> FrameSpec:
     where = f"frames.{name}"
+    if isinstance(v, dict) and set(v) == {"cluster"}:
+        block = v["cluster"]
+        if not isinstance(block, dict) or len(block) < 3:
+            raise RecordingError(path, f"{where}.cluster: expected at least 3 markers with positions, got {block!r}")
+        pts = tuple((str(k), _vec3(path, f"{where}.cluster.{k}", p)) for k, p in block.items())
+        X = np.array([p for _, p in pts])
+        if np.linalg.matrix_rank(X - X.mean(0), tol=1e-4) < 2:
+            raise RecordingError(path, f"{where}.cluster: the markers are collinear; a frame needs 3 not on one line")
+        return FrameSpec(name, cluster=pts)
     if not isinstance(v, dict) or set(v) != {"origin", "primary", "secondary"}:
-        raise RecordingError(path, f"{where}: expected origin, primary and secondary, got {v!r}")
+        raise RecordingError(path, f"{where}: expected origin, primary and secondary (or a cluster), got {v!r}")
     p = _axis_spec(path, f"{where}.primary", v["primary"])
     s = _axis_spec(path, f"{where}.secondary", v["secondary"])
     if p[0] == s[0]:
@@ -338,7 +354,7 @@ def _joint(path: Path, name: str, v, frames: dict[str, FrameSpec]) -> JointSpec:
         return JointSpec(name, kind, _labels(path, f"{where}.copy", v["copy"])[:1])
     if kind == "offset":
         frame = frame_ref("frame")
-        src = _labels(path, f"{where}.from", v["from"]) if "from" in v else frames[frame].origin
+        src = _labels(path, f"{where}.from", v["from"]) if "from" in v else ()  # () : the frame's origin
         return JointSpec(name, kind, src, frame=frame, offset=_vec3(path, f"{where}.offset", v["offset"]))
     markers = _labels(path, f"{where}.digit", v["digit"], min_n=3)
     at = v.get("at")
@@ -388,7 +404,14 @@ def mean_of(points: dict[str, np.ndarray], labels: tuple[str, ...]) -> np.ndarra
 
 
 def frame_rotation(points: dict[str, np.ndarray], spec: FrameSpec) -> tuple[np.ndarray, np.ndarray]:
-    """``(R [F,3,3] (columns: the frame's axes in the world), origin [F,3])``; NaN where a marker is missing."""
+    """``(R [F,3,3] (columns: the frame's axes in the world), origin [F,3])``; NaN where a marker is
+    missing (a cluster frame: where fewer than 3 of its markers are present)."""
+    if spec.cluster is not None:
+        from violin_lightning import geometry
+
+        X = np.stack([points[lab] for lab, _ in spec.cluster], 1)
+        pose, _ = geometry.kabsch(X, np.array([p for _, p in spec.cluster]), min_markers=3)
+        return pose[:, :3, :], pose[:, 3, :]
     ax_p, f_p, t_p = spec.primary
     ax_s, f_s, t_s = spec.secondary
     a = mean_of(points, t_p) - mean_of(points, f_p)
@@ -476,8 +499,9 @@ def solve_joints(mm: MarkerMap, points: dict[str, np.ndarray], n_frames: int) ->
         if spec.kind in ("mean", "copy"):
             out[:, i] = mean_of(points, spec.markers)
         elif spec.kind == "offset":
-            R, _ = frame(spec.frame)
-            out[:, i] = mean_of(points, spec.markers) + R @ np.asarray(spec.offset)
+            R, origin = frame(spec.frame)
+            base = mean_of(points, spec.markers) if spec.markers else origin
+            out[:, i] = base + R @ np.asarray(spec.offset)
         else:
             key = (spec.markers, spec.frame)
             P = np.stack([points[m] for m in spec.markers], 1)
