@@ -170,6 +170,7 @@ def test_gaps_follow_the_pipeline_rules(tmp_path, take20, mmap):
     k = labels.index("LKNE")
     P[100:110, k] = np.nan  # 10 frames: filled
     P[300:330, k] = np.nan  # 30 frames: a gap
+    P[500:560, labels.index("RFHD")] = np.nan  # a head-band marker: the head frame is a rigid cluster
     rec = tmp_path / "rec"
     sm.write_recording(take20, rec, noise_mm=0.0, occluded_fraction=0.0, static=False)
     mk.write_c3d(rec / f"{take20.name}.c3d", labels, P, 60.0)
@@ -180,6 +181,9 @@ def test_gaps_follow_the_pipeline_rules(tmp_path, take20, mmap):
     assert np.abs(knee[100:110] - take20.joints[100:110, sk.JOINT_INDEX["l_knee"]]).max() < 1e-4
     bad = np.flatnonzero(np.isnan(imp.joints).any((1, 2)))
     assert bad.tolist() == list(range(300, 330))
+    for j in ("head", "head_top"):  # fitted on the 3 band markers left
+        i = sk.JOINT_INDEX[j]
+        assert np.abs(imp.joints[500:560, i] - take20.joints[500:560, i]).max() < 1e-4
     # The report agrees with the data pipeline's own gap handling of the saved take.
     _, _, _, valid, rep = cache.fill_gaps(imp.joints, imp.violin, imp.bow, 12)
     assert rep["masked_frames"] == res.report["take_gaps"]["masked_frames"] == 30

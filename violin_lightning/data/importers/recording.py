@@ -279,6 +279,7 @@ def solve_motion(
         }
     # Marker gap report (in the file's frames).
     per_marker = {}
+    rigid_of = {lab: obj for obj, spec in mmap.rigid.items() for lab in spec.markers}
     for k, lab in enumerate(used):
         rs = gap_runs[k]
         if rs:
@@ -286,6 +287,8 @@ def solve_motion(
                 "runs": len(rs), "frames": int(sum(e - s for s, e, _ in rs)),
                 "filled_runs": int(sum(f for *_, f in rs)), "longest": int(max(e - s for s, e, _ in rs)),
             }  # fmt: skip
+            if lab in rigid_of and lab not in joint_labels:
+                per_marker[lab]["rigid"] = rigid_of[lab]
     joint_gaps = {j: int(np.isnan(joints[:, sk.JOINT_INDEX[j]]).any(-1).sum()) for j in sk.JOINTS} if body else {}
     report = {
         "markers_used": len(used),
@@ -708,16 +711,18 @@ def format_report(rep: dict, take_dir: Path) -> str:
         )
     mg = rep["marker_gaps"]
     if mg:
-        runs = sum(v["runs"] for v in mg.values())
-        filled = sum(v["filled_runs"] for v in mg.values())
+        body = {k: v for k, v in mg.items() if "rigid" not in v}
+        runs = sum(v["runs"] for v in body.values())
+        filled = sum(v["filled_runs"] for v in body.values())
+        n_rigid = len(mg) - len(body)
         lines.append(
-            f"  marker gaps: {len(mg)} markers, {runs} runs, {sum(v['frames'] for v in mg.values())} frames; "
-            f"{filled} runs filled ({rep['marker_gap_frames_filled']} frames), {runs - filled} left as gaps"
+            f"  marker gaps (file frames): {len(body)} body markers, {runs} runs, {sum(v['frames'] for v in body.values())} "
+            f"frames; {filled} runs filled ({rep['marker_gap_frames_filled']} frames), {runs - filled} left as gaps"
+            + (f"; {n_rigid} instrument markers (left out of their fits, never filled)" if n_rigid else "")
         )
         for lab, v in sorted(mg.items(), key=lambda kv: -kv[1]["frames"]):
-            lines.append(
-                f"    {lab}: {v['runs']} runs, {v['frames']} frames, longest {v['longest']}, {v['filled_runs']} filled"
-            )
+            what = f"{v['rigid']} marker" if "rigid" in v else f"{v['filled_runs']} filled"
+            lines.append(f"    {lab}: {v['runs']} runs, {v['frames']} frames, longest {v['longest']}, {what}")
     else:
         lines.append("  marker gaps: none")
     jg = rep["joint_gap_frames"]
