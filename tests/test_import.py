@@ -157,8 +157,13 @@ def test_round_trip_with_noise_and_occlusion(tmp_path, take20, mmap):
     # its clock is given, as the C3D's timecode gave it.
     res_t = import_recording(paths["trc"], tmp_path / "out", ImportOptions(name="trc", up="+y", offset_mocap=0.0))
     np.testing.assert_allclose(Take.load(res_t.take_dir).joints, imp.joints, atol=2e-6)
-    # The report is in the take and in meta.json.
+    # The report is in the take and in meta.json; the per-frame residuals next to it.
     assert (res.take_dir / "import_report.txt").read_text() == res.text
+    r = np.load(res.take_dir / "import_residuals.npz")
+    assert r["violin_rms_mm"].shape == (imp.n_frames,) and r["bow_markers"].max() == 4
+    rep_v = res.report["rigid"]["violin"]["rms_mm"]
+    assert np.nanmedian(r["violin_rms_mm"]) == pytest.approx(rep_v["median"], abs=1e-3)
+    assert 0.3 < rep_v["median"] < 1.5  # 1 mm RMS noise on 5 markers, 9 of 15 degrees of freedom left
     meta = json.loads((res.take_dir / "meta.json").read_text())
     assert meta["extra"]["import"]["take_gaps"]["frames"] == res.report["take_gaps"]["frames"]
 

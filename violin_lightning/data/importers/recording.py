@@ -7,8 +7,8 @@ mocap on the audio's clock (:mod:`.align`: a sync event, or correlation with the
 offset and drift), fills short gaps, optionally low-passes, samples the markers at the take's
 frames (:mod:`.processing`), computes the 73 joints and the violin's and bow's poses (rigid fits to
 their templates, calibrated from a static trial when there is one), and writes the take with a
-report (``import_report.txt`` in the take, everything under ``extra.import`` in ``meta.json``),
-atomically: on any error nothing is written.
+report (``import_report.txt`` in the take, everything under ``extra.import`` in ``meta.json``, the
+per-frame fit residuals in ``import_residuals.npz``), atomically: on any error nothing is written.
 
 The take's clock is the audio's: it spans the part of the audio that the mocap covers, its MIDI
 is the MIDI file mapped onto it.
@@ -41,6 +41,8 @@ from violin_lightning.data.importers.markers import MARKER_SUFFIXES, MarkerData,
 from violin_lightning.data.take import KNOWN_FPS, MIDI_TAIL_S, Take, TakeError
 
 REPORT_FILE = "import_report.txt"
+#: Per-frame rigid-fit residuals of a take: ``<object>_rms_mm [F]`` and ``<object>_markers [F]``.
+RESIDUALS_FILE = "import_residuals.npz"
 AUDIO_SUFFIXES = (".wav", ".flac")
 MIDI_SUFFIXES = (".mid", ".midi")
 
@@ -86,6 +88,7 @@ class Motion:
     bow: np.ndarray  # [F, 4, 3]
     fps: int
     report: dict = field(default_factory=dict)
+    residuals: dict = field(default_factory=dict)  # per take frame: <obj>_rms_mm, <obj>_markers
 
 
 # --- companions -------------------------------------------------------------------------------------
@@ -243,7 +246,7 @@ def solve_motion(
                 f"it cannot be computed (map {mmap.path.name})"
             )
     threshold = (max_residual_mm if max_residual_mm is not None else mmap.residual_threshold_mm) * 1e-3
-    poses, rigid_rep = {}, {}
+    poses, rigid_rep, residuals = {}, {}, {}
     for obj, spec in mmap.rigid.items():
         labels = list(spec.markers)
         X = np.stack([pts[lab] for lab in labels], 1)
@@ -268,6 +271,8 @@ def solve_motion(
             )
         pose[over] = np.nan
         poses[obj] = pose
+        residuals[f"{obj}_rms_mm"] = (rms * 1e3).astype(np.float32)
+        residuals[f"{obj}_markers"] = n_used.astype(np.int8)
         r = rms[fitted] * 1e3
         rigid_rep[obj] = {
             "markers": labels,
@@ -297,7 +302,7 @@ def solve_motion(
         "rigid": rigid_rep,
         "joint_gap_frames": {j: n for j, n in joint_gaps.items() if n},
     }
-    return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report)
+    return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report, residuals=residuals)
 
 
 def _r(x: float, nd: int = 3) -> float:
@@ -378,8 +383,11 @@ def map_midi(
 # --- writing ----------------------------------------------------------------------------------------
 
 
-def save_take_with_report(take: Take, final: Path, report_text: str, overwrite: bool) -> Path:
-    """``Take.save`` plus ``import_report.txt``, atomically (a staging folder renamed into place)."""
+def save_take_with_report(
+    take: Take, final: Path, report_text: str, overwrite: bool, residuals: dict | None = None
+) -> Path:
+    """``Take.save`` plus ``import_report.txt`` (and ``import_residuals.npz``), atomically (a staging
+    folder renamed into place)."""
     final = Path(final)
     if final.exists() and not overwrite:
         raise RecordingError(final, "take already exists (pass --overwrite to replace it)")
@@ -393,6 +401,8 @@ def save_take_with_report(take: Take, final: Path, report_text: str, overwrite: 
         except TakeError as e:
             raise RecordingError(final, f"the imported take is not valid: {e.problem}") from e
         (inner / REPORT_FILE).write_text(report_text)
+        if residuals:
+            np.savez(inner / RESIDUALS_FILE, **residuals)
         if final.exists():
             old = staging / ".old"
             final.rename(old)
@@ -655,7 +665,7 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
             )  # fmt: skip
     if gaps["fraction"] > 0.5:
         warnings.warn(f"{final}: {100 * gaps['fraction']:.0f}% of the take's frames are gaps", RecordingWarning, stacklevel=2)
-    save_take_with_report(take, final, text, opts.overwrite)
+    save_take_with_report(take, final, text, opts.overwrite, motion.residuals)
     return ImportResult(take=take, take_dir=final, report=report, text=text)
 
 
