@@ -142,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     for f in bar:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RecordingWarning)
+            warnings.simplefilter("always", UserWarning)
             try:
                 res = import_recording(f, args.out, opts)
             except RecordingError as e:
@@ -149,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"violin-import: error: {e}", file=sys.stderr)
                 continue
         for w in caught:
-            if issubclass(w.category, RecordingWarning):
+            if issubclass(w.category, (RecordingWarning, UserWarning)):
                 print(f"violin-import: warning: {w.message}", file=sys.stderr)
         if not args.quiet:
             bar.write(res.text.rstrip())
