@@ -60,8 +60,10 @@ import yaml
 from violin_lightning import skeleton as sk
 from violin_lightning.data.importers.errors import RecordingError
 
-#: Shipped maps: ``conf/import/<name>.yaml``.
-MAP_DIR = Path(__file__).resolve().parents[3] / "conf" / "import"
+#: Shipped maps: ``conf/import/<name>.yaml`` (inside the package when it carries its configs, else
+#: the repository's).
+_PKG_CONF = Path(__file__).resolve().parents[2] / "conf" / "import"
+MAP_DIR = _PKG_CONF if _PKG_CONF.is_dir() else Path(__file__).resolve().parents[3] / "conf" / "import"
 DEFAULT_MAP = "vl_fullbody_hands"
 DEFAULT_RESIDUAL_MM = 4.0
 RIGID_OBJECTS = ("violin", "bow")
