@@ -13,7 +13,10 @@ model:
   lr: 1.0e-3
   warmup_steps: 100
   val_sampler_steps: 20
-  lambda_ard: 1.0
+  # The arm the guided default follows (violin-generate, runs/m/latest.ckpt): chosen on the validation
+  # pieces by the rule of docs/guided.md (the best oracle note F1 with Jerk within 1.1x of the unguided
+  # arm), which picked lambda_ard = 0; the ablation still trains and tables both arms, 0 and 1.0.
+  lambda_ard: 0.0
 trainer:
   max_steps: 2100
   val_check_interval: 500

@@ -1,0 +1,751 @@
+"""One recording (markers or a BVH, + audio + MIDI) -> one take that ``Take.load`` accepts and
+``data=takes`` trains on.
+
+:func:`import_recording` reads the marker file (:mod:`.markers`; for a BVH, :mod:`.bvh` and the
+instruments' markers), checks it against the marker map (:mod:`.marker_map`), puts the MIDI and the
+mocap on the audio's clock (:mod:`.align`: a sync event, or correlation with the audio's onsets;
+offset and drift), fills short gaps, optionally low-passes, samples the markers at the take's
+frames (:mod:`.processing`), computes the 73 joints and the violin's and bow's poses (rigid fits to
+their templates, calibrated from a static trial when there is one), and writes the take with a
+report (``import_report.txt`` in the take, everything under ``extra.import`` in ``meta.json``, the
+per-frame fit residuals in ``import_residuals.npz``), atomically: on any error nothing is written.
+
+The take's clock is the audio's: it spans the part of the audio that the mocap covers, its MIDI
+is the MIDI file mapped onto it.
+
+Companion files are found by the recording's stem unless given: ``<stem>.wav`` (or ``.flac``),
+``<stem>.mid`` (or ``.midi``), ``<stem>.json`` (``performer``, ``piece``, optionally
+``audio_timecode``), ``<stem>_static.c3d`` / ``.trc`` (a static trial) and, for a BVH,
+``<stem>_instruments.c3d`` / ``.trc`` (the violin's and bow's markers).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pretty_midi
+import soundfile as sf
+
+from violin_lightning import skeleton as sk
+from violin_lightning.data.importers import processing as pr
+from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
+from violin_lightning.data.importers.marker_map import MarkerMap, solve_joints
+from violin_lightning.data.importers.markers import MARKER_SUFFIXES, MarkerData, read_markers
+from violin_lightning.data.take import KNOWN_FPS, MIDI_TAIL_S, Take, TakeError
+
+REPORT_FILE = "import_report.txt"
+#: Per-frame rigid-fit residuals of a take: ``<object>_rms_mm [F]`` and ``<object>_markers [F]``.
+RESIDUALS_FILE = "import_residuals.npz"
+AUDIO_SUFFIXES = (".wav", ".flac")
+MIDI_SUFFIXES = (".mid", ".midi")
+
+
+@dataclass
+class ImportOptions:
+    """Options of an import (the command line's, see ``violin-import --help``)."""
+
+    marker_map: str | os.PathLike | None = None  # name in conf/import or a YAML path; None: the default
+    static: os.PathLike | None = None  # static trial; None: <stem>_static.* when it exists
+    use_static: bool = True
+    audio: os.PathLike | None = None
+    midi: os.PathLike | None = None
+    performer: str | None = None
+    piece: str | None = None
+    name: str | None = None  # the take's folder name (default: the marker file's stem)
+    units: str | None = None  # for files that do not declare them (overrides the map's)
+    up: str | None = None
+    fps: int = 60
+    max_gap_frames: int = 12
+    lowpass_hz: float = 0.0
+    max_residual_mm: float | None = None  # None: the map's residual_threshold_mm
+    overwrite: bool = False
+    progress: bool = False
+    # Clocks (see align.py): align MIDI and mocap to the audio unless given.
+    align: bool = True
+    max_offset_s: float = 10.0
+    offset_midi: float | None = None  # audio time of the MIDI's zero (s)
+    drift_midi_ppm: float | None = None
+    offset_mocap: float | None = None  # audio time of the mocap's first frame (s)
+    drift_mocap_ppm: float | None = None
+    # BVH recordings.
+    bvh_map: str | os.PathLike | None = None
+    instruments: os.PathLike | None = None
+
+
+@dataclass
+class Motion:
+    """The solved motion of a marker recording on the take's frame grid."""
+
+    joints: np.ndarray  # [F, 73, 3]
+    violin: np.ndarray  # [F, 4, 3]
+    bow: np.ndarray  # [F, 4, 3]
+    fps: int
+    report: dict = field(default_factory=dict)
+    residuals: dict = field(default_factory=dict)  # per take frame: <obj>_rms_mm, <obj>_markers
+
+
+# --- companions -------------------------------------------------------------------------------------
+
+
+def _companion(markers: Path, given, suffixes: tuple[str, ...], what: str, option: str, required: bool = True):
+    if given is not None:
+        p = Path(given)
+        if not p.is_file():
+            raise RecordingError(p, f"{what} file (--{option}) does not exist")
+        return p
+    for s in suffixes:
+        p = markers.with_suffix(s)
+        if p.is_file():
+            return p
+    if required:
+        raise RecordingError(
+            markers.with_suffix(suffixes[0]),
+            f"no {what} next to the marker file (looked for {', '.join(markers.stem + s for s in suffixes)}); "
+            f"give it with --{option}",
+        )
+    return None
+
+
+def _static_path(markers: Path, opts: ImportOptions) -> Path | None:
+    if opts.static is not None:
+        p = Path(opts.static)
+        if not p.is_file():
+            raise RecordingError(p, "static trial (--static) does not exist")
+        return p
+    if not opts.use_static:
+        return None
+    for s in MARKER_SUFFIXES:
+        p = markers.with_name(f"{markers.stem}_static{s}")
+        if p.is_file():
+            return p
+    return None
+
+
+def _sidecar(markers: Path) -> dict:
+    p = markers.with_suffix(".json")
+    if not p.is_file():
+        return {}
+    try:
+        d = json.loads(p.read_text())
+    except (OSError, ValueError) as e:
+        raise RecordingError(p, f"sidecar is not readable JSON ({e})") from e
+    if not isinstance(d, dict):
+        raise RecordingError(p, "sidecar must be a JSON object (performer, piece)")
+    return d
+
+
+# --- templates --------------------------------------------------------------------------------------
+
+
+def rigid_templates(mmap: MarkerMap, static: MarkerData | None) -> tuple[dict[str, np.ndarray], dict]:
+    """``({object: template [K, 3]}, report)``: from the static trial when given (its landmarks'
+    fit calibrates each template), else the map's."""
+    out, rep = {}, {}
+    for obj, spec in mmap.rigid.items():
+        labels = list(spec.markers)
+        need = [*labels, *spec.landmarks]
+        lacking = [lab for lab in need if static is not None and lab not in static.labels]
+        if static is not None and spec.landmarks and lacking and not spec.template:
+            raise RecordingError(
+                static.path, f"static trial lacks {obj} label(s) {', '.join(lacking)} (map {mmap.path.name}); "
+                f"the {obj} template has no positions to fall back on"
+            )
+        if static is not None and spec.landmarks and not lacking:
+            cols = [static.index(lab) for lab in [*labels, *spec.landmarks]]
+            P = static.points[:, cols]
+            tpl, res = pr.calibrate_template(P, len(labels), np.stack(list(spec.landmarks.values())))
+            if np.isnan(tpl).any():
+                bad = labels[int(np.flatnonzero(np.isnan(tpl).any(1))[0])]
+                raise RecordingError(static.path, f"static trial: {obj} marker {bad!r} could not be calibrated (missing in every frame)")
+            if res * 1e3 > mmap.residual_threshold_mm:
+                raise RecordingError(
+                    static.path,
+                    f"static trial: the {obj} landmarks ({', '.join(spec.landmarks)}) do not match their positions "
+                    f"in the map (RMS residual {res * 1e3:.1f} mm > {mmap.residual_threshold_mm} mm)",
+                )
+            out[obj] = tpl
+            given = np.stack([spec.template[lab] for lab in labels]) if spec.template else None
+            rep[obj] = {"template": f"calibrated from {static.path.name}", "landmark_rms_mm": round(res * 1e3, 3)}
+            if given is not None:
+                rep[obj]["differs_from_map_mm"] = round(float(np.linalg.norm(tpl - given, axis=1).max() * 1e3), 2)
+        elif spec.template:
+            out[obj] = np.stack(list(spec.template.values()))
+            why = f" (the static trial lacks {', '.join(lacking[:3])})" if static is not None and lacking else ""
+            rep[obj] = {"template": f"from the map {mmap.path.name}{why}"}
+        else:
+            raise RecordingError(
+                mmap.path, f"rigid.{obj}: its template has no positions; a static trial is needed to calibrate it (--static)"
+            )
+    return out, rep
+
+
+# --- the motion -------------------------------------------------------------------------------------
+
+
+def solve_motion(
+    md: MarkerData,
+    mmap: MarkerMap,
+    templates: dict[str, np.ndarray],
+    fps: int,
+    source_frames: np.ndarray | None = None,
+    max_gap_frames: int = 12,
+    lowpass_hz: float = 0.0,
+    max_residual_mm: float | None = None,
+    body: bool = True,
+) -> Motion:
+    """Joints and poses on the take's grid. ``source_frames [F]``: the (fractional) marker frame of
+    each take frame (default: the same clock, resampled from the file's rate to ``fps``).
+    ``body=False``: only the violin and bow (the joints come from elsewhere, e.g. a BVH)."""
+    path = md.path
+    mmap.check_labels(md.labels, path, rigid_only=not body)
+    used = mmap.labels(rigid_only=not body)
+    cols = [md.index(lab) for lab in used]
+    P = md.points[:, cols]
+    raw_missing = np.isnan(P).any(-1)
+    # Markers a joint needs that are never present.
+    never = {lab for lab, k in zip(used, range(len(used))) if raw_missing[:, k].all()}
+    if never and body:
+        for j in sk.JOINTS:
+            dead = [lab for lab in mmap.joint_labels(j) if lab in never]
+            if dead:
+                raise RecordingError(
+                    path, f"joint {j}: marker(s) {', '.join(dead)} are missing (NaN) in every frame (map {mmap.path.name})"
+                )
+    ratio = md.fps / fps
+    max_gap_src = max(int(np.floor(max_gap_frames * ratio + 1e-9)), 0)
+    # The rigid fits leave missing markers out; only markers that joints use are filled.
+    joint_labels = set()
+    for j in sk.JOINTS if body else ():
+        joint_labels.update(mmap.joint_labels(j))
+    fill_cols = np.array([lab in joint_labels for lab in used])
+    P, filled, gap_runs = pr.fill_gaps(P, max_gap_src, columns=fill_cols)
+    if lowpass_hz and lowpass_hz > 0:
+        try:
+            P = pr.lowpass(P, md.fps, lowpass_hz)
+        except ValueError as e:
+            raise RecordingError(path, f"--lowpass-hz: {e}") from e
+    if source_frames is None:
+        n = int(np.floor((md.n_frames - 1) / ratio + 1e-9)) + 1
+        source_frames = np.arange(n) * ratio
+    F = len(source_frames)
+    Q = pr.sample_at(P, source_frames)
+    pts = {lab: Q[:, k] for k, lab in enumerate(used)}
+    joints = solve_joints(mmap, pts, F) if body else np.full((F, sk.J, 3), np.nan)
+    for j in sk.JOINTS if body else ():
+        if np.isnan(joints[:, sk.JOINT_INDEX[j]]).all():
+            labs = mmap.joint_labels(j)
+            raise RecordingError(
+                path, f"joint {j}: its markers ({', '.join(labs)}) are never all present in the take's span; "
+                f"it cannot be computed (map {mmap.path.name})"
+            )
+    threshold = (max_residual_mm if max_residual_mm is not None else mmap.residual_threshold_mm) * 1e-3
+    poses, rigid_rep, residuals = {}, {}, {}
+    for obj, spec in mmap.rigid.items():
+        labels = list(spec.markers)
+        X = np.stack([pts[lab] for lab in labels], 1)
+        pose, rms, n_used = pr.rigid_fit(X, templates[obj])
+        fitted = n_used >= pr.MIN_RIGID_MARKERS
+        if not fitted.any():
+            most = int(n_used.max()) if len(n_used) else 0
+            raise RecordingError(
+                path,
+                f"{obj}: fewer than {pr.MIN_RIGID_MARKERS} of its markers ({', '.join(labels)}) are present in every "
+                f"frame (at most {most}); its pose cannot be fitted",
+            )
+        over = fitted & (rms > threshold)
+        if over.sum() > pr.NONRIGID_FRACTION * fitted.sum():
+            worst = _worst_marker(X, pose, templates[obj], labels)
+            raise RecordingError(
+                path,
+                f"{obj}: markers {', '.join(labels)} do not move rigidly with the template: RMS residual median "
+                f"{np.nanmedian(rms[fitted]) * 1e3:.1f} mm, over the {threshold * 1e3:.1f} mm threshold in "
+                f"{100.0 * over.sum() / fitted.sum():.0f}% of the frames (largest misfit: {worst}); check the labels "
+                "and the template, or raise --max-residual-mm",
+            )
+        pose[over] = np.nan
+        poses[obj] = pose
+        residuals[f"{obj}_rms_mm"] = (rms * 1e3).astype(np.float32)
+        residuals[f"{obj}_markers"] = n_used.astype(np.int8)
+        r = rms[fitted] * 1e3
+        rigid_rep[obj] = {
+            "markers": labels,
+            "rms_mm": {"median": _r(np.median(r)), "p95": _r(np.percentile(r, 95)), "max": _r(r.max())},
+            "threshold_mm": _r(threshold * 1e3),
+            "frames_over_threshold": int(over.sum()),
+            "frames_with_too_few_markers": int((~fitted).sum()),
+            "frames_with_a_missing_marker": int((fitted & (n_used < len(labels))).sum()),
+        }
+    # Marker gap report (in the file's frames).
+    per_marker = {}
+    rigid_of = {lab: obj for obj, spec in mmap.rigid.items() for lab in spec.markers}
+    for k, lab in enumerate(used):
+        rs = gap_runs[k]
+        if rs:
+            per_marker[lab] = {
+                "runs": len(rs), "frames": int(sum(e - s for s, e, _ in rs)),
+                "filled_runs": int(sum(f for *_, f in rs)), "longest": int(max(e - s for s, e, _ in rs)),
+            }  # fmt: skip
+            if lab in rigid_of and lab not in joint_labels:
+                per_marker[lab]["rigid"] = rigid_of[lab]
+    joint_gaps = {j: int(np.isnan(joints[:, sk.JOINT_INDEX[j]]).any(-1).sum()) for j in sk.JOINTS} if body else {}
+    report = {
+        "markers_used": len(used),
+        "marker_gaps": per_marker,
+        "marker_gap_frames_filled": int(filled.sum()),
+        "rigid": rigid_rep,
+        "joint_gap_frames": {j: n for j, n in joint_gaps.items() if n},
+    }
+    return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report, residuals=residuals)
+
+
+def _r(x: float, nd: int = 3) -> float:
+    return round(float(x), nd)
+
+
+def _worst_marker(X: np.ndarray, pose: np.ndarray, template: np.ndarray, labels: list[str]) -> str:
+    from violin_lightning import geometry
+
+    fit = geometry.points_to_world(np.broadcast_to(template, X.shape), pose)
+    with np.errstate(invalid="ignore"):
+        err = np.nanmedian(np.linalg.norm(fit - X, axis=-1), axis=0)
+    k = int(np.nanargmax(err))
+    return f"{labels[k]} off by {err[k] * 1e3:.0f} mm"
+
+
+def take_gaps(joints: np.ndarray, violin: np.ndarray, bow: np.ndarray, max_gap_frames: int) -> dict:
+    """The take's gaps as the data pipeline sees them: runs of frames with any NaN; interior runs of
+    up to ``max_gap_frames`` are interpolated by the cache, the rest masked."""
+    bad = np.isnan(joints).any((1, 2)) | np.isnan(violin).any((1, 2)) | np.isnan(bow).any((1, 2))
+    rs = pr.runs(bad)
+    F = len(bad)
+    fill = [(s, e) for s, e in rs if e - s <= max_gap_frames and s > 0 and e < F]
+    mask = [(s, e) for s, e in rs if (s, e) not in set(fill)]
+    return {
+        "runs": len(rs), "frames": int(bad.sum()), "fraction": _r(bad.mean() if F else 0.0, 4),
+        "interpolated_runs": len(fill), "interpolated_frames": int(sum(e - s for s, e in fill)),
+        "masked_runs": len(mask), "masked_frames": int(sum(e - s for s, e in mask)),
+        "longest": int(max((e - s for s, e in rs), default=0)), "max_gap_frames": int(max_gap_frames),
+        "masked": [[int(s), int(e)] for s, e in mask[:50]],
+    }  # fmt: skip
+
+
+# --- audio and MIDI ---------------------------------------------------------------------------------
+
+
+def read_audio(path: Path) -> tuple[np.ndarray, int]:
+    try:
+        y, sr = sf.read(path, dtype="float32", always_2d=True)
+    except Exception as e:  # soundfile.LibsndfileError (a RuntimeError), OSError ...
+        raise RecordingError(path, f"unreadable audio ({type(e).__name__}: {e})") from e
+    if y.shape[0] == 0:
+        raise RecordingError(path, "audio has no samples")
+    y = y[:, 0] if y.shape[1] == 1 else y.mean(axis=1)
+    if not np.isfinite(y).all():
+        raise RecordingError(path, "audio contains non-finite samples")
+    return np.ascontiguousarray(y, np.float32), int(sr)
+
+
+def read_midi(path: Path) -> pretty_midi.PrettyMIDI:
+    try:
+        return pretty_midi.PrettyMIDI(str(path))
+    except Exception as e:  # mido raises OSError, EOFError, KeyError, ValueError ... on bad files
+        raise RecordingError(path, f"unreadable MIDI ({type(e).__name__}: {e})") from e
+
+
+def map_midi(
+    midi: pretty_midi.PrettyMIDI, offset_s: float, rate: float, t_end: float
+) -> tuple[pretty_midi.PrettyMIDI, dict]:
+    """The MIDI on the take's clock: ``t_take = offset_s + rate * t_midi``; notes that start outside
+    ``[0, t_end)`` are dropped and ends are cut at ``t_end + MIDI_TAIL_S``."""
+    out = pretty_midi.PrettyMIDI(initial_tempo=120.0)
+    kept = dropped = 0
+    for inst in midi.instruments:
+        new = pretty_midi.Instrument(program=inst.program, is_drum=inst.is_drum, name=inst.name)
+        for n in inst.notes:
+            s, e = offset_s + rate * n.start, offset_s + rate * n.end
+            if s < 0 or s >= t_end:
+                dropped += 1
+                continue
+            new.notes.append(pretty_midi.Note(velocity=n.velocity, pitch=n.pitch, start=s, end=min(e, t_end + MIDI_TAIL_S)))
+            kept += 1
+        if new.notes:
+            out.instruments.append(new)
+    return out, {"notes": kept, "notes_dropped_outside_the_take": dropped}
+
+
+# --- writing ----------------------------------------------------------------------------------------
+
+
+def save_take_with_report(
+    take: Take, final: Path, report_text: str, overwrite: bool, residuals: dict | None = None
+) -> Path:
+    """``Take.save`` plus ``import_report.txt`` (and ``import_residuals.npz``), atomically (a staging
+    folder renamed into place)."""
+    final = Path(final)
+    if final.exists() and not overwrite:
+        raise RecordingError(final, "take already exists (pass --overwrite to replace it)")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".import", dir=final.parent))
+    old = None
+    try:
+        inner = staging / f".{final.name}"
+        try:
+            take.save(inner)
+        except TakeError as e:
+            raise RecordingError(final, f"the imported take is not valid: {e.problem}") from e
+        (inner / REPORT_FILE).write_text(report_text)
+        if residuals:
+            np.savez(inner / RESIDUALS_FILE, **residuals)
+        if final.exists():
+            old = staging / ".old"
+            final.rename(old)
+        inner.rename(final)
+    except BaseException:
+        if old is not None and old.exists() and not final.exists():
+            old.rename(final)
+        raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    take.path = final
+    return final
+
+
+# --- the import -------------------------------------------------------------------------------------
+
+
+@dataclass
+class ImportResult:
+    take: Take
+    take_dir: Path
+    report: dict
+    text: str
+
+
+def _audio_timecode(audio_path: Path, side: dict) -> float | None:
+    from violin_lightning.data.importers.align import bwf_time_reference, parse_timecode
+
+    tc = side.get("audio_timecode")
+    if tc:
+        return parse_timecode(str(tc), float(side.get("audio_timecode_rate", 30.0)), audio_path.with_suffix(".json"))
+    return bwf_time_reference(audio_path)
+
+
+def _rigid_poses_on_source_clock(md: MarkerData, mmap: MarkerMap, templates: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The violin's and bow's poses at every frame of the marker file (raw markers, no filling):
+    what the bow changes are read from before the clocks are known."""
+    out = []
+    for obj in ("violin", "bow"):
+        spec = mmap.rigid[obj]
+        X = md.points[:, [md.index(lab) for lab in spec.markers]]
+        pose, _, _ = pr.rigid_fit(X, templates[obj])
+        out.append(pose)
+    return out[0], out[1]
+
+
+def fit_clocks(
+    opts: ImportOptions,
+    audio: np.ndarray,
+    sr: int,
+    audio_path: Path,
+    midi: pretty_midi.PrettyMIDI,
+    midi_path: Path,
+    mocap_path: Path,
+    mocap_duration: float,
+    violin_src: np.ndarray,
+    bow_src: np.ndarray,
+    src_fps: float,
+    md: MarkerData | None,
+    mmap: MarkerMap,
+    side: dict,
+) -> tuple[object, object, dict]:
+    """``(midi_fit, mocap_fit, report)``: the MIDI's and the mocap's clocks on the audio's."""
+    from violin_lightning.data.importers import align
+
+    dur_audio = len(audio) / sr
+    R = float(opts.max_offset_s)
+    onsets = align.midi_onsets(midi)
+    if len(onsets) == 0:
+        raise RecordingError(midi_path, "MIDI has no notes")
+    if opts.align and opts.offset_midi is None:
+        inside = (onsets >= -R) & (onsets <= dur_audio + R)
+        if not inside.any():
+            raise RecordingError(
+                midi_path,
+                f"MIDI has no notes in the audio's span ({audio_path.name}: 0 to {dur_audio:.1f} s, search range "
+                f"±{R:g} s); its notes lie at {onsets[0]:.1f} to {onsets[-1]:.1f} s. Check the file, or give --offset-midi",
+            )
+    if opts.align and opts.offset_mocap is None and abs(dur_audio - mocap_duration) > R:
+        raise RecordingError(
+            mocap_path,
+            f"lasts {mocap_duration:.1f} s but the audio {audio_path.name} lasts {dur_audio:.1f} s: they differ by "
+            f"{abs(dur_audio - mocap_duration):.1f} s, beyond the alignment search range (±{R:g} s, --max-offset-s). "
+            "Trim them to the same performance, raise --max-offset-s, or give --offset-mocap",
+        )
+    env = rate = None
+    if opts.align and (opts.offset_midi is None or opts.offset_mocap is None or opts.drift_mocap_ppm is None):
+        env, rate = align.onset_envelope(audio, sr)
+
+    def override(clock: str, off: float, ppm: float | None) -> align.ClockFit:
+        return align.ClockFit(clock, float(off), float(ppm or 0.0) * 1e-6, method="override",
+                              drift_method="override" if ppm is not None else "none")  # fmt: skip
+
+    # MIDI.
+    if opts.offset_midi is not None:
+        midi_fit = override("midi", opts.offset_midi, opts.drift_midi_ppm)
+    elif not opts.align:
+        midi_fit = align.ClockFit("midi", 0.0, method="none")
+    else:
+        span = (float(onsets[0]) - 1.0, float(onsets[-1]) + 1.0)
+        midi_fit = align.fit_clock("midi", env, rate, onsets, span, R)
+        if opts.drift_midi_ppm is not None:
+            midi_fit.drift, midi_fit.drift_method = opts.drift_midi_ppm * 1e-6, "override"
+    # Mocap: a sync event, else bow changes.
+    sync = None
+    tc_m = md.start_timecode_s if md is not None else None
+    tc_a = _audio_timecode(audio_path, side) if tc_m is not None else None
+    if tc_m is not None and tc_a is not None:
+        sync = ("timecode", tc_m - tc_a, {"mocap_timecode": md.timecode, "audio_timecode_s": round(tc_a, 4)})
+    elif md is not None and mmap.clap is not None and all(lab in md.labels for lab in mmap.clap) and env is not None:
+        c = align.clap_time(md.get(mmap.clap[0]), md.get(mmap.clap[1]), md.fps)
+        if c is not None:
+            t_a, strength = align.audio_clap_time(audio, sr, c[0] - R, c[0] + R)
+            if np.isfinite(t_a):
+                sync = ("clap", t_a - c[0], {"clap_mocap_s": round(c[0], 4), "clap_audio_s": round(t_a, 4),
+                                             "clap_distance_mm": round(c[1] * 1e3, 1), "clap_strength": round(strength, 1)})  # fmt: skip
+    events = align.bow_change_times(violin_src, bow_src, src_fps)
+    if opts.offset_mocap is not None:
+        mocap_fit = override("mocap", opts.offset_mocap, opts.drift_mocap_ppm)
+    elif not opts.align:
+        mocap_fit = align.ClockFit("mocap", 0.0, method="none")
+    else:
+        fixed = sync[1] if sync is not None else None
+        if len(events) >= 2:
+            mocap_fit = align.fit_clock("mocap", env, rate, events, (0.0, mocap_duration), R, fixed_offset=fixed)
+        else:
+            mocap_fit = align.ClockFit("mocap", fixed or 0.0, method="none", confidence=0.0 if fixed is None else 1.0,
+                                       low_confidence=fixed is None, details={"reason": "no bow changes"})  # fmt: skip
+        if sync is not None:
+            mocap_fit.method = sync[0]
+            mocap_fit.offset_s = sync[1]
+            mocap_fit.details.update(sync[2])
+            mocap_fit.confidence, mocap_fit.low_confidence = max(mocap_fit.confidence, 0.9), False
+        if opts.drift_mocap_ppm is not None:
+            mocap_fit.drift, mocap_fit.drift_method = opts.drift_mocap_ppm * 1e-6, "override"
+    mocap_fit.details["bow_changes"] = int(len(events))
+    midi_fit.details["onsets"] = int(len(onsets))
+    return midi_fit, mocap_fit, {"midi": midi_fit.summary(), "mocap": mocap_fit.summary(), "search_range_s": R}
+
+
+def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str, opts: ImportOptions | None = None) -> ImportResult:
+    """Import one recording (a ``.c3d``/``.trc`` marker file, or a ``.bvh`` with its instruments'
+    markers) into ``out_dir / <name>`` (see the module doc)."""
+    opts = opts or ImportOptions()
+    markers_path = Path(markers_path)
+    if opts.fps not in KNOWN_FPS:
+        raise RecordingError(markers_path, f"--fps {opts.fps} is not a take frame rate (known: {KNOWN_FPS})")
+    if not opts.max_offset_s > 0:
+        raise RecordingError(markers_path, f"--max-offset-s must be > 0, got {opts.max_offset_s}")
+    is_bvh = markers_path.suffix.lower() == ".bvh"
+    mmap = MarkerMap.load(opts.marker_map)
+    final = Path(out_dir) / (opts.name or markers_path.stem)
+    if final.exists() and not opts.overwrite:
+        raise RecordingError(final, "take already exists (pass --overwrite to replace it)")
+    units, up = opts.units or mmap.units, opts.up or mmap.up
+    audio_path = _companion(markers_path, opts.audio, AUDIO_SUFFIXES, "audio", "audio")
+    midi_path = _companion(markers_path, opts.midi, MIDI_SUFFIXES, "MIDI", "midi")
+    side = _sidecar(markers_path)
+    bvh_data = bmap = None
+    if is_bvh:
+        from violin_lightning.data.importers import bvh as bvh_mod
+
+        bmap = bvh_mod.BvhMap.load(opts.bvh_map)
+        bvh_data = bvh_mod.read_bvh(markers_path, bmap)
+        inst = _instruments_path(markers_path, opts)
+        md = read_markers(inst, units, up)
+        mocap_duration = bvh_data.duration
+    else:
+        md = read_markers(markers_path, units, up)
+        mocap_duration = md.duration
+    performer = opts.performer or side.get("performer") or md.subject
+    if not performer or not str(performer).strip():
+        raise RecordingError(
+            markers_path, f"no performer: pass --performer or write it in {markers_path.with_suffix('.json').name}"
+        )
+    piece = opts.piece or side.get("piece") or markers_path.stem
+    static_path = _static_path(markers_path, opts)
+    static = read_markers(static_path, units, up) if static_path else None
+    templates, tpl_rep = rigid_templates(mmap, static)
+    mmap.check_labels(md.labels, md.path, rigid_only=is_bvh)
+    audio, sr = read_audio(audio_path)
+    midi = read_midi(midi_path)
+
+    # Clocks: the audio's is the take's; MIDI and mocap are mapped onto it.
+    violin_src, bow_src = _rigid_poses_on_source_clock(md, mmap, templates)
+    midi_fit, mocap_fit, align_rep = fit_clocks(
+        opts, audio, sr, audio_path, midi, midi_path, markers_path, mocap_duration, violin_src, bow_src, md.fps,
+        md, mmap, side,
+    )  # fmt: skip
+    dur_audio = len(audio) / sr
+    last_mocap = (bvh_data.n_frames - 1) / bvh_data.fps if is_bvh else (md.n_frames - 1) / md.fps
+    t0 = max(0.0, float(mocap_fit.to_audio(0.0)))
+    t1 = min(dur_audio, float(mocap_fit.to_audio(last_mocap)))
+    s0 = int(np.ceil(t0 * sr - 1e-6))
+    t0 = s0 / sr
+    n_take = int(np.floor((t1 - t0) * opts.fps + 1e-9)) + 1
+    n_take = min(n_take, int(np.floor((dur_audio - t0) * opts.fps + 1e-9)))
+    if n_take < 2:
+        raise RecordingError(
+            markers_path,
+            f"the mocap and the audio {audio_path.name} do not overlap once aligned (mocap offset "
+            f"{mocap_fit.offset_s:+.3f} s); check the files or give --offset-mocap",
+        )
+    t_take = t0 + np.arange(n_take) / opts.fps  # audio time of each take frame
+    t_mocap = mocap_fit.from_audio(t_take)
+    motion = solve_motion(
+        md, mmap, templates, opts.fps, t_mocap * md.fps, opts.max_gap_frames, opts.lowpass_hz, opts.max_residual_mm,
+        body=not is_bvh,
+    )  # fmt: skip
+    if is_bvh:
+        from violin_lightning.data.importers import bvh as bvh_mod
+
+        J = bvh_mod.map_joints(bmap, bvh_data)
+        motion.joints = pr.sample_at(J, t_mocap * bvh_data.fps)
+        motion.report["bvh"] = {"file": str(markers_path), "map": str(bmap.path), "frames": bvh_data.n_frames,
+                                "fps": bvh_data.fps, "instruments": str(md.path)}  # fmt: skip
+    t_end = n_take / opts.fps
+    audio_take = audio[s0 : s0 + int(round(t_end * sr))]
+    # MIDI on the take's clock: t_take = midi_offset + (1 + drift) t_midi - t0.
+    midi_take, midi_rep = map_midi(midi, midi_fit.offset_s - t0, 1.0 + midi_fit.drift, t_end)
+    if midi_rep["notes"] == 0:
+        raise RecordingError(
+            midi_path,
+            f"MIDI has no notes in the take's span (audio {t0:.2f} to {t0 + t_end:.2f} s) once aligned "
+            f"(offset {midi_fit.offset_s:+.3f} s); check the file or give --offset-midi",
+        )
+    gaps = take_gaps(motion.joints, motion.violin, motion.bow, opts.max_gap_frames)
+    align_rep["take_start_in_audio_s"] = round(t0, 6)
+    align_rep["take_seconds"] = round(t_end, 4)
+    report = {
+        "source": str(markers_path),
+        "map": str(mmap.path),
+        "marker_file": {"file": str(md.path), "frames": md.n_frames, "fps": md.fps, "units": f"{md.units} ({md.units_from})",
+                        "up": f"{md.up} ({md.up_from})", "labels": len(md.labels)},  # fmt: skip
+        "static": str(static_path) if static_path else None,
+        "templates": tpl_rep,
+        "audio": {"file": str(audio_path), "seconds": _r(dur_audio), "sample_rate": sr, "trimmed_s": _r(dur_audio - len(audio_take) / sr)},
+        "midi": {"file": str(midi_path), **midi_rep},
+        "alignment": align_rep,
+        "alignment_text": [midi_fit.describe(), mocap_fit.describe(),
+                           f"take: audio {t0:.3f} to {t0 + t_end:.3f} s"],  # fmt: skip
+        "fps": opts.fps,
+        "lowpass_hz": float(opts.lowpass_hz or 0.0),
+        **motion.report,
+        "take_gaps": gaps,
+    }
+    take = Take(
+        joints=motion.joints.astype(np.float32), violin=motion.violin.astype(np.float32),
+        bow=motion.bow.astype(np.float32), audio=audio_take, sample_rate=sr, midi=midi_take,
+        performer=str(performer), piece=str(piece), fps=opts.fps, source=f"import:{markers_path.name}",
+        name=final.name, extra={"import": {k: v for k, v in report.items() if k != "alignment_text"}},
+    )  # fmt: skip
+    text = format_report(report, final)
+    for fit in (midi_fit, mocap_fit):
+        if fit.low_confidence:
+            warnings.warn(
+                f"{final}: low-confidence {fit.clock} alignment ({fit.describe()}); check it, or give "
+                f"--offset-{fit.clock}",
+                RecordingWarning, stacklevel=2,
+            )  # fmt: skip
+    if gaps["fraction"] > 0.5:
+        warnings.warn(f"{final}: {100 * gaps['fraction']:.0f}% of the take's frames are gaps", RecordingWarning, stacklevel=2)
+    save_take_with_report(take, final, text, opts.overwrite, motion.residuals)
+    return ImportResult(take=take, take_dir=final, report=report, text=text)
+
+
+def _instruments_path(bvh_path: Path, opts: ImportOptions) -> Path:
+    if opts.instruments is not None:
+        p = Path(opts.instruments)
+        if not p.is_file():
+            raise RecordingError(p, "instrument markers file (--instruments) does not exist")
+        return p
+    for s in MARKER_SUFFIXES:
+        p = bvh_path.with_name(f"{bvh_path.stem}_instruments{s}")
+        if p.is_file():
+            return p
+    raise RecordingError(
+        bvh_path.with_name(f"{bvh_path.stem}_instruments.c3d"),
+        "a BVH holds no violin or bow: their markers are needed (looked for this file and .trc); give them with --instruments",
+    )
+
+
+def format_report(rep: dict, take_dir: Path) -> str:
+    """The human-readable import report."""
+    mf = rep["marker_file"]
+    lines = [
+        f"import of {rep['source']} -> {take_dir}",
+        f"  map: {rep['map']}",
+    ]
+    if "bvh" in rep:
+        b = rep["bvh"]
+        lines.append(f"  bvh: {b['frames']} frames at {b['fps']:g} fps, map {b['map']}; instruments from {b['instruments']}")
+    lines += [
+        f"  markers: {mf['labels']} labels ({rep['markers_used']} used), {mf['frames']} frames at {mf['fps']:g} fps, "
+        f"units {mf['units']}, up {mf['up']}",
+        f"  take: {rep['fps']} fps; low-pass {'off' if not rep['lowpass_hz'] else str(rep['lowpass_hz']) + ' Hz'}",
+        f"  audio: {rep['audio']['file']} ({rep['audio']['seconds']} s at {rep['audio']['sample_rate']} Hz"
+        + (f", {rep['audio']['trimmed_s']} s trimmed)" if rep["audio"]["trimmed_s"] > 0 else ")"),
+        f"  midi: {rep['midi']['file']} ({rep['midi']['notes']} notes"
+        + (f", {rep['midi']['notes_dropped_outside_the_take']} outside the take dropped)" if rep["midi"]["notes_dropped_outside_the_take"] else ")"),
+    ]
+    if "alignment" in rep:
+        for line in rep.get("alignment_text", []):
+            lines.append("  " + line)
+    for obj, t in rep["templates"].items():
+        extra = f", landmark RMS {t['landmark_rms_mm']} mm" if "landmark_rms_mm" in t else ""
+        extra += f", differs from the map's by up to {t['differs_from_map_mm']} mm" if "differs_from_map_mm" in t else ""
+        lines.append(f"  {obj} template: {t['template']}{extra}")
+    for obj, r in rep["rigid"].items():
+        q = r["rms_mm"]
+        lines.append(
+            f"  {obj} fit ({len(r['markers'])} markers): RMS residual median {q['median']} mm, p95 {q['p95']} mm, "
+            f"max {q['max']} mm (threshold {r['threshold_mm']} mm); gaps: {r['frames_over_threshold']} frames over the "
+            f"threshold, {r['frames_with_too_few_markers']} with fewer than 3 markers; "
+            f"{r['frames_with_a_missing_marker']} frames fitted with a marker missing"
+        )
+    mg = rep["marker_gaps"]
+    if mg:
+        body = {k: v for k, v in mg.items() if "rigid" not in v}
+        runs = sum(v["runs"] for v in body.values())
+        filled = sum(v["filled_runs"] for v in body.values())
+        n_rigid = len(mg) - len(body)
+        lines.append(
+            f"  marker gaps (file frames): {len(body)} body markers, {runs} runs, {sum(v['frames'] for v in body.values())} "
+            f"frames; {filled} runs filled ({rep['marker_gap_frames_filled']} frames), {runs - filled} left as gaps"
+            + (f"; {n_rigid} instrument markers (left out of their fits, never filled)" if n_rigid else "")
+        )
+        for lab, v in sorted(mg.items(), key=lambda kv: -kv[1]["frames"]):
+            what = f"{v['rigid']} marker" if "rigid" in v else f"{v['filled_runs']} filled"
+            lines.append(f"    {lab}: {v['runs']} runs, {v['frames']} frames, longest {v['longest']}, {what}")
+    else:
+        lines.append("  marker gaps: none")
+    jg = rep["joint_gap_frames"]
+    if jg:
+        shown = ", ".join(f"{j} {n}" for j, n in sorted(jg.items(), key=lambda kv: -kv[1])[:12])
+        lines.append(f"  joint gap frames: {shown}" + (f" and {len(jg) - 12} more joints" if len(jg) > 12 else ""))
+    g = rep["take_gaps"]
+    lines.append(
+        f"  take gaps (max_gap_frames {g['max_gap_frames']}): {g['runs']} runs, {g['frames']} frames "
+        f"({100 * g['fraction']:.1f}%), longest {g['longest']}; the cache interpolates {g['interpolated_runs']} runs "
+        f"({g['interpolated_frames']} frames) and masks {g['masked_runs']} runs ({g['masked_frames']} frames)"
+    )
+    if g["masked"]:
+        shown = ", ".join(f"{s}-{e - 1}" for s, e in g["masked"][:10])
+        lines.append(f"    masked frames: {shown}" + (" ..." if g["masked_runs"] > 10 else ""))
+    return "\n".join(lines) + "\n"
