@@ -15,7 +15,7 @@ ARGS ?=
 AUDIO ?=
 CKPT ?= runs/m/latest.ckpt
 
-.PHONY: help setup demo data prepare import train-a train-t train-m ablate evaluate generate tensorboard \
+.PHONY: help setup demo data prepare import train-a train-t train-m ablate study evaluate generate tensorboard \
         test test-full bench lint format gpu-check clean
 
 help: ## Show this help
@@ -55,6 +55,9 @@ train-m: setup ## Train M (audio -> motion) on the demo experiment; links runs/m
 
 ablate: setup ## λ_ARD ablation: phase-2 arms branched from one phase-1 checkpoint, one table
 	$(PY) -m violin_lightning.ablate experiment=$(EXPERIMENT) $(ARGS)
+
+study: setup ## Guided generation in depth (hours on 2 cores; after make demo): seeds, compute scaling, every lever
+	$(PY) -m violin_lightning.study --experiment $(EXPERIMENT) $(ARGS)
 
 evaluate: setup ## Evaluate an M checkpoint on the test split (Table 1 layout): CKPT=...
 	$(VENV)/bin/violin-evaluate experiment=$(EXPERIMENT) ckpt=$(CKPT) $(ARGS)

@@ -25,8 +25,10 @@ video: true           # preview.mp4 (needs ffmpeg; otherwise preview.png)
 camera: side
 postfilter: false     # also store a seam-smoothed copy (x_local_smoothed) in motion.npz
 # The guide the motion follows (guided generation, docs/guided.md): t (T transcribes the audio),
-# tracker (pyin, no training) or none (the paper's unguided M).
+# tracker (pyin, no training), midi (the notes of guide_midi, a MIDI file aligned to the audio) or none
+# (the paper's unguided M).
 guide: t
+guide_midi: null
 t_ckpt: ${paths.runs_dir}/t/latest.ckpt
 guide_mode: constrain  # constrain (while sampling) or snap (afterwards)
 guide_rows: contact    # contact (left fingertips and bow) or hands (both hands and bow)

@@ -88,7 +88,7 @@ CASES: list[Case] = [
     Case("violin-generate", ("audio={file}", "ckpt={m_ckpt}", "out={tmp}/gen", "guide=none"), "a file that is not audio", "could not be read"),
     Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen", "t_ckpt={tmp}/none.ckpt"), "a transcriber that does not exist", "T checkpoint"),
     Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen", "t_ckpt={m_ckpt}"), "an M checkpoint given as T", "is an M (motion generator) checkpoint, not a T checkpoint"),
-    Case("violin-generate", (*GEN[:3], "guide=foo"), "an unknown guide source", "guide must be one of t, tracker, none"),
+    Case("violin-generate", (*GEN[:3], "guide=foo"), "an unknown guide source", "guide must be one of t, tracker, midi, none"),
     Case("violin-generate", (*GEN, "guide_mode=foo"), "an unknown guide mode", "guide.mode must be one of constrain, snap"),
     Case("violin-generate", (*GEN, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),
     Case("violin-generate", (*GEN, "eta=-3"), "a negative eta", "eta must be >= 0, got -3"),

@@ -46,7 +46,8 @@ def test_batch_contract(data):
             "prev_mask": ((B, 4), torch.bool), "mel": ((B, 128, 128), torch.float32),
             "midi": ((B, 128, 3, 48), torch.float32), "performer": ((B,), torch.long),
             "mask": ((B, 128), torch.bool), "take": ((B,), torch.long), "index": ((B,), torch.long),
-            "start": ((B,), torch.long),
+            "start": ((B,), torch.long), "guide": ((B, 128, 18), torch.float32),
+            "guide_points": ((B, 128, 2, 3), torch.float32),
         }  # fmt: skip
         assert {k: (tuple(v.shape), v.dtype) for k, v in b.items()} == want
     st = dm.stats
@@ -225,7 +226,10 @@ def test_synthesize_when_missing(tmp_path, monkeypatch):
         calls.append(kw)
         return make_dataset(Path(out_dir), n_performers=1, n_pieces=3, n_frames=150)
 
+    import violin_lightning.data.synthetic as real
+
     mod = types.ModuleType("violin_lightning.data.synthetic")
+    mod.__dict__.update({k: v for k, v in vars(real).items() if not k.startswith("__")})  # its planners plan the guide
     mod.make_dataset = fake_make_dataset
     monkeypatch.setitem(sys.modules, "violin_lightning.data.synthetic", mod)
     import violin_lightning.data as pkg

@@ -48,7 +48,7 @@ class StandIn:
         return 1
 
     def sample(self, mel, performer, prev=None, prev_mask=None, steps=50, sampler="ddim", eta=0.0, generator=None,
-               constraint=None, mask=None, progress=False, *, chain=0, on_step=None, return_free=False):  # fmt: skip
+               constraint=None, mask=None, progress=False, *, chain=0, on_step=None, return_free=False, guide=None):  # fmt: skip
         self.calls.append({"mel": mel.clone(), "prev": None if prev is None else prev.clone(), "generator": generator,
                            "prev_mask": prev_mask, "mask": mask.clone(), "constraint": constraint, "chain": chain})  # fmt: skip
         f = mel[..., 0].double()

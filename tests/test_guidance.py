@@ -11,7 +11,7 @@ import torch
 from tests.test_generate import FPS, N_MELS, WINDOW, m_ckpt, write_audio  # noqa: F401 - the fixture
 from violin_lightning import checkpoints, geometry
 from violin_lightning import skeleton as sk
-from violin_lightning.data.guide import guide_from_notes
+from violin_lightning.data.guide import guide_from_notes, stream
 from violin_lightning.errors import InputError
 from violin_lightning.models import longform
 from violin_lightning.models.guidance import Guidance, guide_for_audio, snap_to_guide
@@ -129,3 +129,50 @@ def test_a_guide_of_the_wrong_length_is_refused(m_ckpt):  # noqa: F811
     with pytest.raises(InputError, match="the guide has 50 frames but the audio has 60"):
         longform.generate_long(m, np.zeros((60, N_MELS), np.float32), 0, WINDOW, longform.SamplerSettings(progress=False),
                                targets=g.targets("contact"))  # fmt: skip
+
+
+def test_contact_losses_against_hand_computed_distances():
+    from violin_lightning.models.motion_diffusion import CONTACT_SCALE_M, PRESS_HEIGHT_M, contact_losses
+
+    B, F = 1, 4
+    x = torch.zeros(B, F, sk.N_ROWS, 3, dtype=torch.float64)
+    x[:, :, list(sk.BOW_R_ROWS)] = torch.eye(3, dtype=torch.float64)  # hair along x, through the frog at 0
+    tip = sk.FINGERTIPS_LEFT[1]  # the middle finger stops
+    x[0, :, tip] = torch.tensor([0.10, 0.0, 0.02])
+    guide = torch.zeros(B, F, 18, dtype=torch.float64)
+    guide[..., 4] = 1.0  # a string sounds
+    guide[..., 8] = 2 / 4  # finger 2
+    guide[0, 3, 4] = 0.0  # ... except in the last frame
+    points = torch.zeros(B, F, 2, 3, dtype=torch.float64)
+    points[0, :, 0] = torch.tensor([0.10, 0.0, 0.01])  # the stop point: the tip is 1 cm above it, less the pad
+    points[0, :, 1] = torch.tensor([0.30, 0.02, 0.0])  # 2 cm from the hair line
+    out = contact_losses(x, guide, points, torch.ones(B, F, dtype=torch.bool))
+    assert float(out["loss_contact"]) == pytest.approx(((0.01 - PRESS_HEIGHT_M) / CONTACT_SCALE_M) ** 2)
+    assert float(out["loss_bow_contact"]) == pytest.approx((0.02 / CONTACT_SCALE_M) ** 2)
+
+
+def test_an_m_trained_with_the_guide_as_input_uses_it(m_ckpt):  # noqa: F811
+    """The guide stream starts at zero (the unguided M); after it is trained, a guide changes the
+    sample, the classifier-free weight scales the change, and the training guide is dropped for a
+    share of the windows."""
+    from violin_lightning.models.motion_diffusion import MotionDiffusionModule
+
+    torch.manual_seed(0)
+    m = MotionDiffusionModule(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, n_performers=2, n_mels=N_MELS,
+                              fps=FPS, timesteps=20, compute_ard=False, guide_conditioning=True, guide_dropout=0.5)  # fmt: skip
+    m.set_stats({"motion_mean": np.zeros((77, 3), np.float32), "motion_std": np.ones((77, 3), np.float32),
+                 "mel_mean": np.zeros(N_MELS, np.float32), "mel_std": np.ones(N_MELS, np.float32)})  # fmt: skip
+    mel, perf = torch.randn(2, WINDOW, N_MELS), torch.zeros(2, dtype=torch.long)
+    g = torch.from_numpy(np.stack([stream(guide_from_notes(NOTES, WINDOW, FPS), WINDOW)] * 2))
+    kw = dict(steps=3, generator=window_generators(0, [0, 1]))
+    assert torch.equal(m.sample(mel, perf, guide=g, **kw), m.sample(mel, perf, **kw))  # zero-initialised stream
+    with torch.no_grad():
+        m.net.guide_in.weight.normal_(0, 0.5)
+        m.net.out.weight.normal_(0, 0.1)
+    plain, guided = m.sample(mel, perf, **kw), m.sample(mel, perf, guide=g, **kw)
+    strong = m.sample(mel, perf, guide=g, guidance_weight=3.0, **kw)
+    assert (guided - plain).abs().max() > 1e-4 and (strong - guided).abs().max() > 1e-4
+    batch = {"guide": torch.ones(64, WINDOW, 18)}
+    tg = m.training_guide(batch, torch.Generator().manual_seed(0))
+    kept = tg[:, 0, -1]
+    assert tg.shape == (64, WINDOW, 19) and 0.3 < float(kept.mean()) < 0.7 and set(kept.tolist()) <= {0.0, 1.0}

@@ -96,3 +96,28 @@ def test_features_and_flags_follow_the_plan():
         assert f[frame, g.strings[frame, 0]] == 1.0 and f[frame, :4].sum() == 1.0
     assert g.strings[10, 0] == 2 and not f[40, :5].any()  # A4 on the A string; a rest
     assert g.direction[10] == -g.direction[30] != 0  # every note its own stroke
+
+
+def test_the_cache_holds_each_takes_training_guide(takes):
+    """The prepared cache stores the guide planned from the take's own MIDI: its features, the stop
+    point of the stopping finger (on its string) and the bow's contact point (on the played string)."""
+    from violin_lightning.data import cache
+    from violin_lightning.data.guide import training_arrays
+
+    take, _, x = takes[0]
+    cfg = cache.feature_config({"fps": FPS})
+    arrays, _ = cache.compute_entry(take, cfg)
+    feats, points = training_arrays(notes_array(take.midi), len(x), FPS)
+    np.testing.assert_array_equal(arrays["guide"], feats)
+    np.testing.assert_array_equal(arrays["guide_points"], points)
+    g = guide_from_notes(notes_array(take.midi), len(x), FPS)
+    on = np.flatnonzero((g.strings[:, 0] >= 0) & (g.strings[:, 1] < 0))
+    assert len(on) > 100
+    B, _ = ins.string_endpoints()
+    u = ins.string_directions()
+    for f in on[::25]:
+        s = g.strings[f, 0]
+        np.testing.assert_allclose(points[f, 0], ins.stop_point(s, g.semitone[f, 0]), atol=1e-6)
+        r = points[f, 1] - B[s]
+        assert np.linalg.norm(r - (r @ u[s]) * u[s]) < 1e-6  # the contact point lies on the string
+    assert not points[g.strings[:, 0] < 0].any()

@@ -16,7 +16,6 @@ Usage: ``python -m violin_lightning.demo [--experiment demo] [--force] [--only S
 from __future__ import annotations
 
 import argparse
-import importlib
 import shutil
 import sys
 import time
@@ -25,28 +24,6 @@ from pathlib import Path
 from violin_lightning.ablate import _bin, ablate, run
 
 STAGES = ("data", "train-a", "judge-a", "train-t", "ablate", "report")
-#: Modules each stage needs; a stage whose modules are missing is reported, not faked.
-NEEDS = {
-    "data": ("violin_lightning.data.synthetic", "violin_lightning.data.datamodule"),
-    "train-a": ("violin_lightning.models.audio_generator",),
-    "judge-a": ("violin_lightning.models.audio_generator",),
-    "train-t": ("violin_lightning.models.transcriber",),
-    "ablate": ("violin_lightning.models.motion_diffusion", "violin_lightning.evaluate"),
-    "report": ("violin_lightning.metrics.table",),
-}
-
-
-def available(stage: str) -> bool:
-    for mod in NEEDS[stage]:
-        try:
-            m = importlib.import_module(mod)
-        except ImportError:
-            return False
-        if getattr(m, "NOT_YET_AVAILABLE", False):
-            return False
-    return True
-
-
 def stage_data(overrides: list[str]) -> None:
     import hydra
     from hydra import compose, initialize_config_dir
@@ -70,14 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     overrides = [f"experiment={a.experiment}", f"paths.runs_dir={a.runs_dir}"]
     runs = Path(a.runs_dir)
     stages = a.only or list(STAGES)
-    missing = [s for s in stages if not available(s)]
     t0 = time.time()
     timings: dict[str, float] = {}
     table = None
     for stage in stages:
-        if stage in missing:
-            print(f"[demo] {stage}: not yet available, skipped", flush=True)
-            continue
         t = time.time()
         print(f"[demo] {stage} ...", flush=True)
         if stage == "data":
@@ -106,9 +79,6 @@ def main(argv: list[str] | None = None) -> int:
         timings[stage] = time.time() - t
         print(f"[demo] {stage} done in {timings[stage]:.0f} s", flush=True)
     print(f"[demo] total {time.time() - t0:.0f} s: " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()))
-    if missing:
-        print(f"[demo] stages still missing: {', '.join(missing)}")
-        return 1
     return 0
 
 

@@ -16,7 +16,6 @@ semitone error, and bowing F1. With several ``seeds`` each M row is the mean ove
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
 from pathlib import Path
 
 import hydra
@@ -24,6 +23,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from violin_lightning import checkpoints, cli, utils, validate
+from violin_lightning.arms import guidance_for, resolve_arms
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.train import CONFIG_PATH
@@ -40,48 +40,6 @@ FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "ARD": ".4f", "ARD (ju
                 "T note F1": ".3f", "s/window": ".2f"}  # fmt: skip
 GROUP_COLUMNS = ["method", "metric", *REPORT_GROUPS]
 BASELINES = {"Mean pose": "mean", "Other take (GT)": "other_take", "Ground truth": "ground_truth"}
-
-
-def resolve_arms(ckpt) -> dict[str, dict]:
-    """``ckpt`` as ``{row name: {"ckpt": path, "guide": {...} or None}}``: a checkpoint path (one row, "M"), a
-    mapping, or a ``.yaml``/``.json`` file holding that mapping (names may hold any characters there). A
-    mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}}`` for a guided row
-    (:mod:`violin_lightning.models.guidance`); ``ckpt: mean`` with a guide in ``snap`` mode is the mean pose
-    snapped onto the guide."""
-    if isinstance(ckpt, DictConfig):
-        ckpt = OmegaConf.to_container(ckpt, resolve=True)
-    if not isinstance(ckpt, Mapping):
-        path = Path(str(ckpt))
-        if path.suffix not in (".yaml", ".yml", ".json"):
-            return {"M": {"ckpt": str(path), "guide": None}}
-        if not path.is_file():
-            raise InputError(f"{path}: the list of checkpoints to evaluate does not exist")
-        ckpt = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-        if not isinstance(ckpt, dict) or not ckpt:
-            raise InputError(f"{path}: expected a mapping {{row name: checkpoint path}}")
-    arms = {}
-    for k, v in ckpt.items():
-        spec = {"ckpt": str(v), "guide": None} if not isinstance(v, Mapping) else {"ckpt": str(v.get("ckpt")), "guide": v.get("guide")}
-        if spec["guide"] is not None and not isinstance(spec["guide"], Mapping):
-            raise InputError(f"ckpt: row {k!r}: guide must be a mapping {{source, mode, rows}}, got {spec['guide']!r}")
-        arms[str(k)] = spec
-    return arms
-
-
-def guidance_for(spec: dict | None, fps: float, pitch_min: int, t=None, context: str = "take", dm=None):
-    """The :class:`~violin_lightning.models.guidance.Guidance` of a row's ``guide`` settings (None: unguided);
-    ``context="take"``: each window's guide is its slice of the whole take's (as in long-form generation),
-    ``"window"``: each window is transcribed and planned alone."""
-    if not spec:
-        return None
-    from violin_lightning.models.guidance import Guidance
-
-    takes = dm.full_take if context == "take" else None
-    try:
-        return Guidance(source=spec.get("source", "t"), mode=spec.get("mode", "constrain"), rows=spec.get("rows", "contact"),
-                        fps=fps, pitch_min=pitch_min, transcriber=t, takes=takes, window=int(dm.window))  # fmt: skip
-    except ValueError as err:
-        raise InputError(f"guide: {err}") from None
 
 
 def _row(name: str, res: dict) -> tuple[dict, list[dict]]:
@@ -146,6 +104,7 @@ def evaluate(cfg: DictConfig) -> dict:
             group_rows += groups
             continue
         m = loaded[spec["ckpt"]]
+        validate.check_guide_mode(guidance.mode if guidance else "", m, f"M checkpoint {m.checkpoint_path} ({name})")
         m.set_audio_generator(a)
         m.set_judge(judge)
         m.guidance = guidance

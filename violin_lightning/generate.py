@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from violin_lightning import checkpoints, cli, export, geometry, render, validate
+from violin_lightning.data.guide import stream as guide_stream
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.seams import seam_jerk, smooth_seams
 from violin_lightning.models.guidance import guide_for_audio, snap_to_guide
@@ -56,14 +57,15 @@ def generate(
     mode: str = "autoregressive", overlap: float = 0.5, seed: int = 0, device: str = "auto", a_ckpt=None,
     video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
-    t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "contact",
+    t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "contact", guide_midi=None,
 ) -> dict:
     """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
     (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,
     ``fps``, ``window``, ``mode``, ``windows``, ``rounds``, ``seams`` (and ``seams_postfilter``),
     ``bvh_error_mm``, ``bvh_bone_variation_mm``, ``replay_notes``, ``timings`` (s per stage), ``rtf``
     (sampling s / audio s), ``rtf_total`` and ``messages``. ``guide``: "t" (T from ``t_ckpt`` transcribes the
-    audio), "tracker" or "none"; the motion follows it (``guide_mode`` "constrain" or "snap", ``guide_rows``
+    audio), "tracker", "midi" (the notes of ``guide_midi``, a MIDI file aligned to the audio) or "none"; the
+    motion follows it (``guide_mode`` "constrain" or "snap", ``guide_rows``
     "contact" or "hands"; :mod:`violin_lightning.models.guidance`) and ``transcription.mid`` is written.
     Bad input raises :class:`InputError`."""
     from violin_lightning.data.features import read_audio
@@ -82,6 +84,7 @@ def generate(
     m = checkpoints.load_m(ckpt, checkpoints.resolve_device(device))
     spec = checkpoints.data_spec(m, window)
     validate.check_window(spec.window, spec.n_prev, f"M checkpoint {ckpt}")
+    validate.check_guide_mode(guide_mode, m, f"M checkpoint {ckpt}")
     a, how = checkpoints.find_a(m, a_ckpt)
     t = checkpoints.load_t(t_ckpt, m.device) if guide == "t" else None
     if not 0 <= int(performer) < spec.n_performers:
@@ -96,14 +99,15 @@ def generate(
     _say(f"{audio_path.name}: {duration:.2f} s at {sr} Hz -> {F} frames at {spec.fps:g} fps; M windows of {W} frames "
          f"(from {spec.source}); {mode}, {sampler}" + (f"-{steps}" if sampler == "ddim" else "") + f", device {m.device}")  # fmt: skip
     t0 = time.perf_counter()
-    plan, notes, msg = guide_for_audio(guide, audio, sr, mel, spec.fps, W, t, int(seed))
+    plan, notes, msg = guide_for_audio(guide, audio, sr, mel, spec.fps, W, t, int(seed), guide_midi)
     note(msg)
     timings["transcribe"] = time.perf_counter() - t0
     with atomic_output_dir(out_dir, overwrite) as tmp:
         t0 = time.perf_counter()
         targets = plan.targets(guide_rows) if plan is not None and guide_mode == "constrain" else None
+        stream = guide_stream(plan, F) if plan is not None and m.hparams.get("guide_conditioning") else None
         lf = generate_long(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
-                           mode=mode, overlap=overlap, batch_windows=int(batch_windows), targets=targets)  # fmt: skip
+                           mode=mode, overlap=overlap, batch_windows=int(batch_windows), targets=targets, stream=stream)  # fmt: skip
         if plan is not None and guide_mode == "snap":
             lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
         if m.device.type == "cuda":
@@ -169,7 +173,7 @@ def _run(cfg) -> dict:
                     device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video), window=cfg.get("window"),
                     batch_windows=int(cfg.batch_windows), camera=str(cfg.camera), postfilter=bool(cfg.postfilter),
                     overwrite=bool(cfg.overwrite), guide=str(cfg.guide), t_ckpt=cfg.get("t_ckpt"),
-                    guide_mode=str(cfg.guide_mode), guide_rows=str(cfg.guide_rows))  # fmt: skip
+                    guide_mode=str(cfg.guide_mode), guide_rows=str(cfg.guide_rows), guide_midi=cfg.get("guide_midi"))  # fmt: skip
 
 
 def main() -> None:

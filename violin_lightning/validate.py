@@ -173,7 +173,7 @@ def _sampling(cfg: DictConfig, timesteps: int | None = None) -> None:
 
 def check_evaluate(cfg: DictConfig) -> None:
     """``violin-evaluate``: sampling options, window count, seeds, the checkpoints and the data."""
-    from violin_lightning.evaluate import resolve_arms
+    from violin_lightning.arms import resolve_arms
 
     _sampling(cfg)
     _number("n_windows", cfg.get("n_windows"), integer=True, low=1, allow_none=True)
@@ -206,9 +206,10 @@ def _guide(name: str, spec: Any) -> None:
 
     if not spec:
         return
-    extra = set(spec) - {"source", "mode", "rows"}
+    extra = set(spec) - {"source", "mode", "rows", "weight"}
     if extra:
-        raise InputError(f"{name}: unknown settings {sorted(extra)} (known: source, mode, rows)")
+        raise InputError(f"{name}: unknown settings {sorted(extra)} (known: source, mode, rows, weight)")
+    _number(f"{name}.weight", spec.get("weight", 1.0), low=0)
     _choice(f"{name}.source", spec.get("source", "t"), SOURCES)
     _choice(f"{name}.mode", spec.get("mode", "constrain"), MODES)
     _choice(f"{name}.rows", spec.get("rows", "contact"), TARGET_ROWS)
@@ -263,7 +264,7 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
     _number("window", window, integer=True, low=1, allow_none=True)
     _number("batch_windows", batch_windows, integer=True, low=1)
     _choice("camera", camera, CAMERAS)
-    _choice("guide", guide, ("t", "tracker", "none"))
+    _choice("guide", guide, ("t", "tracker", "midi", "none"))
     _guide("guide", {"mode": guide_mode, "rows": guide_rows})
 
 
@@ -278,6 +279,10 @@ def check_generate(cfg: DictConfig) -> None:
         _checkpoint("a_ckpt", cfg.a_ckpt, "A")
     check_generate_options(cfg.sampler, cfg.steps, cfg.eta, cfg.mode, cfg.overlap, cfg.performer, cfg.get("window"),
                            cfg.batch_windows, cfg.camera, cfg.get("seed", 0), cfg.guide, cfg.guide_mode, cfg.guide_rows)  # fmt: skip
+    if cfg.guide == "midi":
+        if not cfg.get("guide_midi"):
+            raise InputError("guide=midi needs guide_midi=<a MIDI file of the notes the audio plays>")
+        _file("guide_midi", cfg.guide_midi, "MIDI file")
     if cfg.guide == "t":
         if not cfg.get("t_ckpt") or not Path(str(cfg.t_ckpt)).is_file():
             raise InputError(f"t_ckpt: T checkpoint {cfg.get('t_ckpt')} does not exist; train T with `make train-t`, "
@@ -288,6 +293,13 @@ def check_generate(cfg: DictConfig) -> None:
     _writable_dir("out", out)
     if out.is_dir() and any(out.iterdir()) and not cfg.get("overwrite"):
         raise InputError(f"out: output folder {out} exists and is not empty; choose another out=... or overwrite=true")
+
+
+def check_guide_mode(mode: str, m, what: str) -> None:
+    """``condition`` feeds the guide to M as an input: only an M trained with ``guide_conditioning`` has one."""
+    if mode == "condition" and not m.hparams.get("guide_conditioning"):
+        raise InputError(f"guide_mode=condition: {what} was not trained with the guide as an input "
+                         "(model.guide_conditioning); use constrain or snap")  # fmt: skip
 
 
 def check_window(window: int, n_prev: int, what: str) -> None:

@@ -10,4 +10,4 @@ job:
     override_dirname:
       kv_sep: "="
       item_sep: ","
-      exclude_keys: [experiment, paths.root_dir, paths.output_dir, paths.runs_dir, paths.data_dir, paths.cache_dir, ckpt_path, link_name, seed_label]
+      exclude_keys: [experiment, paths.root_dir, paths.output_dir, paths.runs_dir, paths.data_dir, paths.cache_dir, ckpt_path, link_name]

@@ -10,6 +10,9 @@
         mel.npy      [F, n_mels] float32 log-mel (features.mel_spectrogram), not normalised
         midi.npy     [F, 3, P]  float32  rolls (features.midi_rolls)
         valid.npy    [F] bool            False on unfilled gaps
+        guide.npy    [F, 18] float32     the guide planned from the take's own MIDI (data.guide.Guide.features)
+        guide_points.npy [F, 2, 3] float32  its stop point (of the stopping finger) and the bow's contact point
+                                         on the played string (violin frame; zeros where there is none)
         info.json    name, performer, piece, n_frames, the gap report, the take's file stamps
         COMPLETE     written last; an entry without it is never read (it is rebuilt)
       stats-<key>.npz              per-channel mean/std of motion and mel, training split only
@@ -58,13 +61,14 @@ from tqdm import tqdm
 from violin_lightning import geometry
 from violin_lightning import skeleton as sk
 from violin_lightning.data import features
+from violin_lightning.data import guide as guide_mod
 from violin_lightning.data.take import TAKE_FILES, Take, TakeError, find_takes, incomplete_takes
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 COMPLETE = "COMPLETE"
 INFO = "info.json"
 #: Array files of an entry: name -> (trailing shape given the feature config, dtype).
-ARRAYS = ("motion", "violin", "mel", "midi", "valid")
+ARRAYS = ("motion", "violin", "mel", "midi", "valid", "guide", "guide_points")
 #: std floor for normalisation statistics (a constant channel would otherwise divide by zero).
 STD_FLOOR = 1e-4
 SPLITS = ("train", "val", "test")
@@ -234,6 +238,8 @@ def _expected_shapes(n: int, cfg: dict) -> dict[str, tuple[tuple[int, ...], np.d
         "mel": ((n, cfg["n_mels"]), np.dtype(np.float32)),
         "midi": ((n, 3, P), np.dtype(np.float32)),
         "valid": ((n,), np.dtype(bool)),
+        "guide": ((n, guide_mod.N_FEATURES), np.dtype(np.float32)),
+        "guide_points": ((n, 2, 3), np.dtype(np.float32)),
     }
 
 
@@ -253,6 +259,7 @@ def compute_entry(take: Take, cfg: dict) -> tuple[dict[str, np.ndarray], dict]:
     rep["notes"] = int(notes.shape[0])
     rep["notes_in_range"] = int(((np.rint(notes[:, 2]) >= cfg["pitch_min"]) & (np.rint(notes[:, 2]) <= cfg["pitch_max"])).sum())
     arrays = {"motion": motion, "violin": violin, "mel": mel, "midi": rolls, "valid": valid}
+    arrays["guide"], arrays["guide_points"] = guide_mod.training_arrays(notes, F, cfg["fps"])
     for k, a in arrays.items():
         if k != "valid" and not np.isfinite(a).all():
             raise ValueError(f"non-finite values in computed {k}")

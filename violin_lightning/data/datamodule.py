@@ -13,6 +13,8 @@ A batch is a dict (float tensors float32)::
     index     [B] long       the window's index in its split (validation/test: ``dataset(split)[index]``;
                              training: the global sample number ``g`` below); seeds per-window noise
     start     [B] long       the window's first frame in its take
+    guide     [B, F, 18]     the guide planned from the take's own MIDI (training M with a guide)
+    guide_points [B, F, 2, 3] its stop point and bow contact point (the contact losses)
 
 **Windows.** Validation/test windows start at ``0, hop, 2*hop, ...`` while the start is inside the
 take; the last partial window is padded. Training windows start anywhere a full window fits (a
@@ -45,8 +47,6 @@ rank draws its own windows (the rank is in the hash).
 
 from __future__ import annotations
 
-import json
-import os
 from collections import OrderedDict
 from pathlib import Path
 
@@ -125,6 +125,10 @@ def _window(store: _Store, t: int, start: int, window: int, n_prev: int, n_frame
     midi[:n] = a["midi"][start:end]
     mask = np.zeros(window, bool)
     mask[:n] = a["valid"][start:end]
+    guide = np.zeros((window, a["guide"].shape[1]), np.float32)
+    guide[:n] = a["guide"][start:end]
+    points = np.zeros((window, 2, 3), np.float32)
+    points[:n] = a["guide_points"][start:end]
     prev = np.zeros((n_prev, sk.N_ROWS, 3), np.float32)
     prev_mask = np.zeros(n_prev, bool)
     p0 = max(0, start - n_prev)
@@ -132,7 +136,8 @@ def _window(store: _Store, t: int, start: int, window: int, n_prev: int, n_frame
     if k:
         prev[n_prev - k :] = a["motion"][p0:start]
         prev_mask[n_prev - k :] = a["valid"][p0:start]
-    return {"motion": motion, "prev": prev, "prev_mask": prev_mask, "mel": mel, "midi": midi, "mask": mask}
+    return {"motion": motion, "prev": prev, "prev_mask": prev_mask, "mel": mel, "midi": midi, "mask": mask,
+            "guide": guide, "guide_points": points}
 
 
 def _to_item(w: dict[str, np.ndarray], performer: int, take: int, index: int, start: int) -> dict[str, torch.Tensor]:
@@ -555,11 +560,3 @@ def _plain(value):
     if isinstance(value, (DictConfig, ListConfig)):
         return OmegaConf.to_container(value, resolve=True)
     return value
-
-
-def write_split_file(path: os.PathLike | str, splits: dict[str, list[str]]) -> Path:
-    """Write ``{"train": [...], "val": [...], "test": [...]}`` for ``split_file``."""
-    path = Path(path)
-    path.write_text(json.dumps({s: list(splits.get(s, [])) for s in ("train", "val", "test")}, indent=1))
-    return path
-

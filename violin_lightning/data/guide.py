@@ -130,6 +130,15 @@ class Guide:
         return out
 
 
+def stream(guide: Guide | None, n_frames: int) -> np.ndarray:
+    """The conditioning stream ``[F, N_FEATURES + 1]`` of an M trained with the guide as a condition:
+    the guide's :meth:`Guide.features` and a presence flag (all zeros without a guide)."""
+    out = np.zeros((n_frames, N_FEATURES + 1), np.float32)
+    if guide is not None:
+        out[:, :N_FEATURES], out[:, N_FEATURES] = guide.features(), 1.0
+    return out
+
+
 def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np.ndarray | None = None):
     """The notes inside the frames, as a validated :class:`Score`, and the repair counts."""
     from violin_lightning.data.score import Score
@@ -200,3 +209,22 @@ def guide_from_notes(notes: np.ndarray, n_frames: int, fps: float, style=None, s
         direction=np.sign(np.where(np.abs(v) > 1e-6, v, 0.0)), bow_change=change, onset=onset, speed=v, beta=beta,
         contact=a, lift=lift, fingertips=tips, hand_base=hb, bow_pose=bow, repairs=repairs,
     )  # fmt: skip
+
+
+def training_arrays(notes: np.ndarray, n_frames: int, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """What the prepared cache stores of a take's guide (planned from its own MIDI, as a transcription
+    would give it: no slurs, the neutral style): ``features [F, N_FEATURES]`` and ``points [F, 2, 3]``,
+    the stop point of the stopping finger and the bow's contact point on the played string (zeros where
+    nothing sounds)."""
+    from violin_lightning.data.synthetic import contact_of
+
+    feats = np.zeros((n_frames, N_FEATURES), np.float32)
+    points = np.zeros((n_frames, 2, 3), np.float32)
+    g = guide_from_notes(notes, n_frames, fps) if len(notes) else None
+    if g is None:
+        return feats, points
+    on = g.strings[:, 0] >= 0
+    points[on, 0] = np.nan_to_num(g.stop[on, 0])
+    sigma = np.where(g.strings[:, 1] >= 0, g.strings[:, 0] + 0.5, g.strings[:, 0]).astype(np.float64)
+    points[on, 1] = contact_of(sigma[on], g.beta[on])
+    return g.features(), points

@@ -16,7 +16,6 @@ import tempfile
 import warnings
 import zipfile
 from collections import Counter
-from collections.abc import Iterable
 from dataclasses import replace
 from pathlib import Path
 
@@ -843,13 +842,3 @@ def corpus_scores(
         bar.set_postfix(parts=len(out))
     bar.close()
     return out
-
-
-def scores_summary(scores: Iterable[Score]) -> dict:
-    """Counts over ``scores``: number, notes, total duration (s)."""
-    scores = list(scores)
-    return {
-        "scores": len(scores),
-        "notes": int(sum(len(s.notes) for s in scores)),
-        "duration_s": float(sum(s.duration for s in scores)),
-    }

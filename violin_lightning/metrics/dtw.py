@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-__all__ = ["dtw_pairs", "dtw_numba", "dtw_torch", "compact_valid", "numba_threads"]
+__all__ = ["dtw_pairs", "dtw_numba", "dtw_torch", "compact_valid"]
 
 #: Rows of the cost matrix computed together in the numba kernel (each target frame is loaded once
 #: per block).
@@ -278,8 +278,3 @@ def dtw_pairs(
     if backend == "torch":
         return dtw_torch(a, b, n, band)
     raise ValueError(f"dtw: unknown backend {backend!r} (use 'auto', 'numba' or 'torch')")
-
-
-def numba_threads() -> int:
-    """Threads the numba kernel runs on (``NUMBA_NUM_THREADS`` / ``numba.set_num_threads``)."""
-    return numba.get_num_threads()

@@ -12,6 +12,8 @@ A :class:`Guidance` says where the guide's notes come from and how the motion fo
   onto the guide afterwards (:func:`snap_to_guide`), the simple baseline.
 * ``rows``: which rows (:meth:`~violin_lightning.data.guide.Guide.targets`): ``"contact"`` (the left
   fingertips and the bow) or ``"hands"`` (both hands and the bow).
+* An M trained with ``guide_conditioning`` also gets the guide as a condition (:meth:`Guidance.features`;
+  ``mode="condition"`` uses it alone, without constraining), with the classifier-free ``weight``.
 
 M's ``test_step`` and long-form generation use it; the baselines' rows of the table use its snap.
 """
@@ -27,15 +29,17 @@ from torch import Tensor
 
 from violin_lightning import geometry
 from violin_lightning import skeleton as sk
+from violin_lightning.errors import InputError
 
 SOURCES = ("t", "tracker", "midi")
-MODES = ("constrain", "snap")
+MODES = ("constrain", "snap", "condition")
 
 
 def guide_label(source: str = "t", mode: str = "constrain", rows: str = "contact") -> str:
     """A guide's name in a table row: ``guide (T)``, ``guide (true MIDI, hands)``, ``snap (T)``, ..."""
     src = {"t": "T", "tracker": "tracker", "midi": "true MIDI"}[source]
-    return f"{'guide' if mode == 'constrain' else 'snap'} ({src}{', hands' if rows == 'hands' else ''})"
+    name = {"constrain": "guide", "snap": "snap", "condition": "condition"}[mode]
+    return f"{name} ({src}{', hands' if rows == 'hands' and mode != 'condition' else ''})"
 
 
 @dataclass
@@ -55,6 +59,8 @@ class Guidance:
     #: otherwise each window is transcribed and planned alone.
     takes: Any = None
     window: int = 120
+    #: Classifier-free guidance weight for an M trained with the guide as a condition (1: conditional).
+    weight: float = 1.0
 
     def __post_init__(self) -> None:
         from violin_lightning.data.guide import TARGET_ROWS
@@ -130,6 +136,13 @@ class Guidance:
                 mask[b], value[b] = g.targets(self.rows)
         return torch.from_numpy(mask)[..., None].to(like.device), torch.from_numpy(value).to(like)
 
+    def features(self, guides: list, like: Tensor) -> Tensor:
+        """The guide stream ``[B, F, 19]`` of an M trained with ``guide_conditioning``: each window's
+        :meth:`~violin_lightning.data.guide.Guide.features` and a presence flag (zeros without a guide)."""
+        from violin_lightning.data.guide import stream
+
+        return torch.from_numpy(np.stack([stream(g, like.shape[1]) for g in guides])).to(like)
+
     def snap(self, pred: Tensor, guides: list) -> Tensor:
         """:func:`snap_to_guide` on every window with a guide."""
         out = pred.clone()
@@ -169,11 +182,12 @@ def snap_to_guide(x: np.ndarray, guide, sigma: float = 1.5) -> np.ndarray:
 
 
 def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray, fps: float, window: int,
-                    transcriber=None, seed: int = 0):  # fmt: skip
+                    transcriber=None, seed: int = 0, midi=None):  # fmt: skip
     """The guide of a whole piece for long-form generation: ``(Guide or None, notes [N, 4], message)``.
     ``source``: ``"t"`` (T reads ``mel [F, n_mels]``, :func:`~violin_lightning.models.longform.transcribe_long`),
-    ``"tracker"`` (the pitch tracker reads ``audio``) or ``"none"``. A transcription without a playable
-    note gives no guide (unguided motion) and says so."""
+    ``"tracker"`` (the pitch tracker reads ``audio``), ``"midi"`` (the notes of the MIDI file ``midi``: a
+    score the audio plays, aligned to it) or ``"none"``. A transcription without a playable note gives no
+    guide (unguided motion) and says so."""
     from violin_lightning.data.guide import guide_from_notes
     from violin_lightning.models.longform import transcribe_long
     from violin_lightning.models.transcriber import track_notes
@@ -187,10 +201,20 @@ def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray, fp
     elif source == "tracker":
         notes, how = track_notes(audio, sr, fps), "the pitch tracker (pyin)"
         notes = notes[notes[:, 0] < F / fps]
+    elif source == "midi":
+        import pretty_midi
+
+        from violin_lightning.data.features import notes_array
+
+        try:
+            notes = notes_array(pretty_midi.PrettyMIDI(str(midi)))
+        except Exception as err:
+            raise InputError(f"guide_midi: {midi} could not be read as MIDI ({type(err).__name__}: {err})") from None
+        how = f"the MIDI file {midi}"
     else:
-        raise ValueError(f"guide source must be t, tracker or none, got {source!r}")
+        raise ValueError(f"guide source must be t, tracker, midi or none, got {source!r}")
     guide = guide_from_notes(notes, F, fps, seed=seed) if len(notes) else None
     if guide is None:
         return None, notes, f"the transcription by {how} holds no playable note: generating unguided motion"
     fixed = f"; repaired: {guide.repairs}" if guide.repairs else ""
-    return guide, notes, f"guided by the transcription of {how}: {len(guide.notes)} notes{fixed}"
+    return guide, notes, f"guided by {'the transcription of ' if source != 'midi' else ''}{how}: {len(guide.notes)} notes{fixed}"

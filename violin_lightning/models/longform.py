@@ -120,6 +120,17 @@ def _targets_window(targets, start: int, W: int) -> tuple[np.ndarray, np.ndarray
     return mw, vw
 
 
+def _stream_windows(stream: np.ndarray | None, starts: list[int], W: int) -> torch.Tensor | None:
+    """The conditioning stream's windows ``[B, W, D]`` (zeros past the end: no guide there)."""
+    if stream is None:
+        return None
+    out = np.zeros((len(starts), W, stream.shape[1]), np.float32)
+    for b, s in enumerate(starts):
+        seg = stream[s : s + W]
+        out[b, : len(seg)] = seg
+    return torch.from_numpy(out)
+
+
 def _check_targets(targets, F: int) -> None:
     if targets is not None and len(targets[0]) != F:
         from violin_lightning.errors import InputError
@@ -128,10 +139,11 @@ def _check_targets(targets, F: int) -> None:
 
 
 def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings,
-                            targets=None) -> LongForm:  # fmt: skip
+                            targets=None, stream: np.ndarray | None = None) -> LongForm:  # fmt: skip
     """Windows of ``window`` frames one after another, each conditioned on the last ``n_prev`` frames of
     the previous one (the first with ``prev_mask`` False). ``mel [F, n_mels]`` log-mel (not normalised).
-    ``targets``: a guide's ``(mask [F, 77], value [F, 77, 3])`` imposed at every denoising step."""
+    ``targets``: a guide's ``(mask [F, 77], value [F, 77, 3])`` imposed at every denoising step;
+    ``stream``: its conditioning stream ``[F, 19]`` (an M trained with the guide as a condition)."""
     F, W, npv = mel.shape[0], int(window), int(m.hparams.n_prev)
     _check_targets(targets, F)
     starts = list(range(0, F, W))
@@ -151,14 +163,14 @@ def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, set
                 cm, cv = _targets_window(targets, s, W)
                 cons = (torch.from_numpy(cm)[None], torch.from_numpy(cv)[None])
             x0, _ = _sample(m, settings, mw[None], performer, [k], bar, prev=prev, prev_mask=pmask,
-                            mask=torch.from_numpy(valid)[None], constraint=cons)  # fmt: skip
+                            mask=torch.from_numpy(valid)[None], constraint=cons, guide=_stream_windows(stream, [s], W))  # fmt: skip
             out[s : s + W] = x0[0]
     return LongForm(out[:F], "autoregressive", W, 0, starts, junctions=starts[1:], rounds=len(starts))
 
 
 def generate_inpaint(
     m, mel: np.ndarray, performer: int, window: int, overlap: int, settings: SamplerSettings, batch_windows: int = 16,
-    targets=None,
+    targets=None, stream: np.ndarray | None = None,
 ) -> LongForm:
     """Overlapping windows (``overlap`` frames, ``1 <= overlap <= window // 2``) sampled jointly in rounds of
     up to ``batch_windows`` (see the module docstring), cross-faded with :func:`raised_cosine`.
@@ -179,7 +191,8 @@ def generate_inpaint(
         for r, ks in enumerate(rounds):
             B = len(ks)
             mels, valids = zip(*[pad_window(mel, starts[k], W) for k in ks], strict=True)
-            kw: dict = {"mask": torch.from_numpy(np.stack(valids)), "chain": ov}
+            kw: dict = {"mask": torch.from_numpy(np.stack(valids)), "chain": ov,
+                        "guide": _stream_windows(stream, [starts[k] for k in ks], W)}
             cmask = torch.zeros(B, W, sk.N_ROWS, 1, dtype=torch.bool)
             cval = torch.zeros(B, W, sk.N_ROWS, 3)
             if targets is not None:
@@ -212,15 +225,15 @@ def generate_inpaint(
 
 def generate_long(
     m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings, mode: str = "autoregressive",
-    overlap: float = 0.5, batch_windows: int = 16, targets=None,
+    overlap: float = 0.5, batch_windows: int = 16, targets=None, stream: np.ndarray | None = None,
 ) -> LongForm:
     """Long-form motion for ``mel [F, n_mels]`` in ``mode`` ("autoregressive" or "inpaint"; ``overlap``
     is a fraction of the window in (0, 0.5]); ``targets``: a guide's rows, imposed while sampling."""
     if mode == "autoregressive":
-        return generate_autoregressive(m, mel, performer, window, settings, targets)
+        return generate_autoregressive(m, mel, performer, window, settings, targets, stream)
     if mode == "inpaint":
         ov = max(1, min(int(round(float(overlap) * window)), window // 2))
-        return generate_inpaint(m, mel, performer, window, ov, settings, batch_windows, targets)
+        return generate_inpaint(m, mel, performer, window, ov, settings, batch_windows, targets, stream)
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
 
 

@@ -115,6 +115,7 @@ from torch import Tensor, nn
 from torchmetrics import MeanMetric
 
 from violin_lightning import skeleton
+from violin_lightning.data.guide import N_FEATURES as GUIDE_FEATURES
 from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.metrics.scorer import MotionScorer
 from violin_lightning.models.components.embeddings import TimestepEmbedding, sinusoidal_positions
@@ -156,6 +157,35 @@ def _diff_mask(mask: Tensor, order: int) -> Tensor:
     return m
 
 
+#: Scale of the contact losses: a 1 cm miss costs 1.
+CONTACT_SCALE_M = 0.01
+#: How far above the string a stopping fingertip's joint sits (the pad), along the violin's z (m).
+PRESS_HEIGHT_M = 0.0045
+
+
+def contact_losses(x: Tensor, guide: Tensor, points: Tensor, mask: Tensor) -> dict[str, Tensor]:
+    """ELGAR's contact terms on denormalised motion ``x [B, F, 77, 3]`` (violin frame, metres), with the
+    guide of the batch (``guide [B, F, 18]`` features, ``points [B, F, 2, 3]``: the stop point and the bow's
+    contact point): ``loss_contact``, the squared distance of the stopping fingertip (the guide's finger)
+    to its stop point (raised by the pad, :data:`PRESS_HEIGHT_M`), and ``loss_bow_contact``, the squared
+    distance of the bow's hair line to the contact point on the played string; each a mean over the
+    valid frames where the guide plays, in units of :data:`CONTACT_SCALE_M` squared."""
+    tips = x[:, :, list(skeleton.FINGERTIPS_LEFT)]  # [B, F, 4, 3]
+    finger = torch.round(guide[..., 8] * 4).long()  # 0 open, 1..4
+    sounding = (guide[..., 4] > 0.5) & mask.bool()
+    stopped = sounding & (finger > 0)
+    k = (finger - 1).clamp(0, 3)
+    tip = torch.gather(tips, 2, k[..., None, None].expand(-1, -1, 1, 3))[:, :, 0]
+    target = points[:, :, 0].to(x) + x.new_tensor([0.0, 0.0, PRESS_HEIGHT_M])
+    d_tip = ((tip - target) ** 2).sum(-1) / CONTACT_SCALE_M**2
+    t = x[:, :, skeleton.BOW_T_ROW]
+    b = x[:, :, list(skeleton.BOW_R_ROWS), 0]
+    b = b / b.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    r = points[:, :, 1].to(x) - t
+    d_bow = ((r - (r * b).sum(-1, keepdim=True) * b) ** 2).sum(-1) / CONTACT_SCALE_M**2
+    return {"loss_contact": _masked_mean(d_tip, stopped, 1), "loss_bow_contact": _masked_mean(d_bow, sounding, 1)}
+
+
 class MotionFusionNet(nn.Module):
     """M's network: input projection (motion/mel linears + cross-attention fusion), clean prefix,
     adaLN-conditioned :class:`SkipTransformer`, output linear. See the module docstring."""
@@ -175,6 +205,7 @@ class MotionFusionNet(nn.Module):
         n_performers: int,
         n_prev: int,
         n_mels: int,
+        guide_dim: int = 0,
     ) -> None:
         super().__init__()
         d = d_model
@@ -183,6 +214,13 @@ class MotionFusionNet(nn.Module):
         self.n_prev = n_prev
         self.motion_in = nn.Linear(N_COORDS, d)
         self.mel_in = nn.Linear(n_mels, d)
+        # A guide stream (guided training): per-frame guide features and a presence flag, fused with the
+        # mel tokens; zero-initialised, so that M starts as the unguided M.
+        self.guide_dim = int(guide_dim)
+        if self.guide_dim:
+            self.guide_in = nn.Linear(self.guide_dim + 1, d)
+            nn.init.zeros_(self.guide_in.weight)
+            nn.init.zeros_(self.guide_in.bias)
         self.prev_in = nn.Linear(N_COORDS, d)
         self.fusion_norm_q = nn.LayerNorm(d)
         self.fusion_norm_kv = nn.LayerNorm(d)
@@ -198,12 +236,15 @@ class MotionFusionNet(nn.Module):
         nn.init.zeros_(self.out.bias)
 
     def encode_context(
-        self, mel: Tensor, prev: Tensor | None, prev_mask: Tensor | None, mask: Tensor | None
+        self, mel: Tensor, prev: Tensor | None, prev_mask: Tensor | None, mask: Tensor | None, guide: Tensor | None = None
     ) -> dict[str, Tensor | None]:
-        """The parts that do not depend on ``x_t`` or ``t`` (reused over sampling steps)."""
+        """The parts that do not depend on ``x_t`` or ``t`` (reused over sampling steps). ``guide [B, F,
+        guide_dim + 1]``: guide features and a presence flag (zeros: no guide)."""
         B, Fr, _ = mel.shape
         pos = sinusoidal_positions(Fr, self.d_model, device=mel.device, dtype=mel.dtype)
         c = self.mel_in(mel)
+        if self.guide_dim:
+            c = c + self.guide_in(guide if guide is not None else mel.new_zeros(B, Fr, self.guide_dim + 1))
         kv = self.fusion_norm_kv(c + pos)
         mel_kpm = None if mask is None else ~mask.bool()
         if mel_kpm is not None:
@@ -260,10 +301,11 @@ class MotionFusionNet(nn.Module):
         prev: Tensor | None = None,
         prev_mask: Tensor | None = None,
         mask: Tensor | None = None,
+        guide: Tensor | None = None,
     ) -> Tensor:
         if not self.training:  # checked outside the training step (which the data module guards)
             self.check_performer(performer)
-        ctx = self.encode_context(mel, prev, prev_mask, mask)
+        ctx = self.encode_context(mel, prev, prev_mask, mask, guide)
         return self.denoise(xt, t, self.condition(t, performer), ctx)
 
 
@@ -368,6 +410,11 @@ class MotionDiffusionModule(L.LightningModule):
         val_seed: int = 0,
         oracle_measures: bool = True,
         noise_seed: int | None = 0,
+        guide_conditioning: bool = False,
+        guide_dropout: float = 0.3,
+        guide_jitter: float = 0.0,
+        contact_weight: float = 0.0,
+        bow_contact_weight: float = 0.0,
     ) -> None:
         super().__init__()
         if ard_weighting not in ARD_WEIGHTINGS:
@@ -390,7 +437,9 @@ class MotionDiffusionModule(L.LightningModule):
             adam_betas=[float(b) for b in adam_betas], val_sample_batches=int(val_sample_batches),
             val_sampler_steps=int(val_sampler_steps), val_seed=int(val_seed),
             oracle_measures=bool(oracle_measures),
-            noise_seed=None if noise_seed is None else int(noise_seed),
+            noise_seed=None if noise_seed is None else int(noise_seed), guide_conditioning=bool(guide_conditioning),
+            guide_dropout=float(guide_dropout), guide_jitter=float(guide_jitter), contact_weight=float(contact_weight),
+            bow_contact_weight=float(bow_contact_weight),
         )  # fmt: skip
         self.save_hyperparameters(hp)
         self.fps = hp["fps"]
@@ -401,6 +450,7 @@ class MotionDiffusionModule(L.LightningModule):
         self.net = MotionFusionNet(
             hp["d_model"], hp["n_heads"], hp["d_ff"], hp["n_enc"], hp["n_dec"], hp["dropout"], hp["norm_first"],
             hp["positions"], hp["max_len"], hp["fusion_heads"], hp["n_performers"], hp["n_prev"], hp["n_mels"],
+            GUIDE_FEATURES if hp["guide_conditioning"] else 0,
         )  # fmt: skip
         self.diffusion = GaussianDiffusion(
             hp["timesteps"], hp["schedule"], hp["linear_start"], hp["linear_end"]
@@ -623,11 +673,18 @@ class MotionDiffusionModule(L.LightningModule):
             else:
                 noise = torch.randn(x0.shape, generator=generator, device=generator.device).to(x0)
         xt = self.diffusion.q_sample(x0, t, noise)
-        x0_hat = self.net(xt, t, mel, batch["performer"], prev, prev_mask, mask)
+        guide = self.training_guide(batch, generator) if hp.guide_conditioning else None
+        x0_hat = self.net(xt, t, mel, batch["performer"], prev, prev_mask, mask, guide)
 
         out: dict[str, Tensor] = {}
         out["loss_pose"] = _masked_mean((x0_hat - x0) ** 2, mask, N_COORDS)
         loss = out["loss_pose"]
+        if hp.contact_weight > 0 or hp.bow_contact_weight > 0:
+            contact = contact_losses(self.motion_normalizer.denormalize(x0_hat), batch["guide"], batch["guide_points"], mask)
+            for key, w in (("loss_contact", hp.contact_weight), ("loss_bow_contact", hp.bow_contact_weight)):
+                if w > 0:
+                    out[key] = contact[key]
+                    loss = loss + w * out[key]
         if lam > 0:
             out["loss_ard"] = self.ard_loss(x0_hat, batch["midi"], mask, t)
             loss = loss + lam * out["loss_ard"]
@@ -642,6 +699,23 @@ class MotionDiffusionModule(L.LightningModule):
                 loss = loss + w * out[name]
         out["loss"] = loss
         return out
+
+    def training_guide(self, batch: dict, generator: torch.Generator | None = None) -> Tensor:
+        """The guide stream of a training batch ``[B, F, GUIDE_FEATURES + 1]``: the take's own guide
+        (``batch["guide"]``) with a presence flag, dropped for a ``guide_dropout`` share of the windows (so
+        that one M serves with and without a guide) and shifted by up to ``guide_jitter`` frames (the
+        timing errors a transcription makes)."""
+        g = batch["guide"].to(self.net.out.weight)
+        B, Fr = g.shape[:2]
+        dev = g.device
+        u = torch.rand(B, generator=generator, device=generator.device if generator is not None else dev).to(dev)
+        keep = (u >= self.hparams.guide_dropout).to(g.dtype)
+        j = int(round(self.hparams.guide_jitter))
+        if j > 0:
+            shifts = torch.randint(-j, j + 1, (B,), generator=generator, device=generator.device if generator is not None else dev)
+            g = torch.stack([torch.roll(g[b], int(shifts[b]), dims=0) for b in range(B)])
+        flag = torch.ones(B, Fr, 1, dtype=g.dtype, device=dev)
+        return torch.cat([g, flag], -1) * keep[:, None, None]
 
     def ard_loss(self, x0_hat: Tensor, midi: Tensor, mask: Tensor, t: Tensor) -> Tensor:
         """L_ARD: masked mean over frames of ``w_t · ||MIDI - A(denorm(x0_hat))||²`` (squared L2 over
@@ -695,6 +769,8 @@ class MotionDiffusionModule(L.LightningModule):
         chain: int = 0,
         on_step: Callable[[], None] | None = None,
         return_free: bool = False,
+        guide: Tensor | None = None,
+        guidance_weight: float = 1.0,
     ) -> Tensor | tuple[Tensor, Tensor]:
         """Generate motion ``[B, F, 77, 3]`` (violin-local, metres, denormalised) for the log-mel
         ``mel [B, F, n_mels]`` (not normalised) and ``performer [B]`` (indices). The one sampler:
@@ -711,7 +787,10 @@ class MotionDiffusionModule(L.LightningModule):
         its clean prefix is window ``b−1``'s estimate of the ``n_prev`` frames before those (``prev``
         and ``prev_mask`` then apply to window 0 only). ``on_step`` is called once per network
         evaluation (progress). ``return_free``: also return the network's last prediction before
-        anything was imposed. Runs in eval mode and restores the previous mode."""
+        anything was imposed. ``guide [B, F, 19]``: the guide stream (features and a presence flag; an M
+        trained with ``guide_conditioning``), with classifier-free ``guidance_weight`` (1: the conditional
+        prediction alone; w: ``x0_uncond + w (x0_cond - x0_uncond)``, two network calls a step). Runs in
+        eval mode and restores the previous mode."""
         self.motion_normalizer.require_initialized("MotionDiffusionModule motion normaliser")
         self.mel_normalizer.require_initialized("MotionDiffusionModule mel normaliser")
         was_training = self.training
@@ -726,7 +805,8 @@ class MotionDiffusionModule(L.LightningModule):
             prev_n = None if prev is None else norm.normalize(prev.to(dev, dtype))
             prev_mask = None if prev_mask is None else prev_mask.to(dev).bool()
             mask = None if mask is None else mask.to(dev)
-            ctx = self.net.encode_context(mel_n, prev_n, prev_mask, mask)
+            g = None if guide is None or not self.net.guide_dim else guide.to(dev, dtype)
+            ctx = self.net.encode_context(mel_n, prev_n, prev_mask, mask, g)
             B, Fr = mel.shape[:2]
             cons = None
             if constraint is not None:
@@ -735,10 +815,19 @@ class MotionDiffusionModule(L.LightningModule):
                 cval = cval.expand(B, Fr, skeleton.N_ROWS, 3) if cval.dim() == 4 else cval
                 cons = (cmask.to(dev), norm.normalize(cval))
             tie = _WindowChain(int(chain), B, Fr, self.net, ctx, prev_n, prev_mask)
+            w = float(guidance_weight)
+            tie_u = None
+            if g is not None and w != 1.0:
+                tie_u = _WindowChain(int(chain), B, Fr, self.net, self.net.encode_context(mel_n, prev_n, prev_mask, mask),
+                                     prev_n, prev_mask)  # fmt: skip
             state: dict[str, Tensor] = {}
 
             def model_fn(xt: Tensor, t: Tensor) -> Tensor:
-                x0 = self.net.denoise(xt, t, self.net.condition(t, performer), tie.context(state.get("x0")))
+                cond = self.net.condition(t, performer)
+                x0 = self.net.denoise(xt, t, cond, tie.context(state.get("x0")))
+                if tie_u is not None:
+                    x0_u = self.net.denoise(xt, t, cond, tie_u.context(state.get("x0")))
+                    x0 = x0_u + w * (x0 - x0_u)
                 state["free"] = x0
                 if cons is not None:  # imposed here too, so that the chain and the prefixes see it
                     x0 = torch.where(cons[0], cons[1], x0)
@@ -793,10 +882,12 @@ class MotionDiffusionModule(L.LightningModule):
         if guidance is not None:  # the guide is read from the batch's audio (or, as the upper bound, its MIDI)
             guides, notes = guidance.batch_guides(batch)
             cons = guidance.constraint(guides, batch["motion"]) if guidance.mode == "constrain" else None
+        feats = guidance.features(guides, batch["motion"]) if guidance is not None and hp.guide_conditioning else None
         pred = self.sample(
             batch["mel"], batch["performer"], batch.get("prev"), batch.get("prev_mask"), steps=int(cfg["steps"]),
             sampler=str(cfg["sampler"]), eta=float(cfg["eta"]), mask=mask,
-            generator=window_generators(int(cfg["seed"]), index.tolist()), constraint=cons,
+            generator=window_generators(int(cfg["seed"]), index.tolist()), constraint=cons, guide=feats,
+            guidance_weight=guidance.weight if guidance is not None else 1.0,
         )  # fmt: skip
         if guidance is not None and guidance.mode == "snap":
             pred = guidance.snap(pred, guides)

@@ -1,6 +1,0 @@
-# @package _global_
-trainer:
-  max_steps: 20
-  limit_val_batches: 2
-  limit_test_batches: 2
-  val_check_interval: 10

@@ -1,5 +1,0 @@
-defaults:
-  - cpu
-accelerator: gpu
-devices: 1
-precision: bf16-mixed

@@ -1,0 +1,160 @@
+"""``make study``: what guided generation buys, with seeds, compute and every lever, outside ``make demo``.
+
+Stages (each trains what it needs with ``violin-train-m``, skipping runs whose checkpoint exists, and
+scores its rows with ``violin-evaluate`` on the test split; every table is written by the one table
+writer, and ``study.json`` records the wall time of each stage):
+
+1. seeds    the unguided M (the paper's, λ_ARD = 0) trained with 3 seeds at the demo's 1,800 steps; each
+            scored unguided and with the default guide (T's transcription): mean ± std over seeds.
+2. scaling  the same M at 1,800, 5,400 and 16,200 steps (seed 0): how much of the gain is the guide and
+            how much is compute.
+3. levers   every way M may follow the guide, at equal steps: constrained while sampling (the fingertips
+            and bow, or both hands), the post-hoc snap, the guide as a condition (classifier-free, with a
+            clean or a jittered training guide), the contact losses in training, and λ_ARD on top.
+
+Usage: ``python -m violin_lightning.study [--experiment demo] [--only seeds scaling levers]
+[--runs-dir runs/study] [--steps 1800]``; it needs A, the judge A and T (``make demo`` trains them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from violin_lightning.ablate import _bin, default_guide, run
+from violin_lightning.models.guidance import guide_label
+
+STAGES = ("seeds", "scaling", "levers")
+SEEDS = (0, 1, 2)
+SCALING = (1, 3, 9)  # multiples of the base steps: 1,800, 5,400 and 16,200 at the demo's sizes
+
+
+def train_m(name: str, root: Path, overrides: list[str], steps: int, extra: list[str] = ()) -> Path:
+    """Train one M (phase 1 only: λ_ARD = 0 for ``steps``) into ``root/name``, unless it exists."""
+    ckpt = root / name / "checkpoints" / "last.ckpt"
+    if ckpt.exists():
+        print(f"[study] {name}: reusing {ckpt}", flush=True)
+        return ckpt
+    run([_bin("violin-train-m"), *overrides, f"trainer.max_steps={steps}", f"callbacks.two_phase.switch_step={steps}",
+         "model.lambda_ard=0", "link_name=null", "callbacks.two_phase.link=null", f"hydra.run.dir={root / name}",
+         *extra])  # fmt: skip
+    return ckpt
+
+
+def score(rows: dict, root: Path, name: str, overrides: list[str]) -> Path:
+    """Score ``rows`` (``violin-evaluate`` arms) into ``root/name.md``; returns the CSV."""
+    spec = root / f"{name}.arms.yaml"
+    OmegaConf.save(OmegaConf.create(rows), spec)
+    run([_bin("violin-evaluate"), *overrides, f"ckpt={spec}", f"out={root / name}", f"hydra.run.dir={root / (name + '_run')}"])
+    return (root / name).with_suffix(".csv")
+
+
+def _pair(ckpt: Path, tag: str) -> dict:
+    guide = default_guide()
+    return {tag: str(ckpt), f"{tag} + {guide_label(**guide)}": {"ckpt": str(ckpt), "guide": guide}}
+
+
+def stage_seeds(root: Path, ov: list[str], steps: int) -> None:
+    rows = {}
+    for s in SEEDS:
+        rows |= _pair(train_m(f"m_seed{s}_{steps}", root, ov, steps, [f"seed={s}"]), f"M seed {s}")
+    csv = score(rows, root, "seeds", ov)
+    write_spread(csv, root / "seeds_summary")
+
+
+def write_spread(csv: Path, out: Path) -> None:
+    """Mean ± std over the seeds of each arm (rows named ``M seed <s>`` and ``M seed <s> + ...``)."""
+    import numpy as np
+
+    from violin_lightning.evaluate import COLUMNS, FLOAT_FORMAT
+    from violin_lightning.metrics.table import read_table, write_table
+
+    rows, protocol = read_table(csv)
+    arms: dict[str, list[dict]] = {}
+    for r in rows:
+        if r["method"].startswith("M seed "):
+            arm = re.sub(r"^M seed \d+", "M", r["method"])
+            arms.setdefault(arm, []).append(r)
+    out_rows = []
+    for arm, rs in arms.items():
+        for stat, fn in (("mean", np.mean), ("std", np.std)):
+            row = {"method": f"{arm} ({stat} over {len(rs)} seeds)"}
+            for c in COLUMNS[1:]:
+                vals = [float(r[c]) for r in rs if r.get(c) not in (None, "")]
+                row[c] = float(fn(vals)) if vals else None
+            out_rows.append(row)
+    write_table(out_rows, out, COLUMNS, protocol | {"seeds": list(SEEDS)}, title="Seeds of M (mean and std)",
+                float_format=FLOAT_FORMAT)  # fmt: skip
+
+
+def stage_scaling(root: Path, ov: list[str], steps: int) -> None:
+    rows = {}
+    for k in SCALING:
+        rows |= _pair(train_m(f"m_seed0_{k * steps}", root, ov, k * steps), f"M {k * steps} steps")
+    score(rows, root, "scaling", ov)
+
+
+def stage_levers(root: Path, ov: list[str], steps: int, runs: Path) -> None:
+    base = train_m(f"m_seed0_{steps}", root, ov, steps)
+    cond = train_m(f"m_cond_{steps}", root, ov, steps, ["model.guide_conditioning=true"])
+    jit = train_m(f"m_cond_jitter_{steps}", root, ov, steps, ["model.guide_conditioning=true", "model.guide_jitter=2"])
+    contact = train_m(f"m_contact_{steps}", root, ov, steps, ["model.contact_weight=0.1", "model.bow_contact_weight=0.1"])
+    t = {"source": "t"}
+    rows = {
+        "M (unguided)": str(base),
+        "M + guide (T)": {"ckpt": str(base), "guide": t | {"mode": "constrain", "rows": "contact"}},
+        "M + guide (T, hands)": {"ckpt": str(base), "guide": t | {"mode": "constrain", "rows": "hands"}},
+        "M + snap (T)": {"ckpt": str(base), "guide": t | {"mode": "snap"}},
+        "M cond (no guide)": str(cond),
+        "M cond + condition (T)": {"ckpt": str(cond), "guide": t | {"mode": "condition"}},
+        "M cond + condition (T, w=2)": {"ckpt": str(cond), "guide": t | {"mode": "condition", "weight": 2.0}},
+        "M cond + guide (T)": {"ckpt": str(cond), "guide": t | {"mode": "constrain"}},
+        "M cond jitter + condition (T)": {"ckpt": str(jit), "guide": t | {"mode": "condition"}},
+        "M contact loss (unguided)": str(contact),
+        "M contact loss + guide (T)": {"ckpt": str(contact), "guide": t | {"mode": "constrain"}},
+        "Mean pose + snap (T)": {"ckpt": "mean", "guide": t | {"mode": "snap"}},
+    }
+    lam1 = sorted(runs.glob("m/ablate/*/lambda_ard_1.0/checkpoints/last.ckpt"))
+    if lam1:  # λ_ARD on top of the guide: the demo's λ = 1 arm (1,800 + 300 steps)
+        rows["M λ_ARD=1 (demo) + guide (T)"] = {"ckpt": str(lam1[-1]), "guide": t | {"mode": "constrain"}}
+    score(rows, root, "levers", ov)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--experiment", default="demo")
+    p.add_argument("--only", nargs="+", choices=STAGES, help="run only these stages")
+    p.add_argument("--runs-dir", default="runs", help="where A, the judge A and T are (default: runs)")
+    p.add_argument("--steps", type=int, default=1800, help="M's training steps at equal compute (default 1800)")
+    a = p.parse_args(argv)
+    runs = Path(a.runs_dir)
+    root = runs / "study"
+    root.mkdir(parents=True, exist_ok=True)
+    ov = [f"experiment={a.experiment}", f"paths.runs_dir={runs}"]
+    for need in ("a/latest.ckpt", "a/judge.ckpt", "t/latest.ckpt"):
+        if not (runs / need).exists():
+            print(f"study: error: {runs / need} does not exist; run `make demo` first", file=sys.stderr)
+            return 2
+    timings: dict[str, float] = {}
+    log = root / "study.json"
+    for stage in a.only or STAGES:
+        t0 = time.time()
+        print(f"[study] {stage} ...", flush=True)
+        {"seeds": lambda: stage_seeds(root, ov, a.steps), "scaling": lambda: stage_scaling(root, ov, a.steps),
+         "levers": lambda: stage_levers(root, ov, a.steps, runs)}[stage]()  # fmt: skip
+        timings[stage] = time.time() - t0
+        old = json.loads(log.read_text()) if log.exists() else {}
+        log.write_text(json.dumps(old | {f"{stage}_seconds": timings[stage]}, indent=1))
+        print(f"[study] {stage} done in {timings[stage]:.0f} s", flush=True)
+    print("[study] " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + f"; tables in {root}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
