@@ -31,4 +31,4 @@ guide: t
 guide_midi: null
 t_ckpt: ${paths.runs_dir}/t/latest.ckpt
 guide_mode: constrain  # constrain (while sampling) or snap (afterwards)
-guide_rows: contact    # contact (left fingertips and bow) or hands (both hands and bow)
+guide_rows: hands      # hands (both hands and the bow) or contact (the left fingertips and the bow)

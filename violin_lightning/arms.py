@@ -51,7 +51,7 @@ def guidance_for(spec: dict | None, fps: float, pitch_min: int, t=None, context:
 
     takes = dm.full_take if context == "take" else None
     try:
-        return Guidance(source=spec.get("source", "t"), mode=spec.get("mode", "constrain"), rows=spec.get("rows", "contact"),
+        return Guidance(source=spec.get("source", "t"), mode=spec.get("mode", "constrain"), rows=spec.get("rows", "hands"),
                         fps=fps, pitch_min=pitch_min, transcriber=t, takes=takes, window=int(dm.window),
                         weight=float(spec.get("weight", 1.0)))  # fmt: skip
     except ValueError as err:

@@ -57,7 +57,7 @@ def generate(
     mode: str = "autoregressive", overlap: float = 0.5, seed: int = 0, device: str = "auto", a_ckpt=None,
     video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
-    t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "contact", guide_midi=None,
+    t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None,
 ) -> dict:
     """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
     (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,

@@ -108,8 +108,8 @@ def stage_levers(root: Path, ov: list[str], steps: int, runs: Path) -> None:
     t = {"source": "t"}
     rows = {
         "M (unguided)": str(base),
-        "M + guide (T)": {"ckpt": str(base), "guide": t | {"mode": "constrain", "rows": "contact"}},
-        "M + guide (T, hands)": {"ckpt": str(base), "guide": t | {"mode": "constrain", "rows": "hands"}},
+        "M + guide (T, fingertips)": {"ckpt": str(base), "guide": t | {"mode": "constrain", "rows": "contact"}},
+        "M + guide (T)": {"ckpt": str(base), "guide": t | {"mode": "constrain", "rows": "hands"}},
         "M + snap (T)": {"ckpt": str(base), "guide": t | {"mode": "snap"}},
         "M cond (no guide)": str(cond),
         "M cond + condition (T)": {"ckpt": str(cond), "guide": t | {"mode": "condition"}},

@@ -155,3 +155,23 @@ def atomic_output_dir(out_dir: Path, overwrite: bool = False):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def atomic_write(path: Path, write: Callable[[str], object], keep_suffix: bool = False) -> Path:
+    """Write a file atomically: ``write(tmp)`` fills a temporary sibling, renamed to ``path`` when it
+    returns and removed when it raises. ``keep_suffix``: the temporary name ends in ``path``'s suffix
+    (for writers that insist on it)."""
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    suffix = f".tmp{path.suffix}" if keep_suffix else ".tmp"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem if keep_suffix else path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

@@ -212,7 +212,7 @@ def _guide(name: str, spec: Any) -> None:
     _number(f"{name}.weight", spec.get("weight", 1.0), low=0)
     _choice(f"{name}.source", spec.get("source", "t"), SOURCES)
     _choice(f"{name}.mode", spec.get("mode", "constrain"), MODES)
-    _choice(f"{name}.rows", spec.get("rows", "contact"), TARGET_ROWS)
+    _choice(f"{name}.rows", spec.get("rows", "hands"), TARGET_ROWS)
 
 
 def check_compatible(m, data: Any, what: str) -> None:
@@ -248,7 +248,7 @@ def _device(name: str, device: Any) -> None:
 
 def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overlap: Any, performer: Any, window: Any,
                            batch_windows: Any, camera: str, seed: Any = 0, guide: str = "none",
-                           guide_mode: str = "constrain", guide_rows: str = "contact") -> None:  # fmt: skip
+                           guide_mode: str = "constrain", guide_rows: str = "hands") -> None:  # fmt: skip
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
     :func:`violin_lightning.generate.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS

@@ -505,15 +505,9 @@ class Manifest:
 
 
 def _atomic_write_bytes(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from violin_lightning.utils import atomic_write
+
+    atomic_write(path, write)
 
 
 def manifest_path(data_dir: Path, cache_dir: Path, cfg: dict, split: dict) -> Path:

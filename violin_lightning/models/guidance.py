@@ -35,11 +35,12 @@ SOURCES = ("t", "tracker", "midi")
 MODES = ("constrain", "snap", "condition")
 
 
-def guide_label(source: str = "t", mode: str = "constrain", rows: str = "contact") -> str:
-    """A guide's name in a table row: ``guide (T)``, ``guide (true MIDI, hands)``, ``snap (T)``, ..."""
+def guide_label(source: str = "t", mode: str = "constrain", rows: str = "hands") -> str:
+    """A guide's name in a table row: ``guide (T)`` (both hands and the bow constrained), ``guide (T,
+    fingertips)`` (the left fingertips and the bow), ``guide (true MIDI)``, ``snap (T)``, ..."""
     src = {"t": "T", "tracker": "tracker", "midi": "true MIDI"}[source]
     name = {"constrain": "guide", "snap": "snap", "condition": "condition"}[mode]
-    return f"{name} ({src}{', hands' if rows == 'hands' and mode != 'condition' else ''})"
+    return f"{name} ({src}{', fingertips' if rows == 'contact' and mode == 'constrain' else ''})"
 
 
 @dataclass
@@ -49,7 +50,7 @@ class Guidance:
 
     source: str = "t"
     mode: str = "constrain"
-    rows: str = "contact"
+    rows: str = "hands"
     fps: float = 30.0
     pitch_min: int = 55
     seed: int = 0
