@@ -2,16 +2,18 @@
 MIDI: the same motion, MIDI and metadata, another timbre. For measuring how guided generation fares on
 audio that is not the training synthesiser's, and for training on a mix of timbres.
 
-    python scripts/retimbre.py data/demo data/demo_fs [--suffix _fs] [--splits test]
+    python scripts/retimbre.py data/demo data/demo_fs                   # FluidSynth copies only
+    python scripts/retimbre.py data/demo data/demo_mix --with-originals # both timbres, to train T on
 
 Each take ``<name>`` is written as ``<name><suffix>`` (same piece, so the same split); ``--only-pieces``
-limits the copy to some pieces. Needs the ``fluidsynth`` CLI and a GM soundfont
+limits the copy to some pieces; ``--with-originals`` also links the original takes into ``dst``. Needs the ``fluidsynth`` CLI and a GM soundfont
 (``apt install fluidsynth fluid-soundfont-gm``).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -28,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dst", type=Path)
     p.add_argument("--suffix", default="_fs")
     p.add_argument("--only-pieces", nargs="*", default=None, help="copy only these pieces")
+    p.add_argument("--with-originals", action="store_true", help="also hard-link the original takes into DST")
     a = p.parse_args(argv)
     if not fluidsynth_available():
         print("retimbre: error: fluidsynth or a GM soundfont is not installed", file=sys.stderr)
@@ -42,6 +45,11 @@ def main(argv: list[str] | None = None) -> int:
         t.name = d.name + a.suffix
         t.extra = dict(t.extra, audio="fluidsynth")
         t.save(a.dst / t.name)
+        if a.with_originals and not (a.dst / d.name).exists():
+            (a.dst / d.name).mkdir(parents=True)
+            for f in d.iterdir():
+                if f.is_file():
+                    os.link(f, a.dst / d.name / f.name)
     print(f"{len(takes)} takes rendered with FluidSynth into {a.dst}")
     return 0
 

@@ -53,8 +53,17 @@ zero-initialised ``Linear(d -> 77·3)`` gives x0_hat (so x0_hat starts at the me
   its own. A is frozen; the gradient flows through A into M. Only computed while ``lambda_ard > 0``.
 * ``loss_velocity`` / ``loss_acceleration`` = masked MSE of first / second differences along time
   (normalised space); only computed when their weights are > 0 (default 0, the paper's setting).
+* ``loss_contact`` / ``loss_bow_contact`` (guided training, beyond the paper; ELGAR's HICL and BICL):
+  :func:`contact_losses` against the training guide of the batch, weighted by ``contact_weight`` and
+  ``bow_contact_weight`` (default 0, off).
 * ``loss`` = ``loss_pose + lambda_ard · loss_ard + velocity_weight · loss_velocity +
-  acceleration_weight · loss_acceleration``.
+  acceleration_weight · loss_acceleration`` (+ the contact terms).
+
+**The guide as a condition** (``guide_conditioning``, beyond the paper; default off): the guide's
+per-frame features and a presence flag (:func:`violin_lightning.data.guide.stream`) are projected by a
+zero-initialised linear layer and added to the mel tokens; in training the take's own guide (from the
+prepared cache) is dropped for a ``guide_dropout`` share of the windows (classifier-free: one M with
+and without a guide) and shifted by up to ``guide_jitter`` frames.
 
 **A, the frozen audio generator** (``docs/design.md``, rules of the house). A is loaded from
 ``a_checkpoint`` with ``AudioGeneratorModule.load_frozen`` at fit start (``setup("fit")``) when it
@@ -83,7 +92,7 @@ from its own file (``a_checkpoint``), never from M's checkpoint.
 weights into M at ``on_validation_epoch_start`` (before any ``validation_step``) and back at
 ``on_validation_epoch_end``, so the validation samples below come from the EMA weights; checkpoints
 hold the EMA weights in ``state_dict`` (the live ones in ``current_model_state``), so
-``load_from_checkpoint`` for generation gets the EMA model. Use ``use_buffers=False`` so that the
+:func:`violin_lightning.checkpoints.load_m` gets the EMA model. Use ``use_buffers=False`` so that the
 buffers (statistics, schedule) are copied, not averaged.
 
 **Validation and test.** Every batch: ``val/loss_pose`` at seeded timesteps and noise (``val_seed``).

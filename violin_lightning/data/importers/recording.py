@@ -31,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 import pretty_midi
-import soundfile as sf
 
 from violin_lightning import skeleton as sk
 from violin_lightning.data.importers import processing as pr
@@ -340,15 +339,11 @@ def take_gaps(joints: np.ndarray, violin: np.ndarray, bow: np.ndarray, max_gap_f
 
 
 def read_audio(path: Path) -> tuple[np.ndarray, int]:
-    try:
-        y, sr = sf.read(path, dtype="float32", always_2d=True)
-    except Exception as e:  # soundfile.LibsndfileError (a RuntimeError), OSError ...
-        raise RecordingError(path, f"unreadable audio ({type(e).__name__}: {e})") from e
-    if y.shape[0] == 0:
-        raise RecordingError(path, "audio has no samples")
-    y = y[:, 0] if y.shape[1] == 1 else y.mean(axis=1)
-    if not np.isfinite(y).all():
-        raise RecordingError(path, "audio contains non-finite samples")
+    """Mono float32 audio of a recording (any format the project reads, :func:`~violin_lightning.data.features.read_audio`)."""
+    from violin_lightning.data.features import read_audio as read_any
+
+    y, sr = read_any(path)
+    y = y.mean(axis=1) if y.ndim == 2 else y
     return np.ascontiguousarray(y, np.float32), int(sr)
 
 
