@@ -176,3 +176,17 @@ def test_an_m_trained_with_the_guide_as_input_uses_it(m_ckpt):  # noqa: F811
     tg = m.training_guide(batch, torch.Generator().manual_seed(0))
     kept = tg[:, 0, -1]
     assert tg.shape == (64, WINDOW, 19) and 0.3 < float(kept.mean()) < 0.7 and set(kept.tolist()) <= {0.0, 1.0}
+
+
+def test_m_records_which_guide_it_was_trained_with():
+    from violin_lightning.models.motion_diffusion import GUIDE_REF_KEY, MotionDiffusionModule
+
+    kw = dict(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, n_performers=2, n_mels=N_MELS, fps=FPS, timesteps=10)
+    for extra, expect in (({}, "none"), ({"guide_conditioning": True, "guide_jitter": 2}, "jittered by up to 2 frames, as a condition"),
+                          ({"contact_weight": 0.1}, "in the contact losses")):  # fmt: skip
+        ckpt: dict = {"state_dict": {}}
+        m = MotionDiffusionModule(**kw, **extra)
+        m.set_stats({"motion_mean": np.zeros((77, 3), np.float32), "motion_std": np.ones((77, 3), np.float32),
+                     "mel_mean": np.zeros(N_MELS, np.float32), "mel_std": np.ones(N_MELS, np.float32)})  # fmt: skip
+        m.on_save_checkpoint(ckpt)
+        assert ckpt[GUIDE_REF_KEY] == m.training_guide_source() and expect in ckpt[GUIDE_REF_KEY]

@@ -100,7 +100,7 @@ def generate(
          f"(from {spec.source}); {mode}, {sampler}" + (f"-{steps}" if sampler == "ddim" else "") + f", device {m.device}")  # fmt: skip
     t0 = time.perf_counter()
     plan, notes, msg = guide_for_audio(guide, audio, sr, mel, spec.fps, W, t, int(seed), guide_midi)
-    note(msg)
+    note(f"{msg}; M was trained with guide: {m.training_guide_source()}")
     timings["transcribe"] = time.perf_counter() - t0
     with atomic_output_dir(out_dir, overwrite) as tmp:
         t0 = time.perf_counter()

@@ -139,6 +139,8 @@ log = logging.getLogger(__name__)
 N_COORDS = skeleton.N_ROWS * 3
 ARD_WEIGHTINGS = ("none", "alpha_bar")
 A_REF_KEY = "audio_generator_ref"
+#: Key of the training guide's description in M's checkpoints.
+GUIDE_REF_KEY = "training_guide"
 #: Prefixes of A's keys, stripped from any state dict M saves.
 _A_PREFIXES = ("audio_generator.", "_audio_generator.", "a_model.")
 
@@ -709,6 +711,18 @@ class MotionDiffusionModule(L.LightningModule):
         out["loss"] = loss
         return out
 
+    def training_guide_source(self) -> str:
+        """Which guide M was trained with (stored in its checkpoints): none (the paper's M, whatever guides
+        its sampling later), or each take's own guide from the prepared cache, as a condition and/or in
+        the contact losses."""
+        hp = self.hparams
+        uses = [u for u, on in (("as a condition", hp.guide_conditioning),
+                                ("in the contact losses", hp.contact_weight > 0 or hp.bow_contact_weight > 0)) if on]  # fmt: skip
+        if not uses:
+            return "none"
+        jitter = f", jittered by up to {hp.guide_jitter:g} frames" if hp.guide_conditioning and hp.guide_jitter else ""
+        return f"each take's own MIDI, planned by data.guide (the prepared cache){jitter}, " + " and ".join(uses)
+
     def training_guide(self, batch: dict, generator: torch.Generator | None = None) -> Tensor:
         """The guide stream of a training batch ``[B, F, GUIDE_FEATURES + 1]``: the take's own guide
         (``batch["guide"]``) with a presence flag, dropped for a ``guide_dropout`` share of the windows (so
@@ -946,6 +960,7 @@ class MotionDiffusionModule(L.LightningModule):
         self._strip_a(checkpoint.get("state_dict"))
         self._strip_a(checkpoint.get("current_model_state"))
         checkpoint[A_REF_KEY] = {"path": self.hparams.a_checkpoint, "sha256": self.hparams.a_sha256}
+        checkpoint[GUIDE_REF_KEY] = self.training_guide_source()
         if not bool(self.motion_normalizer.initialized):
             warnings.warn(
                 "MotionDiffusionModule: saving a checkpoint without normalisation statistics", stacklevel=2
