@@ -10,7 +10,7 @@ from violin_lightning import geometry
 from violin_lightning import instrument as ins
 from violin_lightning import skeleton as sk
 from violin_lightning.data.features import notes_array
-from violin_lightning.data.guide import guide_from_notes
+from violin_lightning.data.guide import guide_from_notes, tidy_transcription
 from violin_lightning.data.scores import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.metrics.notes import note_f1
@@ -72,6 +72,39 @@ def test_the_guides_rows_play_the_notes(takes):
             assert note_f1(notes, dec.notes) >= note_f1(notes, gt.notes) - 0.02
             both = gt.contact & dec.contact
             assert np.mean(dec.string[both] == gt.string[both]) > 0.95
+
+
+def test_tidying_makes_a_staggered_double_stop_one_event_and_joins_broken_notes():
+    """A transcription's staggered double stop (the lower voice 3 frames late) becomes one two-string
+    event; a note broken by a one-frame dropout while the other voice sounds, and a one-frame fragment
+    before its note, are joined; a repeated note with nothing sounding across its gap stays two."""
+    f = 1 / FPS
+    notes = np.array([[1.0, 1.6, 66, 80], [1.0 + 3 * f, 2.5, 58, 70],  # D-string + G-string voices, staggered
+                      [1.6 + f, 2.5, 66, 80],  # ... the upper voice broken by a 1-frame dropout
+                      [3.0, 3.0 + f, 69, 80], [3.0 + f, 3.5, 69, 80],  # a 1-frame fragment, then its note
+                      [4.0, 4.3, 71, 80], [4.3 + f, 4.6, 71, 80]])  # a repeated note  # fmt: skip
+    tidy, counts = tidy_transcription(notes, FPS)
+    expected = [[1.0, 2.5, 58, 70], [1.0, 2.5, 66, 80], [3.0, 3.5, 69, 80], [4.0, 4.3, 71, 80], [4.3 + f, 4.6, 71, 80]]
+    np.testing.assert_allclose(tidy, expected)
+    assert counts == {"double-stop onsets aligned": 1, "note pieces joined": 2}
+    raw = guide_from_notes(notes, 150, FPS)
+    g = guide_from_notes(notes, 150, FPS, tidy=True)
+    frames = np.arange(31, 75)  # the double stop's frames
+    assert (g.strings[frames] == [0, 1]).all()  # G and D together, as written
+    assert not (raw.strings[frames] == [0, 1]).all(axis=1).all()  # untidied, part of it is single notes
+    assert g.repairs == counts and len(g.notes) == 5
+    with pytest.raises(ValueError, match="no slurs"):
+        guide_from_notes(notes, 150, FPS, slur=np.zeros(len(notes), int), tidy=True)
+
+
+def test_tidying_leaves_a_clean_transcription_as_it_is(takes):
+    """The synthetic takes' own MIDI (chords exactly together, no broken notes) comes out of
+    :func:`tidy_transcription` unchanged."""
+    for take, _, _ in takes:
+        notes = notes_array(take.midi)
+        tidy, counts = tidy_transcription(notes, FPS)
+        np.testing.assert_array_equal(tidy, notes[np.lexsort((notes[:, 2], notes[:, 0]))])
+        assert counts == {"double-stop onsets aligned": 0, "note pieces joined": 0}
 
 
 def test_unplayable_notes_are_repaired_and_counted_never_raised():

@@ -9,6 +9,9 @@ octave transposition into the violin's range, at most a double stop, ...; the re
 by :func:`~.synthetic.bow_plan` (stroke directions, speed and contact point from the dynamics, the
 hair budget). Unlike the synthetic violinist it adds no rubato and no lead-in: the notes' times are
 already the performance's. Without slurs (a transcription knows none) every note is its own stroke.
+A transcription is first tidied (:func:`tidy_transcription`): a frame-wise transcriber reads the two
+voices of a double stop with staggered onsets and breaks long notes into pieces, and either would
+make the fingering plan play a passage on the neighbouring string.
 
 Per frame a :class:`Guide` holds the symbolic plan (sounding strings, stop semitones, stopping
 fingers, the vibrato-free stop points in the violin frame, the bow's inclination, the stroke
@@ -34,6 +37,13 @@ from violin_lightning import skeleton as sk
 TARGET_ROWS = ("contact", "hands")
 #: Per-frame conditioning features (:meth:`Guide.features`).
 N_FEATURES = 18
+#: :func:`tidy_transcription`: a note starting at most this long after another that still sounds
+#: (of another pitch) joins it as a double stop.
+CHORD_ALIGN_S = 0.12
+#: :func:`tidy_transcription`: pieces of one pitch this close (or 1.5 frames) are one note when one
+#: of them is a fragment of at most :data:`FRAGMENT_S` (or 1.5 frames), or another note sounds across.
+JOIN_GAP_S = 0.05
+FRAGMENT_S = 0.05
 
 
 @dataclass
@@ -139,6 +149,58 @@ def stream(guide: Guide | None, n_frames: int) -> np.ndarray:
     return out
 
 
+def tidy_transcription(notes: np.ndarray, fps: float) -> tuple[np.ndarray, dict[str, int]]:
+    """Undo two artefacts of frame-wise transcription before the fingering is planned; ``notes [N, 4]``
+    (onset_s, offset_s, pitch, velocity) -> ``(notes, counts)``, sorted by onset and pitch.
+
+    1. *A double stop read with a stagger*: a note that starts at most :data:`CHORD_ALIGN_S` after
+       another note of a different pitch, while that one sounds on for at least half the shorter
+       note's length (or two frames), starts with it, so that the two are one double-stop event.
+    2. *A note read in pieces*: consecutive notes of one pitch with a gap of at most
+       :data:`JOIN_GAP_S` (or 1.5 frames) are joined when one of them is a fragment (at most
+       :data:`FRAGMENT_S` or 1.5 frames) or another note sounds across the gap. Two full-length notes
+       of one pitch with nothing across the gap stay two notes (a repeated note).
+
+    Measured on the demo's test takes (T, whole takes): the guide notes' F1 0.960 -> 0.978 and the guide's
+    string agreement with the performance 0.945 -> 0.961 (docs/guided.md). A score is not tidied: its
+    chords and repeated notes are written as meant."""
+    n = np.asarray(notes, np.float64).reshape(-1, 4).copy()
+    counts = {"double-stop onsets aligned": 0, "note pieces joined": 0}
+    if len(n) < 2:
+        return n, counts
+    f = 1.0 / float(fps)
+    n = n[np.lexsort((n[:, 2], n[:, 0]))]
+    for j in range(1, len(n)):
+        for i in range(j - 1, -1, -1):
+            if n[j, 0] - n[i, 0] > CHORD_ALIGN_S:
+                break
+            if n[i, 2] == n[j, 2] or n[j, 0] == n[i, 0]:
+                continue
+            overlap = min(n[i, 1], n[j, 1]) - n[j, 0]
+            if overlap > min(0.5 * min(n[i, 1] - n[i, 0], n[j, 1] - n[j, 0]), 2 * f):
+                n[j, 0] = n[i, 0]
+                counts["double-stop onsets aligned"] += 1
+                break
+    n = n[np.lexsort((n[:, 2], n[:, 0]))]
+    keep = np.ones(len(n), bool)
+    gap_max, fragment = max(JOIN_GAP_S, 1.5 * f), max(FRAGMENT_S, 1.5 * f)
+    for p in np.unique(n[:, 2]):
+        idx = np.flatnonzero(n[:, 2] == p)
+        cur = idx[0]
+        for k in idx[1:]:
+            gap = n[k, 0] - n[cur, 1]
+            short = min(n[cur, 1] - n[cur, 0], n[k, 1] - n[k, 0]) <= fragment
+            across = np.any(keep & (n[:, 2] != p) & (n[:, 0] <= n[cur, 1] - f) & (n[:, 1] >= n[k, 0] + f))
+            if gap <= gap_max and (short or across):
+                n[cur, 1], n[cur, 3] = max(n[cur, 1], n[k, 1]), max(n[cur, 3], n[k, 3])
+                keep[k] = False
+                counts["note pieces joined"] += 1
+            else:
+                cur = k
+    n = n[keep]
+    return n[np.lexsort((n[:, 2], n[:, 0]))], counts
+
+
 def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np.ndarray | None = None):
     """The notes inside the frames, as a validated :class:`Score`, and the repair counts."""
     from violin_lightning.data.score import Score
@@ -167,15 +229,22 @@ def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np
 
 
 def guide_from_notes(notes: np.ndarray, n_frames: int, fps: float, style=None, seed: int = 0,
-                     name: str = "guide", slur: np.ndarray | None = None) -> Guide | None:  # fmt: skip
+                     name: str = "guide", slur: np.ndarray | None = None, tidy: bool = False) -> Guide | None:  # fmt: skip
     """The :class:`Guide` for ``notes [N, 4]`` (onset_s, offset_s, pitch, velocity) on ``n_frames`` frames
     at ``fps``; ``style``: a :class:`~.synthetic.PerformerStyle` (default :func:`~.synthetic.neutral_style`);
     ``seed`` seeds the small planned variations (vibrato phase); ``slur``: a slur group per note (-1: none),
-    where the score has them (a transcription has none: every note is then its own stroke). None when no
-    playable note falls in the frames (generation is then unguided)."""
+    where the score has them (a transcription has none: every note is then its own stroke); ``tidy``: the
+    notes are a transcription, tidied first (:func:`tidy_transcription`; its counts join the repairs). None
+    when no playable note falls in the frames (generation is then unguided)."""
     from violin_lightning.data import synthetic as syn
 
+    tidied = {}
+    if tidy:
+        if slur is not None:
+            raise ValueError("a transcription has no slurs: tidy=True takes no slur")
+        notes, tidied = tidy_transcription(notes, fps)
     score, repairs = _validated(notes, n_frames, fps, name, slur)
+    repairs.update({k: v for k, v in tidied.items() if v})
     if score is None:
         return None
     style = syn.neutral_style() if style is None else style

@@ -94,15 +94,16 @@ class Guidance:
         """One :class:`~violin_lightning.data.guide.Guide` (or None: no playable note) per window."""
         from violin_lightning.data.guide import guide_from_notes
 
-        return [guide_from_notes(n, n_frames, self.fps, seed=self.seed) if len(n) else None for n in notes]
+        tidy = self.source != "midi"  # a transcription is tidied, a score is taken as written
+        return [guide_from_notes(n, n_frames, self.fps, seed=self.seed, tidy=tidy) if len(n) else None for n in notes]
 
     def batch_guides(self, batch: dict) -> tuple[list, list[np.ndarray]]:
         """``(guides, notes)`` of each window of ``batch``: slices of the whole takes' guides when ``takes``
         is given (planned once per take, then kept), else each window's own (:meth:`window_notes`)."""
         F = batch["motion"].shape[1]
         if self.takes is None:
-            notes = self.window_notes(batch)
-            return self.guides(notes, F), notes
+            guides = self.guides(self.window_notes(batch), F)
+            return guides, [np.zeros((0, 4)) if g is None else g.notes for g in guides]
         cache = self.__dict__.setdefault("_take_guides", {})
         out = []
         for t, s in zip(batch["take"].tolist(), batch["start"].tolist()):
@@ -122,7 +123,8 @@ class Guidance:
             notes = rolls_to_notes(np.asarray(take["midi"]), self.fps, self.pitch_min)
         else:
             raise ValueError("the tracker reads audio; the data module's takes hold features")
-        return guide_from_notes(notes, len(take["mel"]), self.fps, seed=self.seed) if len(notes) else None
+        tidy = self.source != "midi"
+        return guide_from_notes(notes, len(take["mel"]), self.fps, seed=self.seed, tidy=tidy) if len(notes) else None
 
     def constraint(self, guides: list, like: Tensor) -> tuple[Tensor, Tensor] | None:
         """``(mask [B, F, 77, 1], value [B, F, 77, 3])`` for :meth:`MotionDiffusionModule.sample` (windows
@@ -184,7 +186,8 @@ def snap_to_guide(x: np.ndarray, guide, sigma: float = 1.5) -> np.ndarray:
 
 def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray, fps: float, window: int,
                     transcriber=None, seed: int = 0, midi=None):  # fmt: skip
-    """The guide of a whole piece for long-form generation: ``(Guide or None, notes [N, 4], message)``.
+    """The guide of a whole piece for long-form generation: ``(Guide or None, notes [N, 4], message)``, the
+    notes being those the guide plays (a transcription tidied, :func:`~violin_lightning.data.guide.tidy_transcription`).
     ``source``: ``"t"`` (T reads ``mel [F, n_mels]``, :func:`~violin_lightning.models.longform.transcribe_long`),
     ``"tracker"`` (the pitch tracker reads ``audio``), ``"midi"`` (the notes of the MIDI file ``midi``: a
     score the audio plays, aligned to it) or ``"none"``. A transcription without a playable note gives no
@@ -214,8 +217,8 @@ def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray, fp
         how = f"the MIDI file {midi}"
     else:
         raise ValueError(f"guide source must be t, tracker, midi or none, got {source!r}")
-    guide = guide_from_notes(notes, F, fps, seed=seed) if len(notes) else None
+    guide = guide_from_notes(notes, F, fps, seed=seed, tidy=source != "midi") if len(notes) else None
     if guide is None:
         return None, notes, f"the transcription by {how} holds no playable note: generating unguided motion"
     fixed = f"; repaired: {guide.repairs}" if guide.repairs else ""
-    return guide, notes, f"guided by {'the transcription of ' if source != 'midi' else ''}{how}: {len(guide.notes)} notes{fixed}"
+    return guide, guide.notes, f"guided by {'the transcription of ' if source != 'midi' else ''}{how}: {len(guide.notes)} notes{fixed}"
