@@ -31,13 +31,16 @@ from violin_lightning.train import CONFIG_PATH
 log = logging.getLogger(__name__)
 
 #: Table 1's columns, then ours, with the ``test/*`` name each is read from.
-KEYS = {"L1": "l1", "DTW": "dtw", "Jerk": "jerk", "ARD": "ard", "ARD (judge)": "ard_judge", "note F1": "oracle_note_f1",
+KEYS = {"L1": "l1", "DTW": "dtw", "Jerk": "jerk", "Jerk ×GT": "jerk_ratio", "ARD": "ard", "ARD (judge)": "ard_judge", "note F1": "oracle_note_f1",
         "onset F1": "oracle_onset_f1", "string acc": "oracle_string_accuracy", "semitone err": "oracle_semitone_error",
-        "bowing F1": "bowing_f1", "judge note F1": "judge_note_f1", "T note F1": "guide_note_f1"}  # fmt: skip
+        "bowing F1": "bowing_f1", "judge note F1": "judge_note_f1", "T note F1": "guide_note_f1",
+        "bone std (mm)": "bone_std_mm", "bone std max (mm)": "bone_std_max_mm", "foot speed (mm/s)": "foot_speed_mm_s",
+        "foot p95 (mm/s)": "foot_speed_p95_mm_s"}  # fmt: skip
 COLUMNS = ["method", *KEYS, "s/window"]
-FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "ARD": ".4f", "ARD (judge)": ".4f", "note F1": ".3f",
+FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "Jerk ×GT": ".2f", "ARD": ".4f", "ARD (judge)": ".4f", "note F1": ".3f",
                 "onset F1": ".3f", "string acc": ".3f", "semitone err": ".2f", "bowing F1": ".3f", "judge note F1": ".3f",
-                "T note F1": ".3f", "s/window": ".2f"}  # fmt: skip
+                "T note F1": ".3f", "bone std (mm)": ".2f", "bone std max (mm)": ".1f", "foot speed (mm/s)": ".1f",
+                "foot p95 (mm/s)": ".1f", "s/window": ".2f"}  # fmt: skip
 GROUP_COLUMNS = ["method", "metric", *REPORT_GROUPS]
 BASELINES = {"Mean pose": "mean", "Other take (GT)": "other_take", "Ground truth": "ground_truth"}
 

@@ -851,7 +851,11 @@ def synthesize_take(
     # Head on the chinrest.
     chin = geometry.points_to_world(_CHINREST_LOCAL[None], violin)[:, 0]
     R_h = R_t @ geometry.rotation_z(0.5 * sw[:, 0])
-    joints[:, J["head"]] = chin + np.einsum("fij,j->fi", R_h, _HEAD_FROM_CHIN)
+    head = chin + np.einsum("fij,j->fi", R_h, _HEAD_FROM_CHIN)
+    # The neck does not stretch: the head sits toward the chinrest at the take's one neck length.
+    to_head = head - joints[:, J["neck"]]
+    reach = np.linalg.norm(to_head, axis=-1, keepdims=True)
+    joints[:, J["head"]] = joints[:, J["neck"]] + np.median(reach) * to_head / reach
     joints[:, J["head_top"]] = joints[:, J["head"]] + np.einsum("fij,j->fi", R_h, 0.15 * _HEAD_TOP_DIR)
 
     # --- hands and arms ------------------------------------------------------------------------

@@ -7,6 +7,10 @@ read :meth:`MotionScorer.compute`; so the table and M's ``test/*`` logs are the 
 Keys of :meth:`MotionScorer.compute` (the names M logs under ``val/`` and ``test/``):
 
 * ``l1``, ``dtw``, ``jerk`` (metres, m/frame³) and, per reported group, ``l1_<group>`` ... (``groups``);
+* ``jerk_ratio`` (and ``jerk_ratio_<group>``): Jerk over the ground truth's Jerk on the same windows;
+* ``bone_std_mm`` and ``bone_std_max_mm``: the mean and the maximum over bones of each bone's length
+  std within a window (:mod:`violin_lightning.metrics.body`); ``foot_speed_mm_s`` and
+  ``foot_speed_p95_mm_s``: the feet's speed in the pelvis frame;
 * ``ard`` (by the A given to ``update``) and ``ard_judge`` (by the judge A), when given;
 * ``oracle_note_f1``, ``oracle_onset_f1``, ``oracle_string_accuracy``, ``oracle_semitone_error`` and
   ``bowing_f1`` (when ``oracle``);
@@ -23,6 +27,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from violin_lightning.metrics.body import BoneLengthStd, FootSpeed
 from violin_lightning.metrics.classes import (
     ARD,
     BowingF1,
@@ -42,6 +47,9 @@ class MotionScorer(nn.Module):
         self.l1 = group_metrics("l1", groups)
         self.dtw = group_metrics("dtw", groups)
         self.jerk = group_metrics("jerk", groups, fps=float(fps))
+        self.jerk_gt = group_metrics("jerk", groups, fps=float(fps))
+        self.bones = BoneLengthStd()
+        self.feet = FootSpeed(fps)
         self.ard = ARD()
         self.ard_judge = ARD()
         self.oracle = OracleMeasures(fps, pitch_min) if oracle else None
@@ -59,6 +67,9 @@ class MotionScorer(nn.Module):
         self.l1.update(pred, target, mask)
         self.dtw.update(pred, target, mask)
         self.jerk.update(pred, mask)
+        self.jerk_gt.update(target, mask)
+        self.bones.update(pred, mask)
+        self.feet.update(pred, mask)
         for metric, model in ((self.ard, a), (self.ard_judge, judge)):
             if model is not None:
                 metric.update(pred, midi, mask, a_model=model)
@@ -76,6 +87,14 @@ class MotionScorer(nn.Module):
         for coll in (self.l1, self.dtw, self.jerk):
             if coll[next(iter(coll.keys()))].update_count:
                 out.update({k: float(v) for k, v in coll.compute().items()})
+        if self.jerk_gt["jerk"].update_count:
+            out.update({k.replace("jerk", "jerk_ratio", 1): out[k] / float(v) if float(v) > 0 else float("nan")
+                        for k, v in self.jerk_gt.compute().items() if k in out})  # fmt: skip
+        if self.bones.update_count:
+            std = self.bones.compute()
+            out["bone_std_mm"], out["bone_std_max_mm"] = float(std.mean()), float(std.max())
+            feet = self.feet.compute()
+            out["foot_speed_mm_s"], out["foot_speed_p95_mm_s"] = float(feet["mean"]), float(feet["p95"])
         for key, metric in (("ard", self.ard), ("ard_judge", self.ard_judge)):
             if metric.update_count:
                 out[key] = float(metric.compute())
@@ -88,7 +107,7 @@ class MotionScorer(nn.Module):
         return out
 
     def reset(self) -> None:
-        for m in (self.l1, self.dtw, self.jerk, self.ard, self.ard_judge, self.oracle, self.bowing, self.judge_notes,
+        for m in (self.l1, self.dtw, self.jerk, self.jerk_gt, self.bones, self.feet, self.ard, self.ard_judge, self.oracle, self.bowing, self.judge_notes,
                   self.guide_notes):  # fmt: skip
             if m is not None:
                 m.reset()
