@@ -19,6 +19,9 @@ t_ckpt: ${paths.runs_dir}/t/latest.ckpt
 # take: a guided window follows its slice of the guide planned on its whole take's transcription (as
 # long-form generation does); window: each window is transcribed and planned alone.
 guide_context: take
+# M's joints as predicted (raw), with rigid bones (rigid), or rigid with the feet planted (planted); a
+# row of ckpt may set its own skeleton.
+skeleton: raw
 # The A that scores ARD; null = the A stored in M's checkpoint. judge_a: a second A (another seed).
 a_ckpt: null
 judge_a_ckpt: null

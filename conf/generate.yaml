@@ -32,3 +32,4 @@ guide_midi: null
 t_ckpt: ${paths.runs_dir}/t/latest.ckpt
 guide_mode: constrain  # constrain (while sampling) or snap (afterwards)
 guide_rows: hands      # hands (both hands and the bow) or contact (the left fingertips and the bow)
+skeleton: planted      # planted (one length per bone, feet still), rigid (bones only) or raw (M's joints as predicted)

@@ -61,7 +61,7 @@ def test_foot_speed_is_read_in_the_pelvis_frame():
     assert still["mean"].item() < 1e-6 and still["p95"].item() <= body.SPEED_BIN_MM_S
     # The left foot sliding forward at 0.02 m/frame in the pelvis frame: 600 mm/s for its 3 joints.
     pel = geometry.pelvis_frame(x[:, : sk.J])
-    forward = pel[:, 1]  # the frame's rows: x, y (forward), z axes, then the origin
+    forward = pel[:, :3, 1]  # R's columns are the frame's x, y (forward) and z axes
     y = x.copy()
     left = [sk.JOINT_INDEX[f"l_{p}"] for p in ("ankle", "heel", "toe")]
     y[:, left] += (0.02 * np.arange(30)[:, None] * forward)[:, None]

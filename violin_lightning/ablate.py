@@ -61,21 +61,31 @@ def default_guide() -> dict:
     return {"source": "t", "mode": str(gen.guide_mode), "rows": str(gen.guide_rows)}
 
 
+def default_skeleton() -> str:
+    """What ``violin-generate`` makes of M's joints by default (``conf/generate.yaml``: skeleton)."""
+    return str(OmegaConf.load(Path(CONFIG_PATH) / "generate.yaml").skeleton)
+
+
 def guided_rows(arms: dict[str, Path], main_arm: str) -> dict:
-    """The guided rows of the table: the default guided M (the main arm following T's guide, as
-    ``violin-generate`` does), every other arm with the same guide (does L_ARD still help once M is
-    guided?), the upper bound (the true MIDI's guide), the snap on the unguided M, and the snap on the
-    mean pose (what the snap alone buys)."""
+    """The guided rows of the table: the default guided M (the main arm following T's guide with
+    ``violin-generate``'s skeleton, as ``violin-generate`` does), the same with M's raw joints (what the
+    skeleton changes), every other arm with the same guide (does L_ARD still help once M is guided?),
+    the upper bound (the true MIDI's guide), the snap on the unguided M, and the snap on the mean pose
+    (what the snap alone buys)."""
     from violin_lightning.models.guidance import guide_label
 
-    guide = default_guide()
+    guide, skel = default_guide(), default_skeleton()
     label = guide_label(**guide)
     ckpt = str(arms[main_arm].resolve())
-    rows = {f"{main_arm} + {label}": {"ckpt": ckpt, "guide": guide}}
-    rows |= {f"{k} + {label}": {"ckpt": str(v.resolve()), "guide": guide} for k, v in arms.items() if k != main_arm}
-    rows[f"{main_arm} + {guide_label(**guide | {'source': 'midi'})}"] = {"ckpt": ckpt, "guide": guide | {"source": "midi"}}
+    rows = {f"{main_arm} + {label}": {"ckpt": ckpt, "guide": guide, "skeleton": skel}}
+    if skel != "raw":
+        rows[f"{main_arm} + {label}, raw joints"] = {"ckpt": ckpt, "guide": guide, "skeleton": "raw"}
+    rows |= {f"{k} + {label}": {"ckpt": str(v.resolve()), "guide": guide, "skeleton": skel} for k, v in arms.items()
+             if k != main_arm}  # fmt: skip
+    rows[f"{main_arm} + {guide_label(**guide | {'source': 'midi'})}"] = {"ckpt": ckpt, "guide": guide | {"source": "midi"},
+                                                                         "skeleton": skel}  # fmt: skip
     snap = {"source": "t", "mode": "snap", "rows": "contact"}
-    rows[f"{main_arm} + snap (T)"] = {"ckpt": ckpt, "guide": snap}
+    rows[f"{main_arm} + snap (T)"] = {"ckpt": ckpt, "guide": snap, "skeleton": skel}
     rows["Mean pose + snap (T)"] = {"ckpt": "mean", "guide": snap}
     return rows
 

@@ -18,9 +18,10 @@ from violin_lightning.errors import InputError
 def resolve_arms(ckpt) -> dict[str, dict]:
     """``ckpt`` as ``{row name: {"ckpt": path, "guide": {...} or None}}``: a checkpoint path (one row, "M"), a
     mapping, or a ``.yaml``/``.json`` file holding that mapping (names may hold any characters there). A
-    mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}}`` for a guided row
-    (:mod:`violin_lightning.models.guidance`); ``ckpt: mean`` with a guide in ``snap`` mode is the mean pose
-    snapped onto the guide."""
+    mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}, skeleton: ...}`` for a
+    guided row (:mod:`violin_lightning.models.guidance`; ``skeleton``: raw, rigid or planted,
+    :mod:`violin_lightning.models.rigid`, default ``violin-evaluate``'s ``skeleton``); ``ckpt: mean`` with a
+    guide in ``snap`` mode is the mean pose snapped onto the guide."""
     if isinstance(ckpt, DictConfig):
         ckpt = OmegaConf.to_container(ckpt, resolve=True)
     if not isinstance(ckpt, Mapping):
@@ -34,7 +35,8 @@ def resolve_arms(ckpt) -> dict[str, dict]:
             raise InputError(f"{path}: expected a mapping {{row name: checkpoint path}}")
     arms = {}
     for k, v in ckpt.items():
-        spec = {"ckpt": str(v), "guide": None} if not isinstance(v, Mapping) else {"ckpt": str(v.get("ckpt")), "guide": v.get("guide")}
+        spec = ({"ckpt": str(v), "guide": None, "skeleton": None} if not isinstance(v, Mapping)
+                else {"ckpt": str(v.get("ckpt")), "guide": v.get("guide"), "skeleton": v.get("skeleton")})  # fmt: skip
         if spec["guide"] is not None and not isinstance(spec["guide"], Mapping):
             raise InputError(f"ckpt: row {k!r}: guide must be a mapping {{source, mode, rows}}, got {spec['guide']!r}")
         arms[str(k)] = spec

@@ -96,6 +96,7 @@ def evaluate(cfg: DictConfig) -> dict:
                                       limit_test_batches=None, enable_model_summary=False)  # fmt: skip
     sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
     base_kw = dict(mean_pose=dm.stats["motion_mean"], dataset=ds, n_windows=n_win, a=a, judge=judge)
+    skeletons = {name: str(spec.get("skeleton") or cfg.get("skeleton", "raw")) for name, spec in arms.items()}
     rows, group_rows, seed_rows = [], [], []
     for name, spec in arms.items():
         guidance = guidance_for(spec["guide"], dm.fps, dm.pitch_min, t, cfg.get("guide_context", "take"), dm)
@@ -113,7 +114,7 @@ def evaluate(cfg: DictConfig) -> dict:
         m.guidance = guidance
         per_seed = []
         for seed in seeds:
-            m.test_sampling = sampling | {"seed": seed}
+            m.test_sampling = sampling | {"seed": seed, "skeleton": skeletons[name]}
             res = _test(trainer, m, loader)
             per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_win})
             seed_rows.append(_row(f"{name} (seed {seed})", per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
@@ -138,9 +139,12 @@ def evaluate(cfg: DictConfig) -> dict:
         "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by (seed, window index)",
         "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}), "ard_model": str(a.checkpoint_path),
         "judge_ard_model": str(judge_path) if judge is not None else "none",
-        "units": "L1, DTW: metres (mean over coordinates, violin-local frame); Jerk: m/frame^3; ARD: L2 over 3P",
+        "units": "L1, DTW: metres (mean over coordinates, violin-local frame); Jerk: m/frame^3; ARD: L2 over 3P; "
+        "bone std: mm (per bone within a window, mean and max over bones); foot speed: mm/s in the pelvis frame",
         "checkpoints": {k: v["ckpt"] for k, v in arms.items()},
         "guides": {k: v["guide"] for k, v in arms.items() if v["guide"]} or "none",
+        "skeletons": {k: v for k, v in skeletons.items() if v != "raw" and arms[k]["ckpt"] != "mean"}
+        or "raw (M's joints as predicted) in every row",
         "transcriber": str(cfg.t_ckpt) if t is not None else "none",
         "guide_context": "each window's guide is its slice of its take's guide (the whole take transcribed)"
         if cfg.get("guide_context", "take") == "take" else "each window transcribed and planned alone",

@@ -33,6 +33,7 @@ from violin_lightning.errors import InputError
 from violin_lightning.metrics.seams import seam_jerk, smooth_seams
 from violin_lightning.models.guidance import guide_for_audio, snap_to_guide
 from violin_lightning.models.longform import SamplerSettings, generate_long, notes_from_motion_long
+from violin_lightning.models.rigid import fit_skeleton
 from violin_lightning.utils import atomic_output_dir
 
 #: Peak amplitude below which the input counts as silent.
@@ -57,7 +58,7 @@ def generate(
     mode: str = "autoregressive", overlap: float = 0.5, seed: int = 0, device: str = "auto", a_ckpt=None,
     video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
-    t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None,
+    t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None, skeleton: str = "planted",
 ) -> dict:
     """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
     (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,
@@ -77,7 +78,7 @@ def generate(
         _say(msg)
 
     validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed,
-                                    guide, guide_mode, guide_rows)  # fmt: skip
+                                    guide, guide_mode, guide_rows, skeleton)  # fmt: skip
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     t0 = time.perf_counter()
     audio, sr = read_audio(audio_path)
@@ -110,6 +111,9 @@ def generate(
                            mode=mode, overlap=overlap, batch_windows=int(batch_windows), targets=targets, stream=stream)  # fmt: skip
         if plan is not None and guide_mode == "snap":
             lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
+        if skeleton != "raw":  # one length per bone over the whole piece; the rows the guide set stay
+            pinned = None if plan is None else torch.from_numpy((targets or plan.targets("hands"))[0])[None]
+            lf.x = fit_skeleton(torch.from_numpy(lf.x)[None], skeleton, pinned)[0].numpy()
         if m.device.type == "cuda":
             torch.cuda.synchronize()
         timings["sample"] = time.perf_counter() - t0
@@ -120,7 +124,7 @@ def generate(
         smoothed = smooth_seams(x, lf.junctions) if postfilter and lf.junctions else None
         t0 = time.perf_counter()
         meta = dict(performer=int(performer), sampler=sampler, steps=int(steps), eta=float(eta), mode=mode, window=W,
-                    guide=guide, guide_mode=guide_mode, guide_rows=guide_rows, guided=plan is not None,
+                    guide=guide, guide_mode=guide_mode, guide_rows=guide_rows, guided=plan is not None, skeleton=skeleton,
                     overlap_frames=lf.overlap, seed=int(seed), window_starts=np.asarray(lf.starts, np.int64),
                     junctions=np.asarray(lf.junctions, np.int64), checkpoint=str(ckpt), audio=str(audio_path),
                     audio_sample_rate=int(sr))  # fmt: skip
@@ -173,7 +177,8 @@ def _run(cfg) -> dict:
                     device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video), window=cfg.get("window"),
                     batch_windows=int(cfg.batch_windows), camera=str(cfg.camera), postfilter=bool(cfg.postfilter),
                     overwrite=bool(cfg.overwrite), guide=str(cfg.guide), t_ckpt=cfg.get("t_ckpt"),
-                    guide_mode=str(cfg.guide_mode), guide_rows=str(cfg.guide_rows), guide_midi=cfg.get("guide_midi"))  # fmt: skip
+                    guide_mode=str(cfg.guide_mode), guide_rows=str(cfg.guide_rows), guide_midi=cfg.get("guide_midi"),
+                    skeleton=str(cfg.get("skeleton", "planted")))  # fmt: skip
 
 
 def main() -> None:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from violin_lightning.ablate import _bin, default_guide, run
+from violin_lightning.ablate import _bin, default_guide, default_skeleton, run
 from violin_lightning.models.guidance import guide_label
 
 STAGES = ("seeds", "scaling", "levers")
@@ -57,7 +57,7 @@ def score(rows: dict, root: Path, name: str, overrides: list[str]) -> Path:
 
 def _pair(ckpt: Path, tag: str) -> dict:
     guide = default_guide()
-    return {tag: str(ckpt), f"{tag} + {guide_label(**guide)}": {"ckpt": str(ckpt), "guide": guide}}
+    return {tag: str(ckpt), f"{tag} + {guide_label(**guide)}": {"ckpt": str(ckpt), "guide": guide, "skeleton": default_skeleton()}}
 
 
 def stage_seeds(root: Path, ov: list[str], steps: int) -> None:

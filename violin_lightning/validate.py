@@ -185,12 +185,17 @@ def check_evaluate(cfg: DictConfig) -> None:
     _device("device", cfg.device)
     _choice("guide_context", cfg.get("guide_context", "take"), ("take", "window"))
     _choice("split", cfg.get("split", "test"), ("test", "val"))
+    from violin_lightning.models.rigid import SKELETONS
+
+    _choice("skeleton", cfg.get("skeleton", "raw"), SKELETONS)
     check_data(cfg.data)
     arms = resolve_arms(cfg.ckpt)
     for name, spec in arms.items():
         if spec["ckpt"] != "mean":
             _checkpoint(f"ckpt ({name})", spec["ckpt"], "M")
         _guide(f"ckpt ({name}): guide", spec["guide"])
+        if spec.get("skeleton") is not None:
+            _choice(f"ckpt ({name}): skeleton", spec["skeleton"], SKELETONS)
     if any((s["guide"] or {}).get("source", "t") == "t" for s in arms.values() if s["guide"]):
         _checkpoint("t_ckpt", cfg.t_ckpt, "T")
     for key in ("a_ckpt", "judge_a_ckpt"):
@@ -248,7 +253,7 @@ def _device(name: str, device: Any) -> None:
 
 def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overlap: Any, performer: Any, window: Any,
                            batch_windows: Any, camera: str, seed: Any = 0, guide: str = "none",
-                           guide_mode: str = "constrain", guide_rows: str = "hands") -> None:  # fmt: skip
+                           guide_mode: str = "constrain", guide_rows: str = "hands", skeleton: str = "planted") -> None:  # fmt: skip
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
     :func:`violin_lightning.generate.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS
@@ -266,6 +271,9 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
     _choice("camera", camera, CAMERAS)
     _choice("guide", guide, ("t", "tracker", "midi", "none"))
     _guide("guide", {"mode": guide_mode, "rows": guide_rows})
+    from violin_lightning.models.rigid import SKELETONS
+
+    _choice("skeleton", skeleton, SKELETONS)
 
 
 def check_generate(cfg: DictConfig) -> None:
@@ -278,7 +286,8 @@ def check_generate(cfg: DictConfig) -> None:
     if cfg.get("a_ckpt"):
         _checkpoint("a_ckpt", cfg.a_ckpt, "A")
     check_generate_options(cfg.sampler, cfg.steps, cfg.eta, cfg.mode, cfg.overlap, cfg.performer, cfg.get("window"),
-                           cfg.batch_windows, cfg.camera, cfg.get("seed", 0), cfg.guide, cfg.guide_mode, cfg.guide_rows)  # fmt: skip
+                           cfg.batch_windows, cfg.camera, cfg.get("seed", 0), cfg.guide, cfg.guide_mode, cfg.guide_rows,
+                           cfg.get("skeleton", "planted"))  # fmt: skip
     if cfg.guide == "midi":
         if not cfg.get("guide_midi"):
             raise InputError("guide=midi needs guide_midi=<a MIDI file of the notes the audio plays>")

@@ -126,9 +126,9 @@ class Guidance:
         tidy = self.source != "midi"
         return guide_from_notes(notes, len(take["mel"]), self.fps, seed=self.seed, tidy=tidy) if len(notes) else None
 
-    def constraint(self, guides: list, like: Tensor) -> tuple[Tensor, Tensor] | None:
+    def constraint(self, guides: list, like: Tensor, rows: str | None = None) -> tuple[Tensor, Tensor] | None:
         """``(mask [B, F, 77, 1], value [B, F, 77, 3])`` for :meth:`MotionDiffusionModule.sample` (windows
-        without a guide are left free); None when no window has one."""
+        without a guide are left free; ``rows``: default this guidance's); None when no window has one."""
         if all(g is None for g in guides):
             return None
         B, F = like.shape[:2]
@@ -136,7 +136,7 @@ class Guidance:
         value = np.zeros((B, F, sk.N_ROWS, 3), np.float32)
         for b, g in enumerate(guides):
             if g is not None:
-                mask[b], value[b] = g.targets(self.rows)
+                mask[b], value[b] = g.targets(rows or self.rows)
         return torch.from_numpy(mask)[..., None].to(like.device), torch.from_numpy(value).to(like)
 
     def features(self, guides: list, like: Tensor) -> Tensor:
