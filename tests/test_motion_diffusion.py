@@ -158,6 +158,21 @@ def test_loss_pose_matches_masked_formula_and_optional_terms_off():
     torch.testing.assert_close(out2["loss"], total)
 
 
+def test_bone_loss_is_the_squared_bone_length_error_in_centimetres():
+    """With the zero-initialised output layer M's x0 is the mean pose: ``loss_bone`` is the masked mean
+    over frames and bones of ((|mean pose bone| − |take bone|) / 1 cm)², by NumPy."""
+    torch.manual_seed(0)
+    m = make_m(compute_ard=False, bone_weight=2.0)
+    batch = collate(toy_batches(2))
+    out = m.compute_losses(batch, t=torch.tensor([3, 40]))
+    mean = stats_of(toy_batches(4))["motion_mean"].reshape(skeleton.N_ROWS, 3)
+    x, mk = batch["motion"].numpy().astype(np.float64), batch["mask"].numpy()
+    lengths = lambda y: np.stack([np.linalg.norm(y[..., c, :] - y[..., p, :], axis=-1) for p, c in skeleton.BONES], -1)  # noqa: E731
+    ref = (((lengths(mean)[None, None] - lengths(x)) / 0.01) ** 2)[mk].mean()
+    assert math.isclose(out["loss_bone"].item(), ref, rel_tol=1e-4)
+    torch.testing.assert_close(out["loss"], out["loss_pose"] + 2.0 * out["loss_bone"])
+
+
 def test_ard_loss_formula_and_timestep_weighting(a_ckpt):
     m = make_m(a_ckpt, lambda_ard=2.0)
     a = m.load_audio_generator()

@@ -56,8 +56,10 @@ zero-initialised ``Linear(d -> 77·3)`` gives x0_hat (so x0_hat starts at the me
 * ``loss_contact`` / ``loss_bow_contact`` (guided training, beyond the paper; ELGAR's HICL and BICL):
   :func:`contact_losses` against the training guide of the batch, weighted by ``contact_weight`` and
   ``bow_contact_weight`` (default 0, off).
+* ``loss_bone`` (beyond the paper; default off): :func:`bone_loss`, each bone's length in M's x0
+  estimate against its length in the take, weighted by ``bone_weight``.
 * ``loss`` = ``loss_pose + lambda_ard · loss_ard + velocity_weight · loss_velocity +
-  acceleration_weight · loss_acceleration`` (+ the contact terms).
+  acceleration_weight · loss_acceleration`` (+ the contact and bone terms).
 
 **The guide as a condition** (``guide_conditioning``, beyond the paper; default off): the guide's
 per-frame features and a presence flag (:func:`violin_lightning.data.guide.stream`) are projected by a
@@ -174,6 +176,16 @@ def _diff_mask(mask: Tensor, order: int) -> Tensor:
 CONTACT_SCALE_M = 0.01
 #: How far above the string a stopping fingertip's joint sits (the pad), along the violin's z (m).
 PRESS_HEIGHT_M = 0.0045
+
+
+def bone_loss(x_hat: Tensor, x: Tensor, mask: Tensor) -> Tensor:
+    """Squared error of every bone's length (:func:`~violin_lightning.metrics.body.bone_lengths`) in
+    ``x_hat`` against ``x`` (denormalised ``[B, F, 77, 3]``, metres), in units of :data:`CONTACT_SCALE_M`
+    squared, meaned over bones and valid frames."""
+    from violin_lightning.metrics.body import bone_lengths
+
+    d = (bone_lengths(x_hat) - bone_lengths(x)) / CONTACT_SCALE_M
+    return _masked_mean(d**2, mask, d.shape[-1])
 
 
 def contact_losses(x: Tensor, guide: Tensor, points: Tensor, mask: Tensor) -> dict[str, Tensor]:
@@ -372,6 +384,7 @@ class MotionDiffusionModule(L.LightningModule):
         lambda_ard: initial λ_ARD (a plain attribute afterwards; a callback may change it).
         ard_weighting: "none" or "alpha_bar" (weight ``alpha_bar_t ** ard_gamma`` per sample).
         velocity_weight, acceleration_weight: optional smoothness losses (0 = off).
+        bone_weight: optional bone-length loss (0 = off): :func:`bone_loss` of x0's bones against the take's.
         a_checkpoint: path of A's checkpoint (``make train-a``); None when A is never needed.
         a_sha256: expected sha256 of that file (filled in when A is loaded; checked on later loads).
         compute_ard: compute ARD in validation/test (needs A for every λ).
@@ -411,6 +424,7 @@ class MotionDiffusionModule(L.LightningModule):
         ard_gamma: float = 1.0,
         velocity_weight: float = 0.0,
         acceleration_weight: float = 0.0,
+        bone_weight: float = 0.0,
         a_checkpoint: str | None = None,
         a_sha256: str | None = None,
         compute_ard: bool = True,
@@ -443,7 +457,7 @@ class MotionDiffusionModule(L.LightningModule):
             timesteps=int(timesteps), schedule=str(schedule), linear_start=float(linear_start),
             linear_end=float(linear_end), lambda_ard=float(lambda_ard), ard_weighting=str(ard_weighting),
             ard_gamma=float(ard_gamma), velocity_weight=float(velocity_weight),
-            acceleration_weight=float(acceleration_weight),
+            acceleration_weight=float(acceleration_weight), bone_weight=float(bone_weight),
             a_checkpoint=None if a_checkpoint is None else str(a_checkpoint),
             a_sha256=None if a_sha256 is None else str(a_sha256), compute_ard=bool(compute_ard),
             lr=float(lr), weight_decay=float(weight_decay), warmup_steps=int(warmup_steps),
@@ -673,7 +687,7 @@ class MotionDiffusionModule(L.LightningModule):
         """Loss terms of one batch (see the module docstring). ``t``/``noise`` default to uniform
         timesteps and Gaussian noise (from ``generator`` when given); ``lambda_ard`` defaults to the
         attribute. Keys: ``loss_pose``, ``loss`` and, when computed, ``loss_ard``, ``loss_velocity``,
-        ``loss_acceleration``; all scalar tensors."""
+        ``loss_acceleration``, ``loss_bone``, ``loss_contact``, ``loss_bow_contact``; all scalar tensors."""
         hp = self.hparams
         lam = self.lambda_ard if lambda_ard is None else float(lambda_ard)
         x0, mel, prev, prev_mask, mask = self._normalized_inputs(batch)
@@ -698,6 +712,10 @@ class MotionDiffusionModule(L.LightningModule):
                 if w > 0:
                     out[key] = contact[key]
                     loss = loss + w * out[key]
+        if hp.get("bone_weight", 0.0) > 0:
+            denorm = self.motion_normalizer.denormalize
+            out["loss_bone"] = bone_loss(denorm(x0_hat), denorm(x0), mask)
+            loss = loss + hp.bone_weight * out["loss_bone"]
         if lam > 0:
             out["loss_ard"] = self.ard_loss(x0_hat, batch["midi"], mask, t)
             loss = loss + lam * out["loss_ard"]
