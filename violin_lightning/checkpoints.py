@@ -11,6 +11,7 @@ its objects is built. There is no fallback to a full unpickling.
 Public API::
 
     read_checkpoint(path, what="checkpoint") -> dict          # the safe load, or CheckpointError
+    read_resume_checkpoint(path, what) -> dict                 # the same; a refusal offers the newest good one beside it
     checkpoint_kind(ckpt: dict) -> "A" | "M" | None
     load_m(path, device="cpu") -> MotionDiffusionModule        # eval mode, no grad, EMA weights
     load_a(path, device="cpu", layout=None) -> AudioGeneratorModule
@@ -65,6 +66,9 @@ def read_checkpoint(path: os.PathLike | str, what: str = "checkpoint") -> dict:
     except pickle.UnpicklingError as err:
         reason = str(err).strip().splitlines()
         detail = next((line for line in reason if "GLOBAL" in line or "Unsupported" in line), reason[0] if reason else "")
+        if "GLOBAL" not in detail and "global" not in detail:  # not a refused object: bytes that are no pickle at all
+            raise CheckpointError(f"{what} {p} could not be read as a PyTorch checkpoint ({detail.strip()}: the file is "
+                                  "damaged or not a checkpoint)") from None
         raise CheckpointError(
             f"{what} {p} was refused: it holds Python objects that the safe loader does not allow ({detail.strip()}); "
             "loading it would run code from the file"
@@ -74,6 +78,33 @@ def read_checkpoint(path: os.PathLike | str, what: str = "checkpoint") -> dict:
     if not isinstance(data, dict):
         raise CheckpointError(f"{what} {p} holds a {type(data).__name__}, not a checkpoint")
     return data
+
+
+def newest_readable_beside(path: os.PathLike | str) -> tuple[Path, int] | None:
+    """``(path, global_step)`` of the newest other training checkpoint (``*.ckpt``, by modification time) in
+    the folder of ``path`` (a link is followed) that the safe loader reads; None when there is none."""
+    p = Path(path).resolve()
+    others = [c for c in p.parent.glob("*.ckpt") if c.is_file() and c.resolve() != p]
+    for c in sorted(others, key=lambda c: (c.stat().st_mtime_ns, c.name), reverse=True):
+        try:
+            ckpt = read_checkpoint(c)
+        except CheckpointError:
+            continue
+        if "global_step" in ckpt and "state_dict" in ckpt:
+            return c, int(ckpt["global_step"])
+    return None
+
+
+def read_resume_checkpoint(path: os.PathLike | str, what: str = "ckpt_path") -> dict:
+    """:func:`read_checkpoint` for a checkpoint a run resumes from. A corrupt, truncated or refused file is a
+    :class:`CheckpointError` that names it and offers the newest readable checkpoint beside it."""
+    try:
+        return read_checkpoint(path, what)
+    except CheckpointError as err:
+        found = newest_readable_beside(path) if Path(path).is_file() else None
+        offer = (f"; the newest readable checkpoint beside it is {found[0]} (step {found[1]}): resume with ckpt_path={found[0]}"
+                 if found else "; no other readable checkpoint is beside it")  # fmt: skip
+        raise CheckpointError(f"{err}{offer}") from None
 
 
 def checkpoint_kind(ckpt: dict) -> str | None:

@@ -22,7 +22,7 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from violin_lightning import checkpoints, cli, utils, validate
+from violin_lightning import checkpoints, cli, faults, utils, validate
 from violin_lightning.arms import guidance_for, resolve_arms
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.functional import REPORT_GROUPS
@@ -165,11 +165,19 @@ def _run(cfg: DictConfig) -> dict:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="evaluate")
 def _hydra_main(cfg: DictConfig) -> None:
+    out = Path(str(cfg.out))
+    # The tables this run writes (<out>, <out>_groups, <out>_seeds): removed again if it is stopped.
+    written = faults.OutputGuard(out.parent, [f"{out.name}.*", f"{out.name}_groups.*", f"{out.name}_seeds.*"])
     try:
-        _run(cfg)
+        with faults.sigterm_raises():
+            _run(cfg)
     except InputError as err:
         cli.say_error("violin-evaluate", err)
         raise SystemExit(2) from None
+    except faults.Terminated as err:
+        gone = written.remove_written()
+        cli.say_error("violin-evaluate", f"{err}; no table was kept at {out}" + (f" ({len(gone)} partial files removed)" if gone else ""))
+        raise SystemExit(faults.EXIT_SIGTERM) from None
 
 
 def main() -> None:

@@ -12,8 +12,8 @@ is computed exactly as training computed it, with the data settings stored in M'
 
 **Outputs** (in a temporary sibling folder renamed to ``out`` at the end, so a failure never leaves a
 folder that looks complete): ``motion.npz``, ``motion.bvh``, ``transcription.mid`` (the notes the motion was
-guided by: the default ``guide=t`` transcribes the audio with T, ``t_ckpt=...``), ``preview.mp4`` (needs ``ffmpeg``;
-otherwise a ``preview.png`` contact sheet) with ``preview_frame.png``, and ``replay.wav`` /
+guided by: the default ``guide=t`` transcribes the audio with T, ``t_ckpt=...``), ``preview.mp4`` (with the
+ffmpeg of ``imageio-ffmpeg`` or the one on PATH; without either, a ``preview.png`` contact sheet) with ``preview_frame.png``, and ``replay.wav`` /
 ``replay.mid``: the notes A reads from the generated motion, sonified, so one can hear whether the
 motion plays the music.
 """
@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from violin_lightning import checkpoints, cli, export, geometry, render, validate
+from violin_lightning import checkpoints, cli, export, faults, geometry, render, validate
 from violin_lightning.data.guide import stream as guide_stream
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.seams import seam_jerk, smooth_seams
@@ -185,10 +185,14 @@ def main() -> None:
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="generate")
     def _hydra_main(cfg) -> None:
         try:
-            _run(cfg)
+            with faults.sigterm_raises():  # the partial output folder is removed on the way out
+                _run(cfg)
         except InputError as err:
             cli.say_error("violin-generate", err)
             raise SystemExit(2) from None
+        except faults.Terminated as err:
+            cli.say_error("violin-generate", f"{err}; {cfg.out} was not written (its partial folder was removed)")
+            raise SystemExit(faults.EXIT_SIGTERM) from None
 
     cli.hydra_command("violin-generate", "generate", validate.check_generate, _hydra_main)
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from violin_lightning import cli, utils, validate
+from violin_lightning import cli, faults, utils, validate
 from violin_lightning.errors import InputError
 
 #: The Hydra configs: the repository's top-level ``conf/`` (``violin_lightning/conf`` links to it in a checkout
@@ -34,13 +34,15 @@ def train(cfg: DictConfig) -> dict:
     model = hydra.utils.instantiate(cfg.model)
     callbacks = utils.instantiate_dict(cfg.get("callbacks"))
     loggers = utils.instantiate_dict(cfg.get("logger"))
-    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    # Checkpoints are written atomically (faults.AtomicCheckpointIO): a failed write never replaces last.ckpt.
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False,
+                                      plugins=[faults.AtomicCheckpointIO()])  # fmt: skip
 
     # ckpt_path passed the safe loader in check_train; Lightning loads it with weights_only=True too.
-    trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
+    _fit_or_stop(trainer, "fit", model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
     metrics = {k: v for k, v in trainer.callback_metrics.items()}
 
-    ckpt_cb = trainer.checkpoint_callback
+    ckpt_cb = faults.model_checkpoint(trainer)
     last = Path(ckpt_cb.dirpath) / "last.ckpt" if ckpt_cb is not None and ckpt_cb.dirpath else None
     if last is not None and last.exists():
         utils.log.info("checkpoint: %s", last)
@@ -49,8 +51,8 @@ def train(cfg: DictConfig) -> dict:
             utils.log.info("linked as %s", link)
 
     if cfg.get("test"):
-        trainer.test(model, datamodule=datamodule, ckpt_path="last" if last is not None and last.exists() else None,
-                     weights_only=True)
+        _fit_or_stop(trainer, "test", model, datamodule=datamodule,
+                     ckpt_path="last" if last is not None and last.exists() else None, weights_only=True)
         metrics.update(trainer.callback_metrics)
 
     # The TensorBoard HParams view compares runs (e.g. the λ_ARD arms) on their final metrics.
@@ -65,14 +67,41 @@ def train(cfg: DictConfig) -> dict:
     return {k: (float(v) if hasattr(v, "item") else v) for k, v in metrics.items()} | {"optimized": value}
 
 
-def _job(cfg: DictConfig) -> float | None:
+def _fit_or_stop(trainer, fn: str, *args, **kwargs) -> None:
+    """``trainer.fit`` or ``trainer.test``; a SIGTERM stops it at the end of the current step
+    (:class:`faults.PreemptionCheckpoint` writes last.ckpt there) and raises :class:`faults.Terminated`."""
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
+
     try:
-        return train(cfg)["optimized"]
+        with faults.sigterm_deferred():
+            getattr(trainer, fn)(*args, **kwargs)
+    except SIGTERMException:
+        what = faults.preempted_message(trainer) if fn == "fit" else "stopped by SIGTERM while testing (training had finished)"
+        raise faults.Terminated(what) from None
+
+
+def _job(cfg: DictConfig) -> float | None:
+    prog = f"violin-train-{cfg.task_name}"
+    try:
+        with faults.sigterm_raises():
+            return train(cfg)["optimized"]
     except InputError as err:
         if not cli.single_run():  # in a sweep the bad job fails alone
             raise
-        cli.say_error(f"violin-train-{cfg.task_name}", err)
+        cli.say_error(prog, err)
         raise SystemExit(2) from None
+    except faults.Terminated as err:
+        cli.say_error(prog, err)
+        raise SystemExit(faults.EXIT_SIGTERM) from None
+    except faults.RunFault as err:
+        cli.say_error(prog, err)
+        raise SystemExit(faults.EXIT_FAULT) from None
+    except RuntimeError as err:
+        line = faults.peer_failure(err)
+        if line is None:
+            raise
+        cli.say_error(prog, line)
+        raise SystemExit(faults.EXIT_FAULT) from None
 
 
 _hydra_a = hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train_a")(_job)

@@ -56,10 +56,11 @@ def task_wrapper(fn: Callable[[DictConfig], dict]) -> Callable[[DictConfig], dic
     def wrapped(cfg: DictConfig) -> dict:
         out_dir = cfg.paths.get("output_dir") if "paths" in cfg else None
         from violin_lightning.errors import InputError
+        from violin_lightning.faults import RunFault
 
         try:
             return fn(cfg)
-        except InputError:  # bad input: one line from the command, no traceback
+        except (InputError, RunFault):  # bad input, or a fault the command reports: one line, no traceback
             raise
         except Exception:
             log.exception("run failed; its output dir is %s", out_dir)

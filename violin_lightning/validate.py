@@ -143,7 +143,7 @@ def check_train(cfg: DictConfig) -> None:
     if cfg.get("ckpt_path"):
         from violin_lightning import checkpoints
 
-        checkpoints.read_checkpoint(_file("ckpt_path", cfg.ckpt_path, "checkpoint"), "ckpt_path")
+        checkpoints.read_resume_checkpoint(_file("ckpt_path", cfg.ckpt_path, "checkpoint"), "ckpt_path")
     if task == "m":
         two = (cfg.get("callbacks") or {}).get("two_phase") or {}
         needs_a = bool(cfg.model.compute_ard) or float(cfg.model.lambda_ard) > 0

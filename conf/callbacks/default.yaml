@@ -12,3 +12,11 @@ lr_monitor:
 progress_bar:
   _target_: lightning.pytorch.callbacks.TQDMProgressBar
   refresh_rate: 10
+# A NaN or infinite loss: stop (the checkpoints on disk are of earlier steps) or skip the step (docs/faults.md).
+nonfinite:
+  _target_: violin_lightning.faults.NonFiniteLoss
+  action: stop
+  max_skips: 10
+# SIGTERM (pre-emption): write last.ckpt at the end of the running step, then exit 143 (docs/faults.md).
+preemption:
+  _target_: violin_lightning.faults.PreemptionCheckpoint
