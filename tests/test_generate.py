@@ -3,7 +3,6 @@ to end with a real tiny M checkpoint (trained 2 steps by a real Trainer), output
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import lightning as L
@@ -13,7 +12,7 @@ import soundfile as sf
 import torch
 from torch.utils.data import DataLoader
 
-from violin_lightning import checkpoints, export, geometry
+from violin_lightning import checkpoints, export, geometry, render
 from violin_lightning import generate as gen
 from violin_lightning import skeleton as sk
 from violin_lightning.data import features
@@ -268,7 +267,7 @@ def test_per_window_generators_make_a_window_independent_of_its_batch(m_ckpt):
 
 @pytest.mark.parametrize("mode", ["autoregressive", "inpaint"])
 def test_generate_end_to_end_with_odd_path(m_ckpt, a_ckpt, tmp_path, mode, monkeypatch):
-    monkeypatch.setattr("shutil.which", lambda name: None)  # the no-ffmpeg path (CI)
+    monkeypatch.setattr(render, "ffmpeg_exe", lambda: None)  # the no-ffmpeg path: a contact sheet
     audio = write_audio(tmp_path / "my täke ♪.wav", 2.5)
     out = tmp_path / "out dir é" / mode
     r = gen.generate(audio, m_ckpt, out, performer=1, steps=4, mode=mode, overlap=0.5, a_ckpt=a_ckpt, progress=False)
@@ -289,17 +288,27 @@ def test_generate_end_to_end_with_odd_path(m_ckpt, a_ckpt, tmp_path, mode, monke
     assert r["windows"] == (4 if mode == "autoregressive" else 6) and r["rtf"] > 0
 
 
-@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not installed")
-def test_preview_mp4_has_video_and_audio(m_ckpt, tmp_path):
+def test_preview_mp4_has_its_frames_duration_and_audio(m_ckpt, tmp_path):
+    """preview.mp4 through the ffmpeg of imageio-ffmpeg: read back, it holds one video frame per motion frame
+    (45 at 30 fps for 1.5 s of audio), lasts the audio's 1.5 s, and carries an AAC audio stream."""
+    import re
     import subprocess
 
+    import imageio_ffmpeg
+
+    assert render.ffmpeg_exe() is not None
     audio = write_audio(tmp_path / "in.wav", 1.5, stereo=False)
-    r = gen.generate(audio, m_ckpt, tmp_path / "o", steps=2, progress=False)
+    r = gen.generate(audio, m_ckpt, tmp_path / "o", steps=2, progress=False, guide="none")
     mp4 = r["files"]["preview.mp4"]
-    probe = subprocess.run(["ffprobe", "-v", "error", "-show_entries", "stream=codec_type,nb_frames", "-of", "csv=p=0",
-                            str(mp4)], capture_output=True, text=True).stdout  # fmt: skip
-    assert "video" in probe and "audio" in probe
-    assert (tmp_path / "o" / "preview_frame.png").is_file()
+    assert r["n_frames"] == 45 and not any("ffmpeg" in m for m in r["messages"])
+    n_frames, seconds = imageio_ffmpeg.count_frames_and_secs(str(mp4))
+    assert n_frames == 45
+    assert seconds == pytest.approx(1.5, abs=0.05)
+    info = subprocess.run([render.ffmpeg_exe(), "-hide_banner", "-i", str(mp4)], capture_output=True, text=True).stderr
+    video = re.search(r"Stream #0:\d.*: Video: (\w+).* (\d+)x(\d+).*?([\d.]+) fps", info)
+    assert video and video.group(2, 3) == ("384", "384") and float(video.group(4)) == pytest.approx(30.0)
+    assert re.search(r"Stream #0:\d.*: Audio: aac", info), info
+    assert (tmp_path / "o" / "preview_frame.png").is_file() and not (tmp_path / "o" / ".audio.wav").exists()
 
 
 def test_no_a_is_reported_and_replay_skipped(m_ckpt, tmp_path, monkeypatch):

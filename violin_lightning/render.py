@@ -600,6 +600,24 @@ def preview_limits(joints: np.ndarray, bow: np.ndarray, violin: np.ndarray, came
     return view_limits(project(pts, camera, heading)[0])
 
 
+def ffmpeg_exe() -> str | None:
+    """The ffmpeg binary: the one on PATH, else the one inside the ``imageio-ffmpeg`` wheel (a dependency,
+    so every install has one); None when neither is there."""
+    import shutil
+
+    found = shutil.which("ffmpeg")
+    if found:
+        return found
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return None
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError:  # the wheel's binary is missing for this platform
+        return None
+
+
 def _video_codec(ffmpeg: str) -> str:
     import subprocess
 
@@ -626,17 +644,16 @@ def write_preview_video(
     """Render every frame (or every ``round(fps / max_fps)``-th) with :class:`FrameRenderer` from a fixed
     camera and pipe them to ``ffmpeg`` (H.264 where available, yuv420p), with ``audio_path`` muxed in
     (AAC). ``frame_png``: also save the middle frame there. Returns ``{"frames", "video_fps", "seconds"}``.
-    Needs ``ffmpeg`` on PATH (``RuntimeError`` otherwise)."""
-    import shutil
+    Needs ffmpeg (:func:`ffmpeg_exe`; ``RuntimeError`` otherwise)."""
     import subprocess
     import time
 
     from matplotlib.image import imsave
     from tqdm.auto import tqdm
 
-    ffmpeg = shutil.which("ffmpeg")
+    ffmpeg = ffmpeg_exe()
     if ffmpeg is None:
-        raise RuntimeError("ffmpeg is not on PATH")
+        raise RuntimeError("ffmpeg is not on PATH and imageio-ffmpeg is not installed")
     step = max(1, int(round(fps / max_fps)))
     vfps = fps / step
     heading = 0.0  # pelvis-anchored motion faces +y in every frame
@@ -678,16 +695,15 @@ def write_contact_sheet(path: Path, x_local: np.ndarray, fps: float, camera: str
 def write_preview(folder: Path, x_local: np.ndarray, world: tuple, audio: np.ndarray, sr: int, fps: float,
                   camera: str = "side", progress: bool = True) -> tuple[dict[str, Path], str | None]:  # fmt: skip
     """The preview of generated motion in ``folder``: ``preview.mp4`` (the input ``audio`` muxed in) and
-    ``preview_frame.png`` when ``ffmpeg`` is on PATH, else a ``preview.png`` contact sheet. ``world``:
-    ``geometry.anchor_to_world(x_local)``. Returns ``({file name: path}, a message or None)``."""
-    import shutil
-
+    ``preview_frame.png`` when there is an ffmpeg (:func:`ffmpeg_exe`), else a ``preview.png`` contact sheet.
+    ``world``: ``geometry.anchor_to_world(x_local)``. Returns ``({file name: path}, a message or None)``."""
     import soundfile as sf
 
     folder = Path(folder)
-    if not shutil.which("ffmpeg"):
+    if ffmpeg_exe() is None:
         sheet = write_contact_sheet(folder / "preview.png", x_local, fps, camera)
-        return {"preview.png": sheet}, "ffmpeg is not on PATH: no preview.mp4; wrote preview.png, a contact sheet of frames instead"
+        return {"preview.png": sheet}, ("no ffmpeg (neither on PATH nor from imageio-ffmpeg): no preview.mp4; wrote "
+                                        "preview.png, a contact sheet of frames instead")  # fmt: skip
     wav = folder / ".audio.wav"
     sf.write(str(wav), audio, sr, subtype="FLOAT")
     write_preview_video(folder / "preview.mp4", *world, fps, wav, camera, progress=progress,
