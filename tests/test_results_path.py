@@ -126,6 +126,7 @@ def test_mean_pose_row_has_zero_jerk(table):
     assert num(rows["Ground truth"], "Jerk") > 0 and num(rows["M"], "Jerk") > 0 and num(rows["Mean pose"], "L1") > 0
 
 
+@pytest.mark.slow
 def test_the_judge_column_is_read_by_the_judge(trained, table):
     """A judge that differs from A gives a different ARD; A as its own judge gives A's ARD; and A given as
     ``a_ckpt`` (the judge's file) gives, in the ARD column, what the judge column said."""
