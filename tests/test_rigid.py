@@ -46,9 +46,16 @@ def test_jittered_bones_become_rigid_along_ms_directions(take):
     L_in = np.median(np.stack([np.linalg.norm(x[0, :, c] - x[0, :, p], axis=-1) for p, c in sk.BONES], -1), 0)
     L_out = np.stack([np.linalg.norm(out[0, :, c] - out[0, :, p], axis=-1) for p, c in sk.BONES], -1)
     np.testing.assert_allclose(L_out, np.broadcast_to(L_in, L_out.shape), rtol=1e-9)  # the median length of each bone
-    for p, c in sk.BONES:  # each bone points where M pointed it
-        cos = (_unit(out[0, :, c] - out[0, :, p]) * _unit(x[0, :, c] - x[0, :, p])).sum(-1)
-        assert cos.min() > 1 - 1e-9, (sk.JOINTS[p], sk.JOINTS[c])
+    children = {i: [c for c in range(sk.J) if sk.PARENT_INDEX[c] == i] for i in range(sk.J)}
+    for p, c in sk.BONES:
+        u_out, u_m = _unit(out[0, :, c] - out[0, :, p]), _unit(x[0, :, c] - x[0, :, p])
+        if len(children[p]) == 1:  # a bone of a chain points where M pointed it
+            assert (u_out * u_m).sum(-1).min() > 1 - 1e-9, (sk.JOINTS[p], sk.JOINTS[c])
+        else:  # a joint's several children keep one shape: every angle between them is constant
+            for c2 in children[p]:
+                cos = (u_out * _unit(out[0, :, c2] - out[0, :, p])).sum(-1)
+                assert cos.std() < 1e-9, (sk.JOINTS[p], sk.JOINTS[c], sk.JOINTS[c2])
+            assert (u_out * u_m).sum(-1).mean() > np.cos(np.deg2rad(20))  # on average near M's (7 mm of 3-D jitter on 1-3 cm bones)
     np.testing.assert_array_equal(out[0, :, 0], x[0, :, 0])  # the pelvis stays
     np.testing.assert_array_equal(out[0, :, sk.J :], x[0, :, sk.J :])  # the bow rows are not joints
 

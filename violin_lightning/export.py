@@ -19,7 +19,9 @@ convention), ``fps``, ``joint_names``, ``parents`` and any metadata given. Metre
   joint with one child gets the smallest rotation (swing) that turns the rest direction, as carried
   by its parent, onto the observed one (the twist is inherited from the parent); a joint with
   several children (pelvis, spine3, ankles, wrists) gets the best-fit rotation of its children's
-  offsets onto the observed offsets (Kabsch without translation). Leaves have zero rotations.
+  offsets onto the observed offsets (Kabsch without translation); those offsets have the motion's own
+  cluster shape (:func:`mean_cluster_shape`) turned onto the rest pose's, so that a rigid skeleton
+  round-trips exactly whatever its proportions. Leaves have zero rotations.
 * Only the root has position channels (``Xposition Yposition Zposition`` first).
 * Axes: BVH is written Y-up, the usual convention (Blender's importer default: forward -Z, up Y):
   ``(X, Y, Z)_bvh = (x, z, -y)`` of the world here (x right, y forward, z up). Units: metres.
@@ -103,6 +105,16 @@ def swing_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         perp = _normalize(perp)
         R[anti] = 2.0 * perp[..., :, None] * perp[..., None, :] - np.eye(3)
     return R
+
+
+def mean_cluster_shape(d: np.ndarray) -> np.ndarray:
+    """The mean shape ``[K, 3]`` (unit vectors) of ``K`` directions seen in ``F`` frames, ``d [F, K, 3]``:
+    each frame's directions turned back onto the first frame's (Kabsch), averaged and normalised. For
+    a rigid cluster it is the cluster's shape as in the first frame."""
+    u = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    back = kabsch_rotation(u[0], u)  # [F, 3, 3]: the first frame's directions onto each frame's
+    mean = np.einsum("fji,fkj->fki", back, u).mean(0)  # R^T u, averaged over frames
+    return mean / np.maximum(np.linalg.norm(mean, axis=-1, keepdims=True), 1e-12)
 
 
 def kabsch_rotation(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -200,6 +212,12 @@ def solve_bvh(
         if np.linalg.norm(d) < 1e-9:
             d = np.array([0.0, 0.0, 1.0])
         offsets[c] = length * _normalize(d)
+    for i in order:  # a joint's several children: the motion's own cluster shape, turned onto the rest's
+        kids = [c for c in ch[i] if np.linalg.norm(offsets[c]) > 1e-9]
+        if len(kids) > 1:
+            shape = mean_cluster_shape(X[:, kids] - X[:, i, None])
+            turn = kabsch_rotation(shape, offsets[kids] / np.linalg.norm(offsets[kids], axis=-1, keepdims=True))
+            offsets[kids] = np.linalg.norm(offsets[kids], axis=-1, keepdims=True) * (shape @ turn.T)
     G = np.zeros((Fr, J, 3, 3))
     local = np.zeros((Fr, J, 3, 3))
     for i in order:

@@ -6,7 +6,11 @@ lies at its bone's fixed length from its (already rebuilt) parent, in the direct
 Joints that a guide imposes (the hands and the bow of a guided sample) stay where the guide put them;
 an elbow whose wrist is imposed is placed by two-bone inverse kinematics between the rebuilt
 shoulder and the imposed wrist, bending toward M's elbow, so that the arm keeps its lengths and the
-hand its place. The bow rows are not joints and are left as they are.
+hand its place. The bow rows are not joints and are left as they are. The children of a joint with
+several (the pelvis's hips and spine, the chest's neck and collarbones, the wrist's hand) are one rigid
+cluster: their directions are the cluster's mean shape (Procrustes over the sequence) turned by the
+rotation that best fits M's directions in each frame, so that every joint has one rotation, as in a
+BVH skeleton, and the export reproduces it.
 
 With ``plant_feet`` the feet stand still in the performer's pelvis frame (the frame in which exported
 motion stands, :func:`~violin_lightning.geometry.anchor_to_world`): each ankle at its median place there,
@@ -37,6 +41,7 @@ _KNEES = {_J[f"{s}_knee"]: (_J[f"{s}_hip"], _J[f"{s}_ankle"]) for s in "lr"}
 _FEET = {_J[f"{s}_{part}"] for s in "lr" for part in ("ankle", "heel", "toe")}
 #: Joints in rebuilding order: parents before children, and the joints of the pelvis frame (spine1 and
 #: the hips) before everything else, so that planted feet are placed in the rebuilt pelvis frame.
+_CHILDREN = {i: [c for c in range(sk.J) if sk.PARENT_INDEX[c] == i] for i in range(sk.J)}
 _ORDER = [_J["spine1"], _J["l_hip"], _J["r_hip"]] + [j for j in range(1, sk.J) if j not in (_J["spine1"], _J["l_hip"], _J["r_hip"])]
 
 
@@ -68,6 +73,7 @@ def rigid_bones(x: Tensor, pinned: Tensor | None = None, lengths: Tensor | None 
     out = src.copy()
     bone_of = {c: k for k, (_, c) in enumerate(sk.BONES)}
     planted: np.ndarray | None = None
+    clusters: dict[int, np.ndarray] = {}
     for c in _ORDER:
         p = sk.PARENT_INDEX[c]
         k = bone_of[c]
@@ -86,6 +92,10 @@ def rigid_bones(x: Tensor, pinned: Tensor | None = None, lengths: Tensor | None 
                                           L[b, k], L[b, bone_of[wrist]]) for b in range(B)])  # fmt: skip
             fk = _along(out[:, :, p], src[:, :, c] - src[:, :, p], L[:, k])
             new = np.where(pin[:, :, wrist, None], ik, fk)
+        elif len(_CHILDREN[p]) > 1:
+            if p not in clusters:
+                clusters[p] = _cluster_directions(src, p)
+            new = _along(out[:, :, p], clusters[p][:, :, _CHILDREN[p].index(c)], L[:, k])
         else:
             new = _along(out[:, :, p], src[:, :, c] - src[:, :, p], L[:, k])
         out[:, :, c] = np.where(pin[:, :, c, None], src[:, :, c], new)
@@ -123,3 +133,17 @@ def _planted_feet(src: np.ndarray, out: np.ndarray, L: np.ndarray, bone_of: dict
     world = np.zeros_like(src[:, :, : sk.J])
     world[:] = np.einsum("bfij,bkj->bfki", R_out, fixed) + o_out[:, :, None]
     return world
+
+
+def _cluster_directions(src: np.ndarray, joint: int) -> np.ndarray:
+    """``[B, F, k, 3]`` unit directions from ``joint`` to its ``k`` children as one rigid cluster: the
+    sequence's mean shape (:func:`~violin_lightning.export.mean_cluster_shape`) turned by the rotation
+    that best fits each frame's directions (Kabsch)."""
+    from violin_lightning.export import kabsch_rotation, mean_cluster_shape
+
+    D = src[:, :, _CHILDREN[joint]] - src[:, :, joint, None]
+    out = np.empty_like(D)
+    for b in range(len(D)):
+        mean = mean_cluster_shape(D[b])
+        out[b] = np.einsum("fij,kj->fki", kabsch_rotation(mean, D[b]), mean)
+    return out
