@@ -70,6 +70,7 @@ CASES: list[Case] = [
     # evaluate
     Case("violin-evaluate", (*EVAL, "n_windows=-1"), "a negative window count", "n_windows must be >= 1, got -1"),
     Case("violin-evaluate", (*EVAL, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),
+    Case("violin-evaluate", (*EVAL, "steps=5000"), "more DDIM steps than M's timesteps", "steps=5000 is outside 1..40, the diffusion timesteps M checkpoint"),
     Case("violin-evaluate", (*EVAL, "sampler=foo"), "an unknown sampler", "sampler must be one of ddim, ddpm; got 'foo'"),
     Case("violin-evaluate", (*EVAL, "eta=-1"), "a negative eta", "eta must be >= 0, got -1"),
     Case("violin-evaluate", (*EVAL, "seeds=[]"), "no seeds", "seeds must hold at least one seed"),
@@ -91,6 +92,7 @@ CASES: list[Case] = [
     Case("violin-generate", (*GEN[:3], "guide=foo"), "an unknown guide source", "guide must be one of t, tracker, midi, none"),
     Case("violin-generate", (*GEN, "guide_mode=foo"), "an unknown guide mode", "guide.mode must be one of constrain, snap"),
     Case("violin-generate", (*GEN, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),
+    Case("violin-generate", (*GEN, "steps=5000"), "more DDIM steps than M's timesteps", "steps=5000 is outside 1..40, the diffusion timesteps M checkpoint"),
     Case("violin-generate", (*GEN, "eta=-3"), "a negative eta", "eta must be >= 0, got -3"),
     Case("violin-generate", (*GEN, "camera=foo"), "an unknown camera", "camera must be one of"),
     Case("violin-generate", (*GEN, "mode=foo"), "an unknown long-form mode", "mode must be one of autoregressive, inpaint"),

@@ -83,6 +83,8 @@ def evaluate(cfg: DictConfig) -> dict:
     judge = checkpoints.load_a(judge_path, device, layout=first.layout()) if Path(judge_path).is_file() else None
     needs_t = any((s["guide"] or {}).get("source", "t") == "t" for s in arms.values() if s["guide"])
     t = checkpoints.load_t(cfg.t_ckpt, device) if needs_t else None
+    for m in loaded.values():
+        validate.check_steps(str(cfg.sampler), int(cfg.steps), m, f"M checkpoint {m.checkpoint_path}")
     dm = hydra.utils.instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("test")

@@ -99,6 +99,7 @@ def generate(
         note(f"{audio_path} is silent (peak < {SILENCE_PEAK:g}); generating motion for silence")
     _say(f"{audio_path.name}: {duration:.2f} s at {sr} Hz -> {F} frames at {spec.fps:g} fps; M windows of {W} frames "
          f"(from {spec.source}); {mode}, {sampler}" + (f"-{steps}" if sampler == "ddim" else "") + f", device {m.device}")  # fmt: skip
+    validate.check_steps(sampler, steps, m, f"M checkpoint {ckpt}")
     t0 = time.perf_counter()
     plan, notes, msg = guide_for_audio(guide, audio, sr, mel, spec.fps, W, t, int(seed), guide_midi)
     note(f"{msg}; M was trained with guide: {m.training_guide_source()}")

@@ -317,6 +317,13 @@ def check_window(window: int, n_prev: int, what: str) -> None:
         raise InputError(f"window={window} is too short for {what}: it must be longer than its {n_prev} previous frames")
 
 
+def check_steps(sampler: str, steps: int, m: Any, what: str) -> None:
+    """DDIM's ``steps`` must lie within the timesteps M was trained with (DDPM uses all of them)."""
+    T = int(m.hparams.timesteps)
+    if sampler == "ddim" and not 1 <= int(steps) <= T:
+        raise InputError(f"steps={steps} is outside 1..{T}, the diffusion timesteps {what} was trained with")
+
+
 # --- the argparse commands ----------------------------------------------------------------------
 
 
