@@ -25,7 +25,9 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
+from violin_lightning import geometry
 from violin_lightning import skeleton as sk
+from violin_lightning.metrics.functional import _check_mask
 
 __all__ = ["bone_lengths", "bone_length_std", "foot_speed", "foot_speed_per_frame", "BoneLengthStd", "FootSpeed",
            "FOOT_JOINTS"]  # fmt: skip
@@ -40,11 +42,8 @@ _CHILD = torch.tensor([c for _, c in sk.BONES])
 
 
 def _valid(mask: Tensor | None, B: int, F: int, device: torch.device) -> Tensor:
-    if mask is None:
-        return torch.ones(B, F, dtype=torch.bool, device=device)
-    if mask.shape != (B, F):
-        raise ValueError(f"mask must be [B, F] = [{B}, {F}], got {list(mask.shape)}")
-    return mask.to(device).bool()
+    m = _check_mask(mask, B, F, device)
+    return torch.ones(B, F, dtype=torch.bool, device=device) if m is None else m
 
 
 def _check(pred: Tensor) -> None:
@@ -80,26 +79,13 @@ def bone_length_std(pred: Tensor, mask: Tensor | None = None) -> Tensor:
     return total / count if count else torch.full_like(total, float("nan"))
 
 
-def _pelvis_axes(joints: Tensor) -> tuple[Tensor, Tensor]:
-    """The pelvis frame (:func:`~violin_lightning.geometry.pelvis_frame`) of ``joints [..., 73, 3]``:
-    ``(R [..., 3, 3] with the axes as columns, origin [..., 3])``."""
-    J = sk.JOINT_INDEX
-    origin = joints[..., J["pelvis"], :]
-    x = joints[..., J["r_hip"], :] - joints[..., J["l_hip"], :]
-    x = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    up = joints[..., J["spine1"], :] - origin
-    z = up - (up * x).sum(-1, keepdim=True) * x
-    z = z / z.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-    y = torch.cross(z, x, dim=-1)
-    return torch.stack([x, y, z], dim=-1), origin
-
-
 def foot_speed_per_frame(pred: Tensor, fps: float) -> Tensor:
     """``[B, F-1, 6]`` (mm/s): the speed of each of :data:`FOOT_JOINTS` between consecutive frames, in
     the pelvis frame of each frame."""
     _check(pred)
-    x = pred[:, :, : sk.J].double()
-    R, o = _pelvis_axes(x)
+    x = pred[:, :, : sk.J].detach().double()
+    pose = torch.from_numpy(geometry.pelvis_frame(x.cpu().numpy())).to(x)  # [B, F, 4, 3]: R (axes as columns), origin
+    R, o = pose[..., :3, :], pose[..., 3, :]
     feet = x[:, :, list(FOOT_JOINTS)] - o[:, :, None]  # [B, F, 6, 3]
     local = torch.einsum("bfij,bfki->bfkj", R, feet)  # R^T (foot - origin)
     return 1000.0 * float(fps) * (local[:, 1:] - local[:, :-1]).norm(dim=-1)

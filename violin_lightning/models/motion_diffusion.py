@@ -712,7 +712,7 @@ class MotionDiffusionModule(L.LightningModule):
                 if w > 0:
                     out[key] = contact[key]
                     loss = loss + w * out[key]
-        if hp.get("bone_weight", 0.0) > 0:
+        if hp.bone_weight > 0:
             denorm = self.motion_normalizer.denormalize
             out["loss_bone"] = bone_loss(denorm(x0_hat), denorm(x0), mask)
             loss = loss + hp.bone_weight * out["loss_bone"]
