@@ -54,6 +54,7 @@ from torchmetrics.classification import BinaryF1Score
 
 from violin_lightning import skeleton
 from violin_lightning.metrics.classes import TranscriptionMeasures
+from violin_lightning.models.components.hparams import optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.rolls import roll_losses, roll_probabilities
@@ -71,6 +72,17 @@ CHECKPOINT_KEY = "audio_generator"
 LAYOUT_KEYS = ("joints", "n_rows", "pitch_min", "pitch_max", "fps")
 #: Lower bound of the velocity-feature RMS (normalised units per frame).
 VELOCITY_STD_FLOOR = 1e-3
+
+
+#: The type of each of A's hyperparameters (:func:`plain_hparams`), in the order of its arguments.
+_HPARAM_KINDS = dict(
+    d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
+    max_len=int, attn_window=optional(int), pitch_min=int, pitch_max=int, fps=float, input_rows=list,
+    use_velocity_features=bool, string_features=bool, pitch_candidates=bool, candidate_sigma=float,
+    input_mlp=bool, gate_velocity=bool, onset_weight=float, frame_weight=float, velocity_weight=float,
+    onset_pos_weight=float, onset_threshold=float, frame_threshold=float, lr=float, weight_decay=float,
+    warmup_steps=int, velocity_stats_batches=int, log_media=bool, media_sample_rate=int,
+)  # fmt: skip
 
 
 class LayoutMismatchError(ValueError):
@@ -192,26 +204,12 @@ class AudioGeneratorModule(L.LightningModule):
         media_sample_rate: int = 16000,
     ) -> None:
         super().__init__()
+        args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         rows = _plain_rows(skeleton.A_INPUT_ROWS if input_rows is None else input_rows)
         if int(pitch_max) < int(pitch_min):
             raise ValueError(f"AudioGeneratorModule: pitch_max {pitch_max} < pitch_min {pitch_min}")
         # Plain python types only, so that checkpoints load with torch.load(weights_only=True).
-        hp = dict(
-            d_model=int(d_model), n_heads=int(n_heads), d_ff=int(d_ff), n_enc=int(n_enc), n_dec=int(n_dec),
-            dropout=float(dropout), norm_first=bool(norm_first), positions=str(positions), max_len=int(max_len),
-            attn_window=None if attn_window is None else int(attn_window),
-            pitch_min=int(pitch_min), pitch_max=int(pitch_max), fps=float(fps), input_rows=rows,
-            use_velocity_features=bool(use_velocity_features), string_features=bool(string_features),
-            pitch_candidates=bool(pitch_candidates), candidate_sigma=float(candidate_sigma),
-            input_mlp=bool(input_mlp),
-            gate_velocity=bool(gate_velocity),
-            onset_weight=float(onset_weight), frame_weight=float(frame_weight),
-            velocity_weight=float(velocity_weight), onset_pos_weight=float(onset_pos_weight),
-            onset_threshold=float(onset_threshold), frame_threshold=float(frame_threshold),
-            lr=float(lr), weight_decay=float(weight_decay), warmup_steps=int(warmup_steps),
-            velocity_stats_batches=int(velocity_stats_batches), log_media=bool(log_media),
-            media_sample_rate=int(media_sample_rate),
-        )  # fmt: skip
+        hp = plain_hparams(args | {"input_rows": rows}, _HPARAM_KINDS)
         self.save_hyperparameters(hp)
 
         self.pitch_min = hp["pitch_min"]
@@ -223,6 +221,13 @@ class AudioGeneratorModule(L.LightningModule):
         #: Where this module was loaded from (set by :meth:`load_frozen`), for error messages.
         self.checkpoint_path: str | None = None
 
+        d_in = self._build_input_features(hp, rows)
+        self._build_network(hp, d_in)
+        self._build_metrics(hp)
+
+    def _build_input_features(self, hp: dict, rows: list[int]) -> int:
+        """The normalisers of the input rows and of the derived features (velocities, fingertip-to-string
+        coordinates); returns the width of the input features."""
         n_rows = len(rows)
         self.normalizer = Normalizer((n_rows, 3))
         self.velocity_normalizer = Normalizer((n_rows, 3))
@@ -239,6 +244,11 @@ class AudioGeneratorModule(L.LightningModule):
             shape = (len(tips), 4, N_STRING_FEATURES)
             self.string_normalizer = Normalizer(shape)
             d_in += int(np.prod(shape))
+        return d_in
+
+    def _build_network(self, hp: dict, d_in: int) -> None:
+        """The input projection, the trunk, the roll head (at the priors) and the candidate gates (in this
+        order: seeded initialisation and the ``state_dict`` keys depend on it)."""
         d = hp["d_model"]
         if hp["input_mlp"]:
             self.input_proj: nn.Module = nn.Sequential(
@@ -265,6 +275,8 @@ class AudioGeneratorModule(L.LightningModule):
             nn.init.zeros_(self.candidate_gate.weight)
             nn.init.zeros_(self.candidate_gate.bias)
 
+    def _build_metrics(self, hp: dict) -> None:
+        """Frame F1, the note measures and A's ARD on ground-truth motion, one of each per stage."""
         self.val_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
         self.test_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
         notes_kw = dict(fps=self.fps, pitch_min=self.pitch_min, onset_threshold=hp["onset_threshold"],

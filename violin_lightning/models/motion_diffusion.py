@@ -131,6 +131,7 @@ from violin_lightning.data.guide import N_FEATURES as GUIDE_FEATURES
 from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.metrics.scorer import MotionScorer
 from violin_lightning.models.components.embeddings import TimestepEmbedding, sinusoidal_positions
+from violin_lightning.models.components.hparams import float_list, optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.skip_transformer import SkipTransformer
@@ -147,6 +148,19 @@ A_REF_KEY = "audio_generator_ref"
 GUIDE_REF_KEY = "training_guide"
 #: Prefixes of A's keys, stripped from any state dict M saves.
 _A_PREFIXES = ("audio_generator.", "_audio_generator.", "a_model.")
+
+
+#: The type of each of M's hyperparameters (:func:`plain_hparams`), in the order of its arguments.
+_HPARAM_KINDS = dict(
+    d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
+    max_len=int, fusion_heads=int, n_performers=int, n_prev=int, n_mels=int, fps=float, pitch_min=int,
+    pitch_max=int, timesteps=int, schedule=str, linear_start=float, linear_end=float, lambda_ard=float,
+    ard_weighting=str, ard_gamma=float, velocity_weight=float, acceleration_weight=float, bone_weight=float,
+    a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
+    warmup_steps=int, adam_betas=float_list, val_sample_batches=int, val_sampler_steps=int, val_seed=int,
+    oracle_measures=bool, noise_seed=optional(int), guide_conditioning=bool, guide_dropout=float,
+    guide_jitter=float, contact_weight=float, bow_contact_weight=float,
+)  # fmt: skip
 
 
 def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
@@ -444,36 +458,28 @@ class MotionDiffusionModule(L.LightningModule):
         bow_contact_weight: float = 0.0,
     ) -> None:
         super().__init__()
+        args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         if ard_weighting not in ARD_WEIGHTINGS:
             raise ValueError(f"ard_weighting must be one of {ARD_WEIGHTINGS}, got {ard_weighting!r}")
         if not float(lambda_ard) >= 0.0:  # also refuses NaN
             raise ValueError(f"MotionDiffusionModule: lambda_ard must be >= 0, got {lambda_ard}")
+        args["fusion_heads"] = fusion_heads or n_heads
         # Plain python types only, so that checkpoints load with torch.load(weights_only=True).
-        hp = dict(
-            d_model=int(d_model), n_heads=int(n_heads), d_ff=int(d_ff), n_enc=int(n_enc), n_dec=int(n_dec),
-            dropout=float(dropout), norm_first=bool(norm_first), positions=str(positions), max_len=int(max_len),
-            fusion_heads=int(fusion_heads or n_heads), n_performers=int(n_performers), n_prev=int(n_prev),
-            n_mels=int(n_mels), fps=float(fps), pitch_min=int(pitch_min), pitch_max=int(pitch_max),
-            timesteps=int(timesteps), schedule=str(schedule), linear_start=float(linear_start),
-            linear_end=float(linear_end), lambda_ard=float(lambda_ard), ard_weighting=str(ard_weighting),
-            ard_gamma=float(ard_gamma), velocity_weight=float(velocity_weight),
-            acceleration_weight=float(acceleration_weight), bone_weight=float(bone_weight),
-            a_checkpoint=None if a_checkpoint is None else str(a_checkpoint),
-            a_sha256=None if a_sha256 is None else str(a_sha256), compute_ard=bool(compute_ard),
-            lr=float(lr), weight_decay=float(weight_decay), warmup_steps=int(warmup_steps),
-            adam_betas=[float(b) for b in adam_betas], val_sample_batches=int(val_sample_batches),
-            val_sampler_steps=int(val_sampler_steps), val_seed=int(val_seed),
-            oracle_measures=bool(oracle_measures),
-            noise_seed=None if noise_seed is None else int(noise_seed), guide_conditioning=bool(guide_conditioning),
-            guide_dropout=float(guide_dropout), guide_jitter=float(guide_jitter), contact_weight=float(contact_weight),
-            bow_contact_weight=float(bow_contact_weight),
-        )  # fmt: skip
+        hp = plain_hparams(args, _HPARAM_KINDS)
         self.save_hyperparameters(hp)
         self.fps = hp["fps"]
         self.pitch_min, self.pitch_max = hp["pitch_min"], hp["pitch_max"]
         #: λ_ARD of the current step: a plain attribute, set by TwoPhaseFineTuning by global_step.
         self.lambda_ard: float = hp["lambda_ard"]
+        self._build_model(hp)
+        # A is borrowed, not registered (see the module docstring): object.__setattr__ bypasses
+        # nn.Module's registration of submodules.
+        object.__setattr__(self, "_audio_generator", None)
+        self._build_evaluation(hp)
 
+    def _build_model(self, hp: dict) -> None:
+        """The network, the noise schedule and the two normalisers (in this order: seeded initialisation
+        and the ``state_dict`` keys depend on it)."""
         self.net = MotionFusionNet(
             hp["d_model"], hp["n_heads"], hp["d_ff"], hp["n_enc"], hp["n_dec"], hp["dropout"], hp["norm_first"],
             hp["positions"], hp["max_len"], hp["fusion_heads"], hp["n_performers"], hp["n_prev"], hp["n_mels"],
@@ -484,10 +490,9 @@ class MotionDiffusionModule(L.LightningModule):
         )
         self.motion_normalizer = Normalizer((skeleton.N_ROWS, 3))
         self.mel_normalizer = Normalizer(hp["n_mels"])
-        # A is borrowed, not registered (see the module docstring): object.__setattr__ bypasses
-        # nn.Module's registration of submodules.
-        object.__setattr__(self, "_audio_generator", None)
 
+    def _build_evaluation(self, hp: dict) -> None:
+        """The validation and test metrics, how ``test`` samples, the judge A and the guidance."""
         self.val_loss_pose = MeanMetric()
         self.test_loss_pose = MeanMetric()
         # One scorer per stage (metrics.scorer): the results table is read from the test one.
