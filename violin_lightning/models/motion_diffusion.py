@@ -844,55 +844,81 @@ class MotionDiffusionModule(L.LightningModule):
         was_training = self.training
         self.eval()
         try:
-            dev = self.net.out.weight.device
-            dtype = self.net.out.weight.dtype
-            norm = self.motion_normalizer
-            mel_n = self.mel_normalizer.normalize(mel.to(dev, dtype))
-            performer = performer.to(dev)
-            self.net.check_performer(performer)
-            prev_n = None if prev is None else norm.normalize(prev.to(dev, dtype))
-            prev_mask = None if prev_mask is None else prev_mask.to(dev).bool()
-            mask = None if mask is None else mask.to(dev)
-            g = None if guide is None or not self.net.guide_dim else guide.to(dev, dtype)
-            ctx = self.net.encode_context(mel_n, prev_n, prev_mask, mask, g)
-            B, Fr = mel.shape[:2]
-            cons = None
-            if constraint is not None:
-                cmask, cval = constraint
-                cval = cval.to(dev, dtype)
-                cval = cval.expand(B, Fr, skeleton.N_ROWS, 3) if cval.dim() == 4 else cval
-                cons = (cmask.to(dev), norm.normalize(cval))
-            tie = _WindowChain(int(chain), B, Fr, self.net, ctx, prev_n, prev_mask)
-            w = float(guidance_weight)
-            tie_u = None
-            if g is not None and w != 1.0:
-                tie_u = _WindowChain(int(chain), B, Fr, self.net, self.net.encode_context(mel_n, prev_n, prev_mask, mask),
-                                     prev_n, prev_mask)  # fmt: skip
+            cond = self._sampling_conditions(mel, performer, prev, prev_mask, mask, guide, constraint)
             state: dict[str, Tensor] = {}
-
-            def model_fn(xt: Tensor, t: Tensor) -> Tensor:
-                cond = self.net.condition(t, performer)
-                x0 = self.net.denoise(xt, t, cond, tie.context(state.get("x0")))
-                if tie_u is not None:
-                    x0_u = self.net.denoise(xt, t, cond, tie_u.context(state.get("x0")))
-                    x0 = x0_u + w * (x0 - x0_u)
-                state["free"] = x0
-                if cons is not None:  # imposed here too, so that the chain and the prefixes see it
-                    x0 = torch.where(cons[0], cons[1], x0)
-                state["x0"] = x0 = tie.impose(x0)
-                if on_step is not None:
-                    on_step()
-                return x0
-
+            model_fn = self._sampling_network(cond, int(chain), float(guidance_weight), on_step, state)
             x0 = self.diffusion.sample(
-                model_fn, (B, Fr, skeleton.N_ROWS, 3), sampler=sampler, steps=steps, eta=eta,
-                generator=generator, progress=progress, constraint=cons, dtype=dtype,
+                model_fn, (*mel.shape[:2], skeleton.N_ROWS, 3), sampler=sampler, steps=steps, eta=eta,
+                generator=generator, progress=progress, constraint=cond["constraint"], dtype=cond["dtype"],
             )  # fmt: skip
+            norm = self.motion_normalizer
             if return_free:
                 return norm.denormalize(x0), norm.denormalize(state["free"])
             return norm.denormalize(x0)
         finally:
             self.train(was_training)
+
+    def _sampling_conditions(
+        self,
+        mel: Tensor,
+        performer: Tensor,
+        prev: Tensor | None,
+        prev_mask: Tensor | None,
+        mask: Tensor | None,
+        guide: Tensor | None,
+        constraint: tuple[Tensor, Tensor] | None,
+    ) -> dict[str, Any]:
+        """The conditions of one :meth:`sample` call on M's device and dtype, normalised: ``mel``,
+        ``performer`` (checked), ``prev``, ``prev_mask``, ``mask``, ``guide`` (None unless M reads a guide),
+        the encoded context ``ctx``, the ``constraint`` ``(mask, normalised value)`` or None, and ``dtype``."""
+        dev, dtype = self.net.out.weight.device, self.net.out.weight.dtype
+        norm = self.motion_normalizer
+        c: dict[str, Any] = {"dtype": dtype, "mel": self.mel_normalizer.normalize(mel.to(dev, dtype))}
+        c["performer"] = performer.to(dev)
+        self.net.check_performer(c["performer"])
+        c["prev"] = None if prev is None else norm.normalize(prev.to(dev, dtype))
+        c["prev_mask"] = None if prev_mask is None else prev_mask.to(dev).bool()
+        c["mask"] = None if mask is None else mask.to(dev)
+        c["guide"] = None if guide is None or not self.net.guide_dim else guide.to(dev, dtype)
+        c["ctx"] = self.net.encode_context(c["mel"], c["prev"], c["prev_mask"], c["mask"], c["guide"])
+        c["constraint"] = None
+        if constraint is not None:
+            cmask, cval = constraint
+            cval = cval.to(dev, dtype)
+            cval = cval.expand(*mel.shape[:2], skeleton.N_ROWS, 3) if cval.dim() == 4 else cval
+            c["constraint"] = (cmask.to(dev), norm.normalize(cval))
+        return c
+
+    def _sampling_network(
+        self, c: dict[str, Any], chain: int, guidance_weight: float, on_step: Callable[[], None] | None, state: dict
+    ) -> Callable[[Tensor, Tensor], Tensor]:
+        """The network of one :meth:`sample` call, ``(x_t, t) -> x0``, on the conditions ``c`` of
+        :meth:`_sampling_conditions`: classifier-free guidance, the constraint and the window chain applied.
+        It leaves its last estimate in ``state["x0"]`` and the estimate before anything was imposed in
+        ``state["free"]``."""
+        net, performer, cons, w = self.net, c["performer"], c["constraint"], guidance_weight
+        B, Fr = c["mel"].shape[:2]
+        tie = _WindowChain(chain, B, Fr, net, c["ctx"], c["prev"], c["prev_mask"])
+        tie_u = None
+        if c["guide"] is not None and w != 1.0:
+            ctx_u = net.encode_context(c["mel"], c["prev"], c["prev_mask"], c["mask"])
+            tie_u = _WindowChain(chain, B, Fr, net, ctx_u, c["prev"], c["prev_mask"])
+
+        def model_fn(xt: Tensor, t: Tensor) -> Tensor:
+            cond = net.condition(t, performer)
+            x0 = net.denoise(xt, t, cond, tie.context(state.get("x0")))
+            if tie_u is not None:
+                x0_u = net.denoise(xt, t, cond, tie_u.context(state.get("x0")))
+                x0 = x0_u + w * (x0 - x0_u)
+            state["free"] = x0
+            if cons is not None:  # imposed here too, so that the chain and the prefixes see it
+                x0 = torch.where(cons[0], cons[1], x0)
+            state["x0"] = x0 = tie.impose(x0)
+            if on_step is not None:
+                on_step()
+            return x0
+
+        return model_fn
 
     # ------------------------------------------------------------------ evaluation
     def set_judge(self, judge: nn.Module | None) -> None:
