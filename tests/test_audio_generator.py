@@ -28,7 +28,7 @@ N_FRAMES = 32
 ROWS = list(skeleton.A_INPUT_ROWS)
 
 TINY = dict(d_model=32, n_heads=2, d_ff=64, n_enc=2, n_dec=1, dropout=0.0, fps=FPS, pitch_min=PMIN,
-            pitch_max=PMAX, warmup_steps=0, lr=3e-3, velocity_stats_batches=2)  # fmt: skip
+            pitch_max=PMAX, warmup_steps=0, lr=3e-3, feature_stats_batches=2)  # fmt: skip
 
 
 def make_window(rng: np.random.Generator, n_frames: int = N_FRAMES, n_valid: int | None = None) -> dict:
@@ -129,7 +129,7 @@ def _np_bce(z: np.ndarray, y: np.ndarray, pw: float = 1.0) -> np.ndarray:
 def test_losses_match_numpy_reference():
     torch.manual_seed(1)
     model = AudioGeneratorModule(
-        **TINY, onset_pos_weight=7.0, onset_weight=0.5, frame_weight=2.0, velocity_weight=3.0
+        **TINY, onset_pos_weight=7.0, onset_weight=0.5, frame_weight=2.0, midi_velocity_weight=3.0
     )
     rng = np.random.default_rng(2)
     logits = rng.standard_normal((2, 10, 3, P)) * 2
@@ -148,7 +148,7 @@ def test_losses_match_numpy_reference():
     ref_vel = ((1 / (1 + np.exp(-logits[:, :, 2])) - midi[:, :, 2]) ** 2)[act].mean()
     np.testing.assert_allclose(out["loss_onset"].item(), ref_on, rtol=1e-5)
     np.testing.assert_allclose(out["loss_frame"].item(), ref_fr, rtol=1e-5)
-    np.testing.assert_allclose(out["loss_velocity"].item(), ref_vel, rtol=1e-5)
+    np.testing.assert_allclose(out["loss_midi_velocity"].item(), ref_vel, rtol=1e-5)
     np.testing.assert_allclose(out["loss"].item(), 0.5 * ref_on + 2.0 * ref_fr + 3.0 * ref_vel, rtol=1e-5)
 
 
@@ -331,7 +331,7 @@ def test_fit_logs_metrics_and_media(fitted):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     m = fitted["trainer"].callback_metrics
-    for k in ("train/loss", "train/loss_onset", "train/loss_frame", "train/loss_velocity", "val/loss",
+    for k in ("train/loss", "train/loss_onset", "train/loss_frame", "train/loss_midi_velocity", "val/loss",
               "val/frame_f1", "val/note_f1", "val/onset_f1", "val/ard_gt"):  # fmt: skip
         assert k in m and torch.isfinite(m[k]), k
     ea = EventAccumulator(fitted["logdir"], size_guidance={"images": 0, "audio": 0})

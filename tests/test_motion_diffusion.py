@@ -147,14 +147,14 @@ def test_loss_pose_matches_masked_formula_and_optional_terms_off():
     ref = (x0n[mk] ** 2).mean()
     assert math.isclose(out["loss_pose"].item(), ref, rel_tol=1e-5)
     assert set(out) == {"loss_pose", "loss"}  # ARD (λ = 0), velocity, acceleration: not computed
-    m2 = make_m(compute_ard=False, velocity_weight=0.5, acceleration_weight=0.25)
+    m2 = make_m(compute_ard=False, motion_velocity_weight=0.5, acceleration_weight=0.25)
     out2 = m2.compute_losses(batch, t=t)
     d1, d2 = np.diff(x0n, 1, axis=1), np.diff(x0n, 2, axis=1)
     m1 = mk[:, 1:] & mk[:, :-1]
     m2_ = m1[:, 1:] & m1[:, :-1]
-    assert math.isclose(out2["loss_velocity"].item(), (d1[m1] ** 2).mean(), rel_tol=1e-5)
+    assert math.isclose(out2["loss_motion_velocity"].item(), (d1[m1] ** 2).mean(), rel_tol=1e-5)
     assert math.isclose(out2["loss_acceleration"].item(), (d2[m2_] ** 2).mean(), rel_tol=1e-5)
-    total = out2["loss_pose"] + 0.5 * out2["loss_velocity"] + 0.25 * out2["loss_acceleration"]
+    total = out2["loss_pose"] + 0.5 * out2["loss_motion_velocity"] + 0.25 * out2["loss_acceleration"]
     torch.testing.assert_close(out2["loss"], total)
 
 

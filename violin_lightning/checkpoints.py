@@ -16,6 +16,7 @@ Public API::
     load_m(path, device="cpu") -> MotionDiffusionModule        # eval mode, no grad, EMA weights
     load_a(path, device="cpu", layout=None) -> AudioGeneratorModule
     load_t(path, device="cpu") -> TranscriberModule              # the transcriber of guided generation
+    upgrade_hparams(hp, kind, path) -> dict                     # old hyperparameter names -> the current ones
     data_spec(m, window=None) -> DataSpec                       # fps, window, mel settings of M's data
     find_a(m, a_ckpt=None) -> (AudioGeneratorModule | None, message)
     resolve_device("auto" | "cpu" | "cuda" | ...) -> torch.device
@@ -36,6 +37,13 @@ from violin_lightning.errors import CheckpointError
 
 #: Hyperparameters an M checkpoint must hold.
 M_REQUIRED = ("n_prev", "n_mels", "timesteps", "n_performers", "fps")
+#: Hyperparameters renamed since earlier versions, per kind of checkpoint: ``{old name: current name}``.
+#: ``velocity_weight`` meant MIDI loudness in A and motion velocity in M; ``velocity_stats_batches`` also
+#: set the string-feature statistics.
+RENAMED_HPARAMS = {
+    "A": {"velocity_weight": "midi_velocity_weight", "velocity_stats_batches": "feature_stats_batches"},
+    "M": {"velocity_weight": "motion_velocity_weight"},
+}
 
 
 def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
@@ -107,6 +115,17 @@ def read_resume_checkpoint(path: os.PathLike | str, what: str = "ckpt_path") -> 
         raise CheckpointError(f"{err}{offer}") from None
 
 
+def upgrade_hparams(hp: dict, kind: str, path: os.PathLike | str) -> dict:
+    """A copy of the hyperparameters ``hp`` of a ``kind`` ("A", "M" or "T") checkpoint at ``path`` with the
+    old names of :data:`RENAMED_HPARAMS` replaced by the current ones, in their place. A checkpoint that
+    holds both a renamed key and its new name is a :class:`CheckpointError` naming the file and both keys."""
+    renamed = RENAMED_HPARAMS.get(kind, {})
+    both = [f"{old} and {new}" for old, new in renamed.items() if old in hp and new in hp]
+    if both:
+        raise CheckpointError(f"{kind} checkpoint {path} holds the renamed hyperparameter and its new name: {'; '.join(both)}")
+    return {renamed.get(k, k): v for k, v in hp.items()}
+
+
 def checkpoint_kind(ckpt: dict) -> str | None:
     """``"A"`` (an AudioGeneratorModule checkpoint), ``"M"`` (a MotionDiffusionModule one), ``"T"`` (a
     TranscriberModule one) or None."""
@@ -149,7 +168,7 @@ def load_m(path: os.PathLike | str, device: str | torch.device = "cpu"):
     path = Path(path)
     ckpt = read_checkpoint(path, "M checkpoint")
     _refuse_kind(path, checkpoint_kind(ckpt), "M")
-    hp = dict(ckpt["hyper_parameters"])
+    hp = upgrade_hparams(ckpt["hyper_parameters"], "M", path)
     accepted = set(inspect.signature(MotionDiffusionModule.__init__).parameters) - {"self"}
     unknown = sorted(set(hp) - accepted)
     if unknown:

@@ -17,7 +17,7 @@ schedule: cosine
 lambda_ard: 0.0
 # Beyond the paper (0 = off): smoothness losses on x0's first and second differences, and the bone-length
 # loss (models.motion_diffusion.bone_loss).
-velocity_weight: 0.0
+motion_velocity_weight: 0.0
 acceleration_weight: 0.0
 bone_weight: 0.0
 a_checkpoint: ${paths.runs_dir}/a/latest.ckpt

@@ -79,9 +79,9 @@ _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
     max_len=int, attn_window=optional(int), pitch_min=int, pitch_max=int, fps=float, input_rows=list,
     use_velocity_features=bool, string_features=bool, pitch_candidates=bool, candidate_sigma=float,
-    input_mlp=bool, gate_velocity=bool, onset_weight=float, frame_weight=float, velocity_weight=float,
+    input_mlp=bool, gate_velocity=bool, onset_weight=float, frame_weight=float, midi_velocity_weight=float,
     onset_pos_weight=float, onset_threshold=float, frame_threshold=float, lr=float, weight_decay=float,
-    warmup_steps=int, velocity_stats_batches=int, log_media=bool, media_sample_rate=int,
+    warmup_steps=int, feature_stats_batches=int, log_media=bool, media_sample_rate=int,
 )  # fmt: skip
 
 
@@ -156,12 +156,13 @@ class AudioGeneratorModule(L.LightningModule):
         candidate_sigma: width of the candidate kernels in semitones.
         input_mlp: Linear -> GELU -> Linear input projection (else a single Linear).
         gate_velocity: output velocity ``sigmoid(v) * p_frame`` (see :meth:`probabilities`).
-        onset_weight, frame_weight, velocity_weight: weights of the three loss terms.
+        onset_weight, frame_weight, midi_velocity_weight: weights of the three loss terms (onsets, active
+            notes, MIDI velocity: how loud a note is played).
         onset_pos_weight: ``pos_weight`` of the onset BCE (onsets are sparse).
         onset_threshold, frame_threshold: probability thresholds for decoding notes and frame F1.
         lr, weight_decay, warmup_steps: AdamW; linear warm-up over ``warmup_steps`` optimizer steps,
             constant after.
-        velocity_stats_batches: training batches used to estimate the velocity-feature RMS and the
+        feature_stats_batches: training batches used to estimate the velocity-feature RMS and the
             string-feature statistics.
         log_media: log a piano-roll image and sonified MIDI of a fixed validation window to
             TensorBoard (only with a TensorBoardLogger).
@@ -192,14 +193,14 @@ class AudioGeneratorModule(L.LightningModule):
         gate_velocity: bool = True,
         onset_weight: float = 1.0,
         frame_weight: float = 1.0,
-        velocity_weight: float = 1.0,
+        midi_velocity_weight: float = 1.0,
         onset_pos_weight: float = 5.0,
         onset_threshold: float = 0.5,
         frame_threshold: float = 0.5,
         lr: float = 1e-4,
         weight_decay: float = 0.01,
         warmup_steps: int = 1000,
-        velocity_stats_batches: int = 16,
+        feature_stats_batches: int = 16,
         log_media: bool = True,
         media_sample_rate: int = 16000,
     ) -> None:
@@ -364,7 +365,7 @@ class AudioGeneratorModule(L.LightningModule):
 
         Returns the number of frame pairs used (0 if only string features are used)."""
         self.normalizer.require_initialized("AudioGeneratorModule input normaliser")
-        max_batches = self.hparams.velocity_stats_batches if max_batches is None else max_batches
+        max_batches = self.hparams.feature_stats_batches if max_batches is None else max_batches
         n_rows = len(self.input_rows)
         ssq = torch.zeros(n_rows, 3, dtype=torch.float64)
         count = 0
@@ -492,7 +493,7 @@ class AudioGeneratorModule(L.LightningModule):
         """Loss terms for ``logits [B,F,3,P]`` against the rolls ``midi [B,F,3,P]``
         (:func:`~violin_lightning.models.components.rolls.roll_losses` with A's weights)."""
         hp = self.hparams
-        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight, hp.velocity_weight)
+        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight, hp.midi_velocity_weight)
 
     def _step(self, batch: dict) -> tuple[Tensor, dict[str, Tensor]]:
         mask = batch.get("mask")
@@ -640,8 +641,10 @@ class AudioGeneratorModule(L.LightningModule):
     def from_checkpoint(cls, ckpt: dict, path: str | Path, layout: dict | None = None) -> AudioGeneratorModule:
         """A from an already loaded checkpoint ``ckpt`` (a dict with A's self-description, see
         :meth:`describe`), frozen; ``path`` names the file in errors."""
+        from violin_lightning.checkpoints import upgrade_hparams
+
         desc = ckpt[CHECKPOINT_KEY]
-        model = cls(**desc["hparams"])
+        model = cls(**upgrade_hparams(desc["hparams"], "A", path))
         model.checkpoint_path = str(path)
         current = skeleton.layout()
         stored = desc["layout"]

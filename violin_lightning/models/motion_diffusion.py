@@ -7,7 +7,7 @@ Public API (stable)::
         positions="sinusoidal", max_len=2048, fusion_heads=None,
         n_performers=6, n_prev=4, n_mels=128, fps=60.0, pitch_min=55, pitch_max=102,
         timesteps=1000, schedule="cosine", linear_start=1e-4, linear_end=2e-2,
-        lambda_ard=0.0, ard_weighting="none", ard_gamma=1.0, velocity_weight=0.0, acceleration_weight=0.0,
+        lambda_ard=0.0, ard_weighting="none", ard_gamma=1.0, motion_velocity_weight=0.0, acceleration_weight=0.0,
         a_checkpoint=None, a_sha256=None, compute_ard=True,
         lr=1e-4, weight_decay=0.01, warmup_steps=1000, adam_betas=(0.9, 0.999),
         val_sample_batches=1, val_sampler_steps=50, val_seed=0, oracle_measures=True,
@@ -51,14 +51,14 @@ zero-initialised ``Linear(d -> 77·3)`` gives x0_hat (so x0_hat starts at the me
   vector; ``w_t = 1`` (``ard_weighting="none"``) or ``alpha_bar_t ** ard_gamma`` (``"alpha_bar"``:
   x0_hat is blurry at high noise). x0_hat is denormalised with M's statistics; A renormalises with
   its own. A is frozen; the gradient flows through A into M. Only computed while ``lambda_ard > 0``.
-* ``loss_velocity`` / ``loss_acceleration`` = masked MSE of first / second differences along time
+* ``loss_motion_velocity`` / ``loss_acceleration`` = masked MSE of first / second differences along time
   (normalised space); only computed when their weights are > 0 (default 0, the paper's setting).
 * ``loss_contact`` / ``loss_bow_contact`` (guided training, beyond the paper; ELGAR's HICL and BICL):
   :func:`contact_losses` against the training guide of the batch, weighted by ``contact_weight`` and
   ``bow_contact_weight`` (default 0, off).
 * ``loss_bone`` (beyond the paper; default off): :func:`bone_loss`, each bone's length in M's x0
   estimate against its length in the take, weighted by ``bone_weight``.
-* ``loss`` = ``loss_pose + lambda_ard · loss_ard + velocity_weight · loss_velocity +
+* ``loss`` = ``loss_pose + lambda_ard · loss_ard + motion_velocity_weight · loss_motion_velocity +
   acceleration_weight · loss_acceleration`` (+ the contact and bone terms).
 
 **The guide as a condition** (``guide_conditioning``, beyond the paper; default off): the guide's
@@ -155,7 +155,7 @@ _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
     max_len=int, fusion_heads=int, n_performers=int, n_prev=int, n_mels=int, fps=float, pitch_min=int,
     pitch_max=int, timesteps=int, schedule=str, linear_start=float, linear_end=float, lambda_ard=float,
-    ard_weighting=str, ard_gamma=float, velocity_weight=float, acceleration_weight=float, bone_weight=float,
+    ard_weighting=str, ard_gamma=float, motion_velocity_weight=float, acceleration_weight=float, bone_weight=float,
     a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
     warmup_steps=int, adam_betas=float_list, val_sample_batches=int, val_sampler_steps=int, val_seed=int,
     oracle_measures=bool, noise_seed=optional(int), guide_conditioning=bool, guide_dropout=float,
@@ -397,7 +397,8 @@ class MotionDiffusionModule(L.LightningModule):
         timesteps, schedule, linear_start, linear_end: :class:`GaussianDiffusion`.
         lambda_ard: initial λ_ARD (a plain attribute afterwards; a callback may change it).
         ard_weighting: "none" or "alpha_bar" (weight ``alpha_bar_t ** ard_gamma`` per sample).
-        velocity_weight, acceleration_weight: optional smoothness losses (0 = off).
+        motion_velocity_weight, acceleration_weight: optional smoothness losses on x0's first and second
+            differences along time (0 = off).
         bone_weight: optional bone-length loss (0 = off): :func:`bone_loss` of x0's bones against the take's.
         a_checkpoint: path of A's checkpoint (``make train-a``); None when A is never needed.
         a_sha256: expected sha256 of that file (filled in when A is loaded; checked on later loads).
@@ -436,7 +437,7 @@ class MotionDiffusionModule(L.LightningModule):
         lambda_ard: float = 0.0,
         ard_weighting: str = "none",
         ard_gamma: float = 1.0,
-        velocity_weight: float = 0.0,
+        motion_velocity_weight: float = 0.0,
         acceleration_weight: float = 0.0,
         bone_weight: float = 0.0,
         a_checkpoint: str | None = None,
@@ -691,7 +692,7 @@ class MotionDiffusionModule(L.LightningModule):
     ) -> dict[str, Tensor]:
         """Loss terms of one batch (see the module docstring). ``t``/``noise`` default to uniform
         timesteps and Gaussian noise (from ``generator`` when given); ``lambda_ard`` defaults to the
-        attribute. Keys: ``loss_pose``, ``loss`` and, when computed, ``loss_ard``, ``loss_velocity``,
+        attribute. Keys: ``loss_pose``, ``loss`` and, when computed, ``loss_ard``, ``loss_motion_velocity``,
         ``loss_acceleration``, ``loss_bone``, ``loss_contact``, ``loss_bow_contact``; all scalar tensors."""
         hp = self.hparams
         lam = self.lambda_ard if lambda_ard is None else float(lambda_ard)
@@ -725,7 +726,7 @@ class MotionDiffusionModule(L.LightningModule):
             out["loss_ard"] = self.ard_loss(x0_hat, batch["midi"], mask, t)
             loss = loss + lam * out["loss_ard"]
         for order, w, name in (
-            (1, hp.velocity_weight, "loss_velocity"),
+            (1, hp.motion_velocity_weight, "loss_motion_velocity"),
             (2, hp.acceleration_weight, "loss_acceleration"),
         ):
             if w > 0:

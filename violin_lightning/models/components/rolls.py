@@ -28,14 +28,14 @@ def roll_losses(
     onset_pos_weight: float = 5.0,
     onset_weight: float = 1.0,
     frame_weight: float = 1.0,
-    velocity_weight: float = 1.0,
+    midi_velocity_weight: float = 1.0,
 ) -> dict[str, Tensor]:
     """Loss terms for ``logits [B,F,3,P]`` against the rolls ``midi [B,F,3,P]``:
 
     * ``loss_onset``: BCE-with-logits (``pos_weight = onset_pos_weight``), mean over valid frames and
       pitches;
     * ``loss_frame``: BCE-with-logits, mean over valid frames and pitches;
-    * ``loss_velocity``: squared error of ``sigmoid(velocity logit)`` against velocity/127, mean over
+    * ``loss_midi_velocity``: squared error of ``sigmoid(velocity logit)`` against velocity/127, mean over
       the valid (frame, pitch) entries where the note is active (0 if there are none);
     * ``loss``: the weighted sum."""
     P = logits.shape[-1]
@@ -51,7 +51,9 @@ def roll_losses(
     out = {
         "loss_onset": (bce_on * m).sum() / n,
         "loss_frame": (bce_fr * m).sum() / n,
-        "loss_velocity": (se_vel * active).sum() / active.sum().clamp_min(1.0),
+        "loss_midi_velocity": (se_vel * active).sum() / active.sum().clamp_min(1.0),
     }
-    out["loss"] = onset_weight * out["loss_onset"] + frame_weight * out["loss_frame"] + velocity_weight * out["loss_velocity"]
+    out["loss"] = (
+        onset_weight * out["loss_onset"] + frame_weight * out["loss_frame"] + midi_velocity_weight * out["loss_midi_velocity"]
+    )
     return out

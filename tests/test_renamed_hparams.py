@@ -1,0 +1,115 @@
+"""Checkpoints saved before a hyperparameter was renamed still load (violin_lightning.checkpoints.RENAMED_HPARAMS)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from violin_lightning import skeleton
+from violin_lightning.checkpoints import RENAMED_HPARAMS, load_a, load_m, upgrade_hparams
+from violin_lightning.errors import CheckpointError
+from violin_lightning.models.audio_generator import CHECKPOINT_KEY, AudioGeneratorModule
+from violin_lightning.models.motion_diffusion import MotionDiffusionModule
+
+FPS = 30.0
+N_MELS = 16
+
+
+def _stats() -> dict:
+    rng = np.random.default_rng(0)
+    return {
+        "motion_mean": rng.standard_normal((skeleton.N_ROWS, 3)).astype(np.float32),
+        "motion_std": (0.5 + rng.random((skeleton.N_ROWS, 3))).astype(np.float32),
+        "mel_mean": rng.standard_normal(N_MELS).astype(np.float32),
+        "mel_std": (0.5 + rng.random(N_MELS)).astype(np.float32),
+    }
+
+
+def _old_names(hp: dict, kind: str) -> dict:
+    """``hp`` as an earlier version stored it: the current names turned back into the old ones, in place."""
+    back = {new: old for old, new in RENAMED_HPARAMS[kind].items()}
+    return {back.get(k, k): v for k, v in hp.items()}
+
+
+def _small_m(**kw) -> MotionDiffusionModule:
+    torch.manual_seed(0)
+    m = MotionDiffusionModule(
+        d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, n_performers=2, n_mels=N_MELS, fps=FPS,
+        timesteps=20, compute_ard=False, oracle_measures=False, **kw,
+    )  # fmt: skip
+    m.set_stats(_stats())
+    return m
+
+
+def _small_a(**kw) -> AudioGeneratorModule:
+    torch.manual_seed(0)
+    a = AudioGeneratorModule(
+        d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, fps=FPS, use_velocity_features=False,
+        log_media=False, **kw,
+    )  # fmt: skip
+    st = _stats()
+    a.set_input_stats(st["motion_mean"], st["motion_std"])
+    return a
+
+
+def test_upgrade_hparams_renames_in_place_and_copies():
+    hp = {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3}
+    up = upgrade_hparams(hp, "M", "m.ckpt")
+    assert list(up.items()) == [("d_model", 8), ("motion_velocity_weight", 0.5), ("lr", 1e-3)]
+    assert hp == {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3}  # the checkpoint's own dict is untouched
+    up_a = upgrade_hparams({"velocity_weight": 3.0, "velocity_stats_batches": 5}, "A", "a.ckpt")
+    assert up_a == {"midi_velocity_weight": 3.0, "feature_stats_batches": 5}
+    assert upgrade_hparams({"velocity_weight": 1.0}, "T", "t.ckpt") == {"velocity_weight": 1.0}
+
+
+def test_old_m_checkpoint_loads_with_the_new_name(tmp_path):
+    m = _small_m(motion_velocity_weight=0.5, acceleration_weight=0.25)
+    hp = _old_names(dict(m.hparams), "M")
+    assert "velocity_weight" in hp and "motion_velocity_weight" not in hp
+    path = tmp_path / "old_m.ckpt"
+    torch.save({"state_dict": m.state_dict(), "hyper_parameters": hp}, path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "ignoring hyperparameters this version does not have"
+        loaded = load_m(path)
+    assert loaded.hparams.motion_velocity_weight == 0.5
+    assert "velocity_weight" not in loaded.hparams
+    assert list(loaded.hparams) == list(m.hparams)
+    for k, v in m.state_dict().items():
+        assert torch.equal(loaded.state_dict()[k], v), k
+    # The loaded weight is used: the smoothness term is in the loss.
+    B, F = 2, 12
+    g = torch.Generator().manual_seed(3)
+    batch = {
+        "motion": torch.randn(B, F, skeleton.N_ROWS, 3, generator=g), "mel": torch.randn(B, F, N_MELS, generator=g),
+        "performer": torch.tensor([0, 1]), "mask": torch.ones(B, F, dtype=torch.bool),
+    }  # fmt: skip
+    out = loaded.compute_losses(batch, t=torch.tensor([2, 9]), noise=torch.randn(B, F, skeleton.N_ROWS, 3, generator=g))
+    want = out["loss_pose"] + 0.5 * out["loss_motion_velocity"] + 0.25 * out["loss_acceleration"]
+    torch.testing.assert_close(out["loss"], want)
+
+
+def test_old_a_checkpoint_loads_with_the_new_names(tmp_path):
+    a = _small_a(midi_velocity_weight=3.0, feature_stats_batches=5)
+    desc = a.describe()
+    desc["hparams"] = _old_names(desc["hparams"], "A")
+    assert {"velocity_weight", "velocity_stats_batches"} <= set(desc["hparams"])
+    path = tmp_path / "old_a.ckpt"
+    torch.save({"state_dict": a.state_dict(), CHECKPOINT_KEY: desc}, path)
+    loaded = load_a(path)
+    assert loaded.hparams.midi_velocity_weight == 3.0
+    assert loaded.hparams.feature_stats_batches == 5
+    assert not {"velocity_weight", "velocity_stats_batches"} & set(loaded.hparams)
+    x = 0.3 + 0.05 * torch.randn(1, 10, skeleton.N_ROWS, 3, generator=torch.Generator().manual_seed(4))
+    torch.testing.assert_close(loaded.midi_from_motion(x), a.eval().midi_from_motion(x), rtol=0, atol=0)
+
+
+def test_checkpoint_with_old_and_new_name_is_refused(tmp_path):
+    m = _small_m()
+    hp = dict(m.hparams) | {"velocity_weight": 1.0}
+    path = tmp_path / "both.ckpt"
+    torch.save({"state_dict": m.state_dict(), "hyper_parameters": hp}, path)
+    with pytest.raises(CheckpointError, match=r"both\.ckpt .*velocity_weight and motion_velocity_weight"):
+        load_m(path)
