@@ -44,6 +44,13 @@ RENAMED_HPARAMS = {
     "A": {"velocity_weight": "midi_velocity_weight", "velocity_stats_batches": "feature_stats_batches"},
     "M": {"velocity_weight": "motion_velocity_weight"},
 }
+#: Options that earlier versions had and this one does not, per kind of checkpoint: ``{name: the value
+#: this version always has, from the other hyperparameters}``. A checkpoint that stores that value loads
+#: without the option; any other value is refused.
+RETIRED_HPARAMS = {
+    "A": {"input_mlp": lambda hp: True},  # the input projection is always Linear -> GELU -> Linear
+    "M": {"fusion_heads": lambda hp: hp.get("n_heads")},  # the motion-to-mel attention has n_heads heads
+}
 
 
 def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
@@ -117,13 +124,23 @@ def read_resume_checkpoint(path: os.PathLike | str, what: str = "ckpt_path") -> 
 
 def upgrade_hparams(hp: dict, kind: str, path: os.PathLike | str) -> dict:
     """A copy of the hyperparameters ``hp`` of a ``kind`` ("A", "M" or "T") checkpoint at ``path`` with the
-    old names of :data:`RENAMED_HPARAMS` replaced by the current ones, in their place. A checkpoint that
-    holds both a renamed key and its new name is a :class:`CheckpointError` naming the file and both keys."""
+    old names of :data:`RENAMED_HPARAMS` replaced by the current ones, in their place, and the options of
+    :data:`RETIRED_HPARAMS` dropped. A :class:`CheckpointError` names the file and the key when the
+    checkpoint holds both a renamed key and its new name, or a retired option at another value than the
+    one this version always has."""
     renamed = RENAMED_HPARAMS.get(kind, {})
     both = [f"{old} and {new}" for old, new in renamed.items() if old in hp and new in hp]
     if both:
         raise CheckpointError(f"{kind} checkpoint {path} holds the renamed hyperparameter and its new name: {'; '.join(both)}")
-    return {renamed.get(k, k): v for k, v in hp.items()}
+    out = {renamed.get(k, k): v for k, v in hp.items()}
+    for name, always in RETIRED_HPARAMS.get(kind, {}).items():
+        if name in out and out[name] != (want := always(out)):
+            raise CheckpointError(
+                f"{kind} checkpoint {path} was trained with {name}={out[name]!r}, an option this version no longer "
+                f"has (it always uses {name}={want!r}); load it with the version that trained it"
+            )
+        out.pop(name, None)
+    return out
 
 
 def checkpoint_kind(ckpt: dict) -> str | None:

@@ -38,7 +38,6 @@ class TwoPhaseFineTuning(Callback):
         lambda_ard: λ_ARD of phase 2 (from the config; the λ = 0 arm is the ablation baseline).
         reset_optimizer: re-create the optimizer and learning-rate schedule when phase 2 starts.
         link: stable path linked to ``phase1-end.ckpt`` (None: no link).
-        save_phase1: write ``phase1-end.ckpt`` at the boundary.
     """
 
     def __init__(
@@ -47,7 +46,6 @@ class TwoPhaseFineTuning(Callback):
         lambda_ard: float,
         reset_optimizer: bool = False,
         link: str | None = None,
-        save_phase1: bool = True,
     ) -> None:
         if switch_step < 0:
             raise ValueError(f"switch_step must be >= 0, got {switch_step}")
@@ -57,7 +55,6 @@ class TwoPhaseFineTuning(Callback):
         self.lambda_ard = float(lambda_ard)
         self.reset_optimizer = bool(reset_optimizer)
         self.link = link
-        self.save_phase1 = bool(save_phase1)
         self._restored: dict | None = None
         self._phase2_started = False
         self.phase1_path: Path | None = None
@@ -120,7 +117,7 @@ class TwoPhaseFineTuning(Callback):
         pl_module.log("train/phase", float(self.phase(step)), on_step=True, on_epoch=False)
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
-        if self.save_phase1 and trainer.global_step == self.switch_step and self.switch_step > 0:
+        if trainer.global_step == self.switch_step and self.switch_step > 0:
             self._save_phase1(trainer)
 
     def _save_phase1(self, trainer: L.Trainer) -> None:

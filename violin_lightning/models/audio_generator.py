@@ -79,7 +79,7 @@ _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
     max_len=int, attn_window=optional(int), pitch_min=int, pitch_max=int, fps=float, input_rows=list,
     use_velocity_features=bool, string_features=bool, pitch_candidates=bool, candidate_sigma=float,
-    input_mlp=bool, gate_velocity=bool, onset_weight=float, frame_weight=float, midi_velocity_weight=float,
+    gate_velocity=bool, onset_weight=float, frame_weight=float, midi_velocity_weight=float,
     onset_pos_weight=float, onset_threshold=float, frame_threshold=float, lr=float, weight_decay=float,
     warmup_steps=int, feature_stats_batches=int, log_media=bool, media_sample_rate=int,
 )  # fmt: skip
@@ -154,7 +154,6 @@ class AudioGeneratorModule(L.LightningModule):
             weighted by gates the network predicts per frame and candidate (zero at
             initialisation); the left fingertips must be among ``input_rows``.
         candidate_sigma: width of the candidate kernels in semitones.
-        input_mlp: Linear -> GELU -> Linear input projection (else a single Linear).
         gate_velocity: output velocity ``sigmoid(v) * p_frame`` (see :meth:`probabilities`).
         onset_weight, frame_weight, midi_velocity_weight: weights of the three loss terms (onsets, active
             notes, MIDI velocity: how loud a note is played).
@@ -189,7 +188,6 @@ class AudioGeneratorModule(L.LightningModule):
         string_features: bool = False,
         pitch_candidates: bool = False,
         candidate_sigma: float = 0.35,
-        input_mlp: bool = True,
         gate_velocity: bool = True,
         onset_weight: float = 1.0,
         frame_weight: float = 1.0,
@@ -248,15 +246,10 @@ class AudioGeneratorModule(L.LightningModule):
         return d_in
 
     def _build_network(self, hp: dict, d_in: int) -> None:
-        """The input projection, the trunk, the roll head (at the priors) and the candidate gates (in this
+        """The input projection (Linear -> GELU -> Linear), the trunk, the roll head (at the priors) and the candidate gates (in this
         order: seeded initialisation and the ``state_dict`` keys depend on it)."""
         d = hp["d_model"]
-        if hp["input_mlp"]:
-            self.input_proj: nn.Module = nn.Sequential(
-                nn.Linear(d_in, d), nn.GELU(), nn.Dropout(hp["dropout"]), nn.Linear(d, d)
-            )
-        else:
-            self.input_proj = nn.Linear(d_in, d)
+        self.input_proj = nn.Sequential(nn.Linear(d_in, d), nn.GELU(), nn.Dropout(hp["dropout"]), nn.Linear(d, d))
         self.transformer = SkipTransformer(
             d, hp["n_heads"], hp["d_ff"], n_enc=hp["n_enc"], n_dec=hp["n_dec"], dropout=hp["dropout"],
             norm_first=hp["norm_first"], positions=hp["positions"], max_len=hp["max_len"], cond_dim=None,

@@ -4,7 +4,7 @@ Public API (stable)::
 
     MotionDiffusionModule(
         d_model=512, n_heads=8, d_ff=1024, n_enc=5, n_dec=4, dropout=0.1, norm_first=True,
-        positions="sinusoidal", max_len=2048, fusion_heads=None,
+        positions="sinusoidal", max_len=2048,
         n_performers=6, n_prev=4, n_mels=128, fps=60.0, pitch_min=55, pitch_max=102,
         timesteps=1000, schedule="cosine", linear_start=1e-4, linear_end=2e-2,
         lambda_ard=0.0, ard_weighting="none", ard_gamma=1.0, motion_velocity_weight=0.0, acceleration_weight=0.0,
@@ -35,7 +35,7 @@ Public API (stable)::
 
 **Network (paper's input projection).** Noisy motion ``[F, 77·3] -> d`` and mel ``[F, n_mels] -> d``
 are two linear layers; the motion tokens (queries) attend to the mel tokens (keys/values) with one
-multi-head attention (``fusion_heads``, default ``n_heads``), added to the motion tokens as a residual.
+multi-head attention (``n_heads`` heads), added to the motion tokens as a residual.
 Both token streams carry the same sinusoidal frame positions inside that attention, so motion frame i
 can find mel frame i. The previous ``n_prev`` frames enter as a clean prefix: their own linear
 projection, prepended as tokens (absent ones, ``prev_mask`` False, are masked out of attention and
@@ -153,7 +153,7 @@ _A_PREFIXES = ("audio_generator.", "_audio_generator.", "a_model.")
 #: The type of each of M's hyperparameters (:func:`plain_hparams`), in the order of its arguments.
 _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
-    max_len=int, fusion_heads=int, n_performers=int, n_prev=int, n_mels=int, fps=float, pitch_min=int,
+    max_len=int, n_performers=int, n_prev=int, n_mels=int, fps=float, pitch_min=int,
     pitch_max=int, timesteps=int, schedule=str, linear_start=float, linear_end=float, lambda_ard=float,
     ard_weighting=str, ard_gamma=float, motion_velocity_weight=float, acceleration_weight=float, bone_weight=float,
     a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
@@ -240,7 +240,6 @@ class MotionFusionNet(nn.Module):
         norm_first: bool,
         positions: str,
         max_len: int,
-        fusion_heads: int,
         n_performers: int,
         n_prev: int,
         n_mels: int,
@@ -263,7 +262,7 @@ class MotionFusionNet(nn.Module):
         self.prev_in = nn.Linear(N_COORDS, d)
         self.fusion_norm_q = nn.LayerNorm(d)
         self.fusion_norm_kv = nn.LayerNorm(d)
-        self.fusion = nn.MultiheadAttention(d, fusion_heads, dropout=dropout, batch_first=True)
+        self.fusion = nn.MultiheadAttention(d, n_heads, dropout=dropout, batch_first=True)
         self.time_embed = TimestepEmbedding(d, out_dim=d)
         cond_dim = d + n_performers
         self.trunk = SkipTransformer(
@@ -389,7 +388,6 @@ class MotionDiffusionModule(L.LightningModule):
     Args:
         d_model, n_heads, d_ff, n_enc, n_dec, dropout, norm_first, positions, max_len: the trunk
             (:class:`SkipTransformer`); ``max_len`` bounds the window in frames for learned positions.
-        fusion_heads: heads of the motion-to-mel attention (default ``n_heads``).
         n_performers: size of the performer one-hot; ``batch["performer"]`` indexes it.
         n_prev: frames of the clean prefix (paper: 4). n_mels: mel bins (paper: 128).
         fps, pitch_min, pitch_max: the data layout M is trained on (checked against the data module
@@ -423,7 +421,6 @@ class MotionDiffusionModule(L.LightningModule):
         norm_first: bool = True,
         positions: str = "sinusoidal",
         max_len: int = 2048,
-        fusion_heads: int | None = None,
         n_performers: int = 6,
         n_prev: int = 4,
         n_mels: int = 128,
@@ -464,7 +461,6 @@ class MotionDiffusionModule(L.LightningModule):
             raise ValueError(f"ard_weighting must be one of {ARD_WEIGHTINGS}, got {ard_weighting!r}")
         if not float(lambda_ard) >= 0.0:  # also refuses NaN
             raise ValueError(f"MotionDiffusionModule: lambda_ard must be >= 0, got {lambda_ard}")
-        args["fusion_heads"] = fusion_heads or n_heads
         # Plain python types only, so that checkpoints load with torch.load(weights_only=True).
         hp = plain_hparams(args, _HPARAM_KINDS)
         self.save_hyperparameters(hp)
@@ -483,7 +479,7 @@ class MotionDiffusionModule(L.LightningModule):
         and the ``state_dict`` keys depend on it)."""
         self.net = MotionFusionNet(
             hp["d_model"], hp["n_heads"], hp["d_ff"], hp["n_enc"], hp["n_dec"], hp["dropout"], hp["norm_first"],
-            hp["positions"], hp["max_len"], hp["fusion_heads"], hp["n_performers"], hp["n_prev"], hp["n_mels"],
+            hp["positions"], hp["max_len"], hp["n_performers"], hp["n_prev"], hp["n_mels"],
             GUIDE_FEATURES if hp["guide_conditioning"] else 0,
         )  # fmt: skip
         self.diffusion = GaussianDiffusion(

@@ -1,4 +1,5 @@
-"""Checkpoints saved before a hyperparameter was renamed still load (violin_lightning.checkpoints.RENAMED_HPARAMS)."""
+"""Checkpoints saved before a hyperparameter was renamed or an option retired still load
+(violin_lightning.checkpoints.RENAMED_HPARAMS, RETIRED_HPARAMS)."""
 
 from __future__ import annotations
 
@@ -29,9 +30,18 @@ def _stats() -> dict:
 
 
 def _old_names(hp: dict, kind: str) -> dict:
-    """``hp`` as an earlier version stored it: the current names turned back into the old ones, in place."""
+    """``hp`` as an earlier version stored it: the current names turned back into the old ones, in place,
+    and the retired options at the value this version always has (A's ``input_mlp`` came after
+    ``candidate_sigma``, M's ``fusion_heads`` after ``max_len``)."""
     back = {new: old for old, new in RENAMED_HPARAMS[kind].items()}
-    return {back.get(k, k): v for k, v in hp.items()}
+    out = {}
+    for k, v in hp.items():
+        out[back.get(k, k)] = v
+        if kind == "A" and k == "candidate_sigma":
+            out["input_mlp"] = True
+        if kind == "M" and k == "max_len":
+            out["fusion_heads"] = hp["n_heads"]
+    return out
 
 
 def _small_m(**kw) -> MotionDiffusionModule:
@@ -63,12 +73,13 @@ def test_upgrade_hparams_renames_in_place_and_copies():
     up_a = upgrade_hparams({"velocity_weight": 3.0, "velocity_stats_batches": 5}, "A", "a.ckpt")
     assert up_a == {"midi_velocity_weight": 3.0, "feature_stats_batches": 5}
     assert upgrade_hparams({"velocity_weight": 1.0}, "T", "t.ckpt") == {"velocity_weight": 1.0}
+    assert upgrade_hparams({"n_heads": 4, "fusion_heads": 4, "lr": 1.0}, "M", "m.ckpt") == {"n_heads": 4, "lr": 1.0}
 
 
 def test_old_m_checkpoint_loads_with_the_new_name(tmp_path):
     m = _small_m(motion_velocity_weight=0.5, acceleration_weight=0.25)
     hp = _old_names(dict(m.hparams), "M")
-    assert "velocity_weight" in hp and "motion_velocity_weight" not in hp
+    assert "velocity_weight" in hp and "motion_velocity_weight" not in hp and hp["fusion_heads"] == 2
     path = tmp_path / "old_m.ckpt"
     torch.save({"state_dict": m.state_dict(), "hyper_parameters": hp}, path)
     with warnings.catch_warnings():
@@ -95,13 +106,14 @@ def test_old_a_checkpoint_loads_with_the_new_names(tmp_path):
     a = _small_a(midi_velocity_weight=3.0, feature_stats_batches=5)
     desc = a.describe()
     desc["hparams"] = _old_names(desc["hparams"], "A")
-    assert {"velocity_weight", "velocity_stats_batches"} <= set(desc["hparams"])
+    assert {"velocity_weight", "velocity_stats_batches", "input_mlp"} <= set(desc["hparams"])
     path = tmp_path / "old_a.ckpt"
     torch.save({"state_dict": a.state_dict(), CHECKPOINT_KEY: desc}, path)
     loaded = load_a(path)
     assert loaded.hparams.midi_velocity_weight == 3.0
     assert loaded.hparams.feature_stats_batches == 5
-    assert not {"velocity_weight", "velocity_stats_batches"} & set(loaded.hparams)
+    assert not {"velocity_weight", "velocity_stats_batches", "input_mlp"} & set(loaded.hparams)
+    assert list(loaded.hparams) == list(a.hparams)
     x = 0.3 + 0.05 * torch.randn(1, 10, skeleton.N_ROWS, 3, generator=torch.Generator().manual_seed(4))
     torch.testing.assert_close(loaded.midi_from_motion(x), a.eval().midi_from_motion(x), rtol=0, atol=0)
 
@@ -113,3 +125,19 @@ def test_checkpoint_with_old_and_new_name_is_refused(tmp_path):
     torch.save({"state_dict": m.state_dict(), "hyper_parameters": hp}, path)
     with pytest.raises(CheckpointError, match=r"both\.ckpt .*velocity_weight and motion_velocity_weight"):
         load_m(path)
+
+
+def test_retired_option_at_another_value_is_refused(tmp_path):
+    m = _small_m()
+    hp = _old_names(dict(m.hparams), "M") | {"fusion_heads": 1}  # n_heads is 2
+    path = tmp_path / "heads.ckpt"
+    torch.save({"state_dict": m.state_dict(), "hyper_parameters": hp}, path)
+    with pytest.raises(CheckpointError, match=r"heads\.ckpt was trained with fusion_heads=1, .*fusion_heads=2"):
+        load_m(path)
+    a = _small_a()
+    desc = a.describe()
+    desc["hparams"] = _old_names(desc["hparams"], "A") | {"input_mlp": False}
+    path = tmp_path / "linear_in.ckpt"
+    torch.save({"state_dict": a.state_dict(), CHECKPOINT_KEY: desc}, path)
+    with pytest.raises(CheckpointError, match=r"linear_in\.ckpt was trained with input_mlp=False"):
+        load_a(path)
