@@ -44,6 +44,20 @@ def test_schedule_buffers(schedule):
     assert "alphas_cumprod" in d.state_dict()
 
 
+@pytest.mark.parametrize("s", [0.0, 0.05])
+def test_cosine_offset_s(s):
+    """``cosine_s`` is improved DDPM's offset s: alpha_bar follows the cosine law with that s (and not the
+    default 0.008's), through make_betas and the module's buffers alike."""
+    T = 200
+    ab = GaussianDiffusion(T, "cosine", cosine_s=s).alphas_cumprod.double().numpy()
+    ref = np_cosine_abar(T, s)
+    np.testing.assert_allclose(ab[: T - 5], ref[: T - 5], rtol=1e-6)
+    np.testing.assert_allclose(np.cumprod(1 - make_betas(T, "cosine", cosine_s=s))[: T - 5], ref[: T - 5], rtol=1e-12)
+    # The first step's noise grows with s: beta_0 = 1 - cos²((1/T + s)/(1 + s)·π/2) / cos²(s/(1 + s)·π/2).
+    assert not np.allclose(ab[:10], np_cosine_abar(T)[:10], rtol=1e-3)
+    assert ab[0] == pytest.approx(ref[0], rel=1e-6) and (ab[0] < np_cosine_abar(T)[0]) == (s > 0.008)
+
+
 def test_q_sample_statistics():
     torch.manual_seed(0)
     d = GaussianDiffusion(1000, "cosine")
