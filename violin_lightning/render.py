@@ -605,13 +605,11 @@ def ffmpeg_exe() -> str | None:
     so every install has one); None when neither is there."""
     import shutil
 
+    import imageio_ffmpeg
+
     found = shutil.which("ffmpeg")
     if found:
         return found
-    try:
-        import imageio_ffmpeg
-    except ImportError:
-        return None
     try:
         return imageio_ffmpeg.get_ffmpeg_exe()
     except RuntimeError:  # the wheel's binary is missing for this platform

@@ -171,7 +171,7 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
         raise RecordingError(path, "marker file does not exist")
     try:
         import ezc3d
-    except ImportError as e:  # pragma: no cover - a dependency of the package
+    except ImportError as e:  # pragma: no cover - a dependency of the [import] extra
         raise RecordingError(path, "reading C3D needs ezc3d (pip install ezc3d)") from e
     try:
         c = ezc3d.c3d(str(path), extract_forceplat_data=False)
