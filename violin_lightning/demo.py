@@ -24,6 +24,8 @@ from pathlib import Path
 from violin_lightning.ablate import _bin, ablate, run
 
 STAGES = ("data", "train-a", "judge-a", "train-t", "ablate", "report")
+
+
 def stage_data(overrides: list[str]) -> None:
     import hydra
     from hydra import compose, initialize_config_dir

@@ -5,7 +5,7 @@ defaults:
   - override /hydra/sweeper/sampler: tpe
 # The oracle's note F1 of the sampled validation windows: whether the motion plays the notes.
 # Not val/ard: ARD is what L_ARD lowers, and it rewards motion that satisfies A without playing
-# better (and a still pose, which A reads as silence; README "Results").
+# better (and a still pose, which A reads as silence; docs/results.md).
 optimized_metric: val/oracle_note_f1
 model:
   # The oracle's measures are read on this many validation batches (one is too noisy to rank λ).

@@ -2,7 +2,7 @@
 
 Layout of the paper's Table 1: one row per method, the ``method`` column first, then the metric
 columns; a row named ``"Ground truth"`` (if given) is placed last; a missing value prints as
-``–``. Each table states its protocol (``docs/paper.md``, "The Table 1 protocol").
+``–``. Each table states its protocol (``docs/paper.md``, "The table protocol").
 
 Files for ``path = out/table1``:
 
