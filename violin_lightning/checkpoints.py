@@ -16,7 +16,7 @@ Public API::
     load_m(path, device="cpu") -> MotionDiffusionModule        # eval mode, no grad, EMA weights
     load_a(path, device="cpu", layout=None) -> AudioGeneratorModule
     load_t(path, device="cpu") -> TranscriberModule              # the transcriber of guided generation
-    upgrade_hparams(hp, kind, path) -> dict                     # old hyperparameter names -> the current ones
+    upgrade_hparams(hp, kind, path) -> dict                     # renamed hyperparameters -> the current names
     data_spec(m, window=None) -> DataSpec                       # fps, window, mel settings of M's data
     find_a(m, a_ckpt=None) -> (AudioGeneratorModule | None, message)
     resolve_device("auto" | "cpu" | "cuda" | ...) -> torch.device
@@ -225,8 +225,9 @@ def load_t(path: os.PathLike | str, device: str | torch.device = "cpu"):
     path = Path(path)
     ckpt = read_checkpoint(path, "T checkpoint")
     _refuse_kind(path, checkpoint_kind(ckpt), "T")
+    hp = upgrade_hparams(ckpt["hyper_parameters"], "T", path)
     try:
-        t = TranscriberModule(**ckpt["hyper_parameters"])
+        t = TranscriberModule(**hp)
         t.load_state_dict(ckpt["state_dict"], strict=True)
     except (RuntimeError, ValueError, TypeError) as err:
         raise CheckpointError(f"T checkpoint {path} does not match TranscriberModule: {err}") from None
