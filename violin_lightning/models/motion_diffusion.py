@@ -4,10 +4,10 @@ Public API (stable)::
 
     MotionDiffusionModule(
         d_model=512, n_heads=8, d_ff=1024, n_enc=5, n_dec=4, dropout=0.1, norm_first=True,
-        positions="sinusoidal", max_len=2048, fusion_heads=None,
+        positions="sinusoidal", max_len=2048,
         n_performers=6, n_prev=4, n_mels=128, fps=60.0, pitch_min=55, pitch_max=102,
         timesteps=1000, schedule="cosine", linear_start=1e-4, linear_end=2e-2,
-        lambda_ard=0.0, ard_weighting="none", ard_gamma=1.0, velocity_weight=0.0, acceleration_weight=0.0,
+        lambda_ard=0.0, ard_weighting="none", ard_gamma=1.0, motion_velocity_weight=0.0, acceleration_weight=0.0,
         a_checkpoint=None, a_sha256=None, compute_ard=True,
         lr=1e-4, weight_decay=0.01, warmup_steps=1000, adam_betas=(0.9, 0.999),
         val_sample_batches=1, val_sampler_steps=50, val_seed=0, oracle_measures=True,
@@ -35,7 +35,7 @@ Public API (stable)::
 
 **Network (paper's input projection).** Noisy motion ``[F, 77·3] -> d`` and mel ``[F, n_mels] -> d``
 are two linear layers; the motion tokens (queries) attend to the mel tokens (keys/values) with one
-multi-head attention (``fusion_heads``, default ``n_heads``), added to the motion tokens as a residual.
+multi-head attention (``n_heads`` heads), added to the motion tokens as a residual.
 Both token streams carry the same sinusoidal frame positions inside that attention, so motion frame i
 can find mel frame i. The previous ``n_prev`` frames enter as a clean prefix: their own linear
 projection, prepended as tokens (absent ones, ``prev_mask`` False, are masked out of attention and
@@ -51,14 +51,14 @@ zero-initialised ``Linear(d -> 77·3)`` gives x0_hat (so x0_hat starts at the me
   vector; ``w_t = 1`` (``ard_weighting="none"``) or ``alpha_bar_t ** ard_gamma`` (``"alpha_bar"``:
   x0_hat is blurry at high noise). x0_hat is denormalised with M's statistics; A renormalises with
   its own. A is frozen; the gradient flows through A into M. Only computed while ``lambda_ard > 0``.
-* ``loss_velocity`` / ``loss_acceleration`` = masked MSE of first / second differences along time
+* ``loss_motion_velocity`` / ``loss_acceleration`` = masked MSE of first / second differences along time
   (normalised space); only computed when their weights are > 0 (default 0, the paper's setting).
 * ``loss_contact`` / ``loss_bow_contact`` (guided training, beyond the paper; ELGAR's HICL and BICL):
   :func:`contact_losses` against the training guide of the batch, weighted by ``contact_weight`` and
   ``bow_contact_weight`` (default 0, off).
 * ``loss_bone`` (beyond the paper; default off): :func:`bone_loss`, each bone's length in M's x0
   estimate against its length in the take, weighted by ``bone_weight``.
-* ``loss`` = ``loss_pose + lambda_ard · loss_ard + velocity_weight · loss_velocity +
+* ``loss`` = ``loss_pose + lambda_ard · loss_ard + motion_velocity_weight · loss_motion_velocity +
   acceleration_weight · loss_acceleration`` (+ the contact and bone terms).
 
 **The guide as a condition** (``guide_conditioning``, beyond the paper; default off): the guide's
@@ -131,6 +131,7 @@ from violin_lightning.data.guide import N_FEATURES as GUIDE_FEATURES
 from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.metrics.scorer import MotionScorer
 from violin_lightning.models.components.embeddings import TimestepEmbedding, sinusoidal_positions
+from violin_lightning.models.components.hparams import float_list, optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.skip_transformer import SkipTransformer
@@ -147,6 +148,19 @@ A_REF_KEY = "audio_generator_ref"
 GUIDE_REF_KEY = "training_guide"
 #: Prefixes of A's keys, stripped from any state dict M saves.
 _A_PREFIXES = ("audio_generator.", "_audio_generator.", "a_model.")
+
+
+#: The type of each of M's hyperparameters (:func:`plain_hparams`), in the order of its arguments.
+_HPARAM_KINDS = dict(
+    d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
+    max_len=int, n_performers=int, n_prev=int, n_mels=int, fps=float, pitch_min=int,
+    pitch_max=int, timesteps=int, schedule=str, linear_start=float, linear_end=float, lambda_ard=float,
+    ard_weighting=str, ard_gamma=float, motion_velocity_weight=float, acceleration_weight=float, bone_weight=float,
+    a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
+    warmup_steps=int, adam_betas=float_list, val_sample_batches=int, val_sampler_steps=int, val_seed=int,
+    oracle_measures=bool, noise_seed=optional(int), guide_conditioning=bool, guide_dropout=float,
+    guide_jitter=float, contact_weight=float, bow_contact_weight=float,
+)  # fmt: skip
 
 
 def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
@@ -226,7 +240,6 @@ class MotionFusionNet(nn.Module):
         norm_first: bool,
         positions: str,
         max_len: int,
-        fusion_heads: int,
         n_performers: int,
         n_prev: int,
         n_mels: int,
@@ -249,7 +262,7 @@ class MotionFusionNet(nn.Module):
         self.prev_in = nn.Linear(N_COORDS, d)
         self.fusion_norm_q = nn.LayerNorm(d)
         self.fusion_norm_kv = nn.LayerNorm(d)
-        self.fusion = nn.MultiheadAttention(d, fusion_heads, dropout=dropout, batch_first=True)
+        self.fusion = nn.MultiheadAttention(d, n_heads, dropout=dropout, batch_first=True)
         self.time_embed = TimestepEmbedding(d, out_dim=d)
         cond_dim = d + n_performers
         self.trunk = SkipTransformer(
@@ -375,7 +388,6 @@ class MotionDiffusionModule(L.LightningModule):
     Args:
         d_model, n_heads, d_ff, n_enc, n_dec, dropout, norm_first, positions, max_len: the trunk
             (:class:`SkipTransformer`); ``max_len`` bounds the window in frames for learned positions.
-        fusion_heads: heads of the motion-to-mel attention (default ``n_heads``).
         n_performers: size of the performer one-hot; ``batch["performer"]`` indexes it.
         n_prev: frames of the clean prefix (paper: 4). n_mels: mel bins (paper: 128).
         fps, pitch_min, pitch_max: the data layout M is trained on (checked against the data module
@@ -383,7 +395,8 @@ class MotionDiffusionModule(L.LightningModule):
         timesteps, schedule, linear_start, linear_end: :class:`GaussianDiffusion`.
         lambda_ard: initial λ_ARD (a plain attribute afterwards; a callback may change it).
         ard_weighting: "none" or "alpha_bar" (weight ``alpha_bar_t ** ard_gamma`` per sample).
-        velocity_weight, acceleration_weight: optional smoothness losses (0 = off).
+        motion_velocity_weight, acceleration_weight: optional smoothness losses on x0's first and second
+            differences along time (0 = off).
         bone_weight: optional bone-length loss (0 = off): :func:`bone_loss` of x0's bones against the take's.
         a_checkpoint: path of A's checkpoint (``make train-a``); None when A is never needed.
         a_sha256: expected sha256 of that file (filled in when A is loaded; checked on later loads).
@@ -408,7 +421,6 @@ class MotionDiffusionModule(L.LightningModule):
         norm_first: bool = True,
         positions: str = "sinusoidal",
         max_len: int = 2048,
-        fusion_heads: int | None = None,
         n_performers: int = 6,
         n_prev: int = 4,
         n_mels: int = 128,
@@ -422,7 +434,7 @@ class MotionDiffusionModule(L.LightningModule):
         lambda_ard: float = 0.0,
         ard_weighting: str = "none",
         ard_gamma: float = 1.0,
-        velocity_weight: float = 0.0,
+        motion_velocity_weight: float = 0.0,
         acceleration_weight: float = 0.0,
         bone_weight: float = 0.0,
         a_checkpoint: str | None = None,
@@ -444,39 +456,30 @@ class MotionDiffusionModule(L.LightningModule):
         bow_contact_weight: float = 0.0,
     ) -> None:
         super().__init__()
+        args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         if ard_weighting not in ARD_WEIGHTINGS:
             raise ValueError(f"ard_weighting must be one of {ARD_WEIGHTINGS}, got {ard_weighting!r}")
         if not float(lambda_ard) >= 0.0:  # also refuses NaN
             raise ValueError(f"MotionDiffusionModule: lambda_ard must be >= 0, got {lambda_ard}")
         # Plain python types only, so that checkpoints load with torch.load(weights_only=True).
-        hp = dict(
-            d_model=int(d_model), n_heads=int(n_heads), d_ff=int(d_ff), n_enc=int(n_enc), n_dec=int(n_dec),
-            dropout=float(dropout), norm_first=bool(norm_first), positions=str(positions), max_len=int(max_len),
-            fusion_heads=int(fusion_heads or n_heads), n_performers=int(n_performers), n_prev=int(n_prev),
-            n_mels=int(n_mels), fps=float(fps), pitch_min=int(pitch_min), pitch_max=int(pitch_max),
-            timesteps=int(timesteps), schedule=str(schedule), linear_start=float(linear_start),
-            linear_end=float(linear_end), lambda_ard=float(lambda_ard), ard_weighting=str(ard_weighting),
-            ard_gamma=float(ard_gamma), velocity_weight=float(velocity_weight),
-            acceleration_weight=float(acceleration_weight), bone_weight=float(bone_weight),
-            a_checkpoint=None if a_checkpoint is None else str(a_checkpoint),
-            a_sha256=None if a_sha256 is None else str(a_sha256), compute_ard=bool(compute_ard),
-            lr=float(lr), weight_decay=float(weight_decay), warmup_steps=int(warmup_steps),
-            adam_betas=[float(b) for b in adam_betas], val_sample_batches=int(val_sample_batches),
-            val_sampler_steps=int(val_sampler_steps), val_seed=int(val_seed),
-            oracle_measures=bool(oracle_measures),
-            noise_seed=None if noise_seed is None else int(noise_seed), guide_conditioning=bool(guide_conditioning),
-            guide_dropout=float(guide_dropout), guide_jitter=float(guide_jitter), contact_weight=float(contact_weight),
-            bow_contact_weight=float(bow_contact_weight),
-        )  # fmt: skip
+        hp = plain_hparams(args, _HPARAM_KINDS)
         self.save_hyperparameters(hp)
         self.fps = hp["fps"]
         self.pitch_min, self.pitch_max = hp["pitch_min"], hp["pitch_max"]
         #: λ_ARD of the current step: a plain attribute, set by TwoPhaseFineTuning by global_step.
         self.lambda_ard: float = hp["lambda_ard"]
+        self._build_model(hp)
+        # A is borrowed, not registered (see the module docstring): object.__setattr__ bypasses
+        # nn.Module's registration of submodules.
+        object.__setattr__(self, "_audio_generator", None)
+        self._build_evaluation(hp)
 
+    def _build_model(self, hp: dict) -> None:
+        """The network, the noise schedule and the two normalisers (in this order: seeded initialisation
+        and the ``state_dict`` keys depend on it)."""
         self.net = MotionFusionNet(
             hp["d_model"], hp["n_heads"], hp["d_ff"], hp["n_enc"], hp["n_dec"], hp["dropout"], hp["norm_first"],
-            hp["positions"], hp["max_len"], hp["fusion_heads"], hp["n_performers"], hp["n_prev"], hp["n_mels"],
+            hp["positions"], hp["max_len"], hp["n_performers"], hp["n_prev"], hp["n_mels"],
             GUIDE_FEATURES if hp["guide_conditioning"] else 0,
         )  # fmt: skip
         self.diffusion = GaussianDiffusion(
@@ -484,10 +487,9 @@ class MotionDiffusionModule(L.LightningModule):
         )
         self.motion_normalizer = Normalizer((skeleton.N_ROWS, 3))
         self.mel_normalizer = Normalizer(hp["n_mels"])
-        # A is borrowed, not registered (see the module docstring): object.__setattr__ bypasses
-        # nn.Module's registration of submodules.
-        object.__setattr__(self, "_audio_generator", None)
 
+    def _build_evaluation(self, hp: dict) -> None:
+        """The validation and test metrics, how ``test`` samples, the judge A and the guidance."""
         self.val_loss_pose = MeanMetric()
         self.test_loss_pose = MeanMetric()
         # One scorer per stage (metrics.scorer): the results table is read from the test one.
@@ -686,7 +688,7 @@ class MotionDiffusionModule(L.LightningModule):
     ) -> dict[str, Tensor]:
         """Loss terms of one batch (see the module docstring). ``t``/``noise`` default to uniform
         timesteps and Gaussian noise (from ``generator`` when given); ``lambda_ard`` defaults to the
-        attribute. Keys: ``loss_pose``, ``loss`` and, when computed, ``loss_ard``, ``loss_velocity``,
+        attribute. Keys: ``loss_pose``, ``loss`` and, when computed, ``loss_ard``, ``loss_motion_velocity``,
         ``loss_acceleration``, ``loss_bone``, ``loss_contact``, ``loss_bow_contact``; all scalar tensors."""
         hp = self.hparams
         lam = self.lambda_ard if lambda_ard is None else float(lambda_ard)
@@ -720,7 +722,7 @@ class MotionDiffusionModule(L.LightningModule):
             out["loss_ard"] = self.ard_loss(x0_hat, batch["midi"], mask, t)
             loss = loss + lam * out["loss_ard"]
         for order, w, name in (
-            (1, hp.velocity_weight, "loss_velocity"),
+            (1, hp.motion_velocity_weight, "loss_motion_velocity"),
             (2, hp.acceleration_weight, "loss_acceleration"),
         ):
             if w > 0:
@@ -839,55 +841,81 @@ class MotionDiffusionModule(L.LightningModule):
         was_training = self.training
         self.eval()
         try:
-            dev = self.net.out.weight.device
-            dtype = self.net.out.weight.dtype
-            norm = self.motion_normalizer
-            mel_n = self.mel_normalizer.normalize(mel.to(dev, dtype))
-            performer = performer.to(dev)
-            self.net.check_performer(performer)
-            prev_n = None if prev is None else norm.normalize(prev.to(dev, dtype))
-            prev_mask = None if prev_mask is None else prev_mask.to(dev).bool()
-            mask = None if mask is None else mask.to(dev)
-            g = None if guide is None or not self.net.guide_dim else guide.to(dev, dtype)
-            ctx = self.net.encode_context(mel_n, prev_n, prev_mask, mask, g)
-            B, Fr = mel.shape[:2]
-            cons = None
-            if constraint is not None:
-                cmask, cval = constraint
-                cval = cval.to(dev, dtype)
-                cval = cval.expand(B, Fr, skeleton.N_ROWS, 3) if cval.dim() == 4 else cval
-                cons = (cmask.to(dev), norm.normalize(cval))
-            tie = _WindowChain(int(chain), B, Fr, self.net, ctx, prev_n, prev_mask)
-            w = float(guidance_weight)
-            tie_u = None
-            if g is not None and w != 1.0:
-                tie_u = _WindowChain(int(chain), B, Fr, self.net, self.net.encode_context(mel_n, prev_n, prev_mask, mask),
-                                     prev_n, prev_mask)  # fmt: skip
+            cond = self._sampling_conditions(mel, performer, prev, prev_mask, mask, guide, constraint)
             state: dict[str, Tensor] = {}
-
-            def model_fn(xt: Tensor, t: Tensor) -> Tensor:
-                cond = self.net.condition(t, performer)
-                x0 = self.net.denoise(xt, t, cond, tie.context(state.get("x0")))
-                if tie_u is not None:
-                    x0_u = self.net.denoise(xt, t, cond, tie_u.context(state.get("x0")))
-                    x0 = x0_u + w * (x0 - x0_u)
-                state["free"] = x0
-                if cons is not None:  # imposed here too, so that the chain and the prefixes see it
-                    x0 = torch.where(cons[0], cons[1], x0)
-                state["x0"] = x0 = tie.impose(x0)
-                if on_step is not None:
-                    on_step()
-                return x0
-
+            model_fn = self._sampling_network(cond, int(chain), float(guidance_weight), on_step, state)
             x0 = self.diffusion.sample(
-                model_fn, (B, Fr, skeleton.N_ROWS, 3), sampler=sampler, steps=steps, eta=eta,
-                generator=generator, progress=progress, constraint=cons, dtype=dtype,
+                model_fn, (*mel.shape[:2], skeleton.N_ROWS, 3), sampler=sampler, steps=steps, eta=eta,
+                generator=generator, progress=progress, constraint=cond["constraint"], dtype=cond["dtype"],
             )  # fmt: skip
+            norm = self.motion_normalizer
             if return_free:
                 return norm.denormalize(x0), norm.denormalize(state["free"])
             return norm.denormalize(x0)
         finally:
             self.train(was_training)
+
+    def _sampling_conditions(
+        self,
+        mel: Tensor,
+        performer: Tensor,
+        prev: Tensor | None,
+        prev_mask: Tensor | None,
+        mask: Tensor | None,
+        guide: Tensor | None,
+        constraint: tuple[Tensor, Tensor] | None,
+    ) -> dict[str, Any]:
+        """The conditions of one :meth:`sample` call on M's device and dtype, normalised: ``mel``,
+        ``performer`` (checked), ``prev``, ``prev_mask``, ``mask``, ``guide`` (None unless M reads a guide),
+        the encoded context ``ctx``, the ``constraint`` ``(mask, normalised value)`` or None, and ``dtype``."""
+        dev, dtype = self.net.out.weight.device, self.net.out.weight.dtype
+        norm = self.motion_normalizer
+        c: dict[str, Any] = {"dtype": dtype, "mel": self.mel_normalizer.normalize(mel.to(dev, dtype))}
+        c["performer"] = performer.to(dev)
+        self.net.check_performer(c["performer"])
+        c["prev"] = None if prev is None else norm.normalize(prev.to(dev, dtype))
+        c["prev_mask"] = None if prev_mask is None else prev_mask.to(dev).bool()
+        c["mask"] = None if mask is None else mask.to(dev)
+        c["guide"] = None if guide is None or not self.net.guide_dim else guide.to(dev, dtype)
+        c["ctx"] = self.net.encode_context(c["mel"], c["prev"], c["prev_mask"], c["mask"], c["guide"])
+        c["constraint"] = None
+        if constraint is not None:
+            cmask, cval = constraint
+            cval = cval.to(dev, dtype)
+            cval = cval.expand(*mel.shape[:2], skeleton.N_ROWS, 3) if cval.dim() == 4 else cval
+            c["constraint"] = (cmask.to(dev), norm.normalize(cval))
+        return c
+
+    def _sampling_network(
+        self, c: dict[str, Any], chain: int, guidance_weight: float, on_step: Callable[[], None] | None, state: dict
+    ) -> Callable[[Tensor, Tensor], Tensor]:
+        """The network of one :meth:`sample` call, ``(x_t, t) -> x0``, on the conditions ``c`` of
+        :meth:`_sampling_conditions`: classifier-free guidance, the constraint and the window chain applied.
+        It leaves its last estimate in ``state["x0"]`` and the estimate before anything was imposed in
+        ``state["free"]``."""
+        net, performer, cons, w = self.net, c["performer"], c["constraint"], guidance_weight
+        B, Fr = c["mel"].shape[:2]
+        tie = _WindowChain(chain, B, Fr, net, c["ctx"], c["prev"], c["prev_mask"])
+        tie_u = None
+        if c["guide"] is not None and w != 1.0:
+            ctx_u = net.encode_context(c["mel"], c["prev"], c["prev_mask"], c["mask"])
+            tie_u = _WindowChain(chain, B, Fr, net, ctx_u, c["prev"], c["prev_mask"])
+
+        def model_fn(xt: Tensor, t: Tensor) -> Tensor:
+            cond = net.condition(t, performer)
+            x0 = net.denoise(xt, t, cond, tie.context(state.get("x0")))
+            if tie_u is not None:
+                x0_u = net.denoise(xt, t, cond, tie_u.context(state.get("x0")))
+                x0 = x0_u + w * (x0 - x0_u)
+            state["free"] = x0
+            if cons is not None:  # imposed here too, so that the chain and the prefixes see it
+                x0 = torch.where(cons[0], cons[1], x0)
+            state["x0"] = x0 = tie.impose(x0)
+            if on_step is not None:
+                on_step()
+            return x0
+
+        return model_fn
 
     # ------------------------------------------------------------------ evaluation
     def set_judge(self, judge: nn.Module | None) -> None:
