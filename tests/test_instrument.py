@@ -132,3 +132,80 @@ def test_estimate_noise_recovers_white_noise():
 def test_decode_rejects_bad_shapes():
     with pytest.raises(ValueError, match="77"):
         ins.decode(np.zeros((10, 73, 3)), 60)
+
+
+def _digest(a) -> str:
+    """sha256 (16 hex digits) of an array rounded to 1e-9 (NaN as -999)."""
+    import hashlib
+
+    a = np.round(np.nan_to_num(np.asarray(a, np.float64), nan=-999.0), 9)
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:16]
+
+
+#: The oracle's reading of the first two takes of the smoke dataset, clean and with 3 mm of seeded
+#: noise: pitches, onset and offset frames, velocities, frames per string (-1 first), and digests
+#: of the notes and the per-frame readings.
+DECODE_REFERENCE = {
+    ("p0_melody_000_000", "clean"): (
+        [79, 79, 63, 71, 76, 77, 69, 62, 60, 59, 55],
+        [8, 46, 85, 85, 100, 106, 112, 125, 163, 176, 182],
+        [47, 85, 101, 101, 106, 112, 125, 164, 177, 183, 190],
+        [74.999937, 81.999887, 80.001526, 80.001526, 81.352069, 86.952438, 87.999854, 83.999884, 90.99985, 81.472033,
+         77.319379],
+        [21, 27, 50, 14, 91],
+        {"notes": "8c2eff6c5408e2ea", "semitone": "c8bb943d128e5bbb", "bow_velocity": "87a0c1c20235fd89",
+         "bow_position": "9aa67e9e0173d024", "beta": "349bd357691e5013", "inclination": "4641f6785c3defa7"},
+    ),
+    ("p0_melody_000_000", "noisy"): (
+        [79, 79, 76, 69, 76, 63, 71, 76, 77, 69, 62, 60, 59, 55],
+        [7, 46, 82, 85, 85, 88, 88, 100, 106, 112, 124, 163, 176, 182],
+        [47, 82, 86, 88, 88, 101, 101, 106, 112, 124, 164, 177, 183, 191],
+        [74.054568, 82.014061, 54.371953, 46.095275, 46.095275, 81.31023, 81.31023, 81.562444, 85.132548, 84.563354,
+         86.454162, 89.603835, 78.498949, 74.472289],
+        [18, 28, 48, 19, 90],
+        {"notes": "3b51516bc993836f", "semitone": "db4536cab4a9ca7f", "bow_velocity": "99b8e1ecc7101bbc",
+         "bow_position": "5dd6f16795f4d5fc", "beta": "ce78ff39db8e07a5", "inclination": "6fd0a62f791c68ff"},
+    ),
+    ("p0_melody_000_001", "clean"): (
+        [68, 72, 75, 72, 71, 69, 67, 66, 64, 60, 64, 66, 64, 60, 60, 59, 59, 63, 64, 60, 67],
+        [8, 8, 34, 46, 53, 60, 72, 84, 97, 110, 117, 123, 129, 136, 148, 154, 161, 167, 173, 180, 180],
+        [26, 26, 46, 54, 61, 71, 84, 97, 110, 118, 124, 130, 137, 142, 155, 162, 168, 174, 181, 188, 188],
+        [86.00145, 86.00145, 61.926717, 44.50158, 46.317123, 58.609104, 60.748234, 60.094981, 55.637496, 37.099235,
+         36.345275, 37.206199, 27.095734, 36.032345, 35.702414, 40.981483, 42.340569, 41.253647, 53.368554, 50.37677,
+         50.37677],
+        [35, 39, 87, 40, 0],
+        {"notes": "fdd7a9481abab11e", "semitone": "351e12c42c4cb3f0", "bow_velocity": "6a74314009eaee51",
+         "bow_position": "e6b92daa22a772c5", "beta": "d0123f55d65f15de", "inclination": "2b7ed80ac1a11db7"},
+    ),
+    ("p0_melody_000_001", "noisy"): (
+        [68, 72, 69, 75, 72, 71, 69, 67, 66, 64, 60, 64, 66, 64, 60, 60, 59, 59, 63, 64, 60, 67],
+        [7, 7, 32, 37, 46, 53, 60, 70, 84, 97, 110, 117, 124, 130, 136, 148, 155, 161, 167, 173, 180, 180],
+        [27, 27, 37, 47, 54, 61, 71, 85, 98, 111, 118, 125, 131, 137, 143, 156, 162, 168, 174, 181, 189, 189],
+        [87.615257, 87.615257, 24.201163, 53.811049, 30.181874, 33.573083, 56.401685, 47.286192, 58.755672, 51.070742,
+         32.042164, 16.280661, 26.317939, 30.534222, 25.76141, 37.800875, 45.090378, 43.478173, 39.868756, 45.287557,
+         49.984048, 49.984048],
+        [28, 45, 87, 41, 0],
+        {"notes": "dea7895902cbe85b", "semitone": "68891d8066b2b894", "bow_velocity": "9ec569c7eab3bef0",
+         "bow_position": "ace3204bf2411e0f", "beta": "ab5b598cb1574003", "inclination": "f2af4625b349b188"},
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("name,kind", sorted(DECODE_REFERENCE))
+def test_decode_reads_the_smoke_takes_as_recorded(smoke_dataset, name, kind):
+    """The oracle's whole reading of two synthetic takes (30 fps), clean and noisy, is pinned: the
+    notes and every per-frame reading match the values recorded from this version of the decoder."""
+    from violin_lightning.data.take import Take
+
+    take = Take.load(smoke_dataset / name)
+    x = take.model_tensor()
+    if kind == "noisy":
+        x = x + np.random.default_rng(0).normal(0, 0.003, x.shape)
+    r = ins.decode(x, take.fps)
+    pitches, onsets, offsets, velocities, per_string, digests = DECODE_REFERENCE[name, kind]
+    assert r.notes[:, 2].astype(int).tolist() == pitches
+    assert np.rint(r.notes[:, 0] * take.fps).astype(int).tolist() == onsets
+    assert np.rint(r.notes[:, 1] * take.fps).astype(int).tolist() == offsets
+    np.testing.assert_allclose(r.notes[:, 3], velocities, rtol=0, atol=1e-6)
+    assert np.bincount(r.string + 1, minlength=5).tolist() == per_string
+    assert {k: _digest(getattr(r, k)) for k in digests} == digests

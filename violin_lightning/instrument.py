@@ -584,18 +584,62 @@ def decode(x: np.ndarray, fps: float, min_run: int = MIN_RUN) -> OracleResult:
     6. Pitch of a note: the open pitch plus the rounded median stop over the note's central frames
        (vibrato cancels). Velocity: :func:`velocity_from_bowing` of the median speed and beta.
     """
-    from scipy.signal import savgol_filter
-
     from violin_lightning import skeleton as sk
 
     x = np.asarray(x, dtype=np.float64)
     if x.ndim != 3 or x.shape[1:] != (sk.N_ROWS, 3):
         raise ValueError(f"decode expects motion [F, {sk.N_ROWS}, 3], got {x.shape}")
     F = len(x)
-    empty = np.zeros((0, 4))
     if F < 4:
         nan = np.full(F, np.nan)
-        return OracleResult(empty, np.full(F, -1), nan, np.zeros(F), nan, np.zeros(F, bool), float(fps))
+        return OracleResult(np.zeros((0, 4)), np.full(F, -1), nan, np.zeros(F), nan, np.zeros(F, bool), float(fps))
+    xs, noise, w = _denoised(x)
+    R = _project_rotations(xs[:, sk.BOW_R_ROWS, :])
+    t = xs[:, sk.BOW_T_ROW, :]
+    psi = bow_inclination(R)
+    psi_deg = np.rad2deg(psi)
+    state = _string_states(psi_deg)
+    lower = state // 2
+    double = state % 2 == 1
+    rows_f = np.arange(F)
+    upper = np.minimum(lower + double, 3)
+    dist, position, beta = _hair_on_played_string(psi_deg, t, R)
+    floor = min(float(np.percentile(dist, 10)), CONTACT_FLOOR_MAX)
+    contact = dist < floor + CONTACT_MARGIN + 3.0 * noise
+    v, a_fixed = _bow_velocity_and_travel(position, fps)
+    # Pitch per string from the fingertips.
+    tips = xs[:, list(sk.idx(*(f"l_{f}_tip" for f in sk.FINGERS))), :]
+    stops = _stopped_semitones(tips)  # [F,4]
+    open_ = np.asarray(OPEN_STRINGS, dtype=np.float64)
+    semi = open_[lower] + stops[rows_f, lower]
+    semi_up = np.where(double, open_[upper] + stops[rows_f, upper], np.nan)
+    label = state * 10000 + np.rint(semi).astype(np.int64) * 100 + np.where(double, np.rint(np.nan_to_num(semi_up)), 0).astype(np.int64)
+    notes = _segment_strokes(v, a_fixed, contact, label, noise, w, fps, min_run)
+    return OracleResult(
+        notes=_read_notes(notes, state, v, beta, stops, fps),
+        string=np.where(contact, lower, -1),
+        semitone=np.where(contact, semi, np.nan),
+        bow_velocity=v,
+        bow_position=np.where(contact, position, np.nan),
+        contact=contact,
+        fps=float(fps),
+        double_stop=double & contact,
+        semitone_upper=np.where(contact, semi_up, np.nan),
+        beta=beta,
+        inclination=psi,
+        noise_std=noise,
+    )
+
+
+def _denoised(x: np.ndarray) -> tuple[np.ndarray, float, int]:
+    """Decode's step 1: ``(xs, noise, w)``, the motion with NaN frames filled and Savitzky-Golay
+    smoothed over a window of ``w`` frames that grows with the estimated joint ``noise`` (m) of the
+    left hand and the bow (no smoothing when ``w < 5``)."""
+    from scipy.signal import savgol_filter
+
+    from violin_lightning import skeleton as sk
+
+    F = len(x)
     x = _fill_nan(x)
     rows = list(sk.LEFT_HAND_ROWS) + list(sk.BOW_POSE_ROWS)
     noise = estimate_noise(x[:, rows])
@@ -604,26 +648,32 @@ def decode(x: np.ndarray, fps: float, min_run: int = MIN_RUN) -> OracleResult:
         xs = savgol_filter(x, w, 3 if w <= 7 else 2, axis=0, mode="interp")
     else:
         xs = x
-    R = xs[:, sk.BOW_R_ROWS, :]
+    return xs, noise, w
+
+
+def _project_rotations(R: np.ndarray) -> np.ndarray:
+    """The nearest rotations ``[F, 3, 3]`` (SVD, determinant +1) to smoothed bow rotation rows."""
     U, _, Vt = np.linalg.svd(R)
-    Dm = np.ones((F, 3))
+    Dm = np.ones((len(R), 3))
     Dm[:, 2] = np.sign(np.linalg.det(U @ Vt))
-    R = U @ (Dm[:, :, None] * Vt)
-    t = xs[:, sk.BOW_T_ROW, :]
-    psi = bow_inclination(R)
-    psi_deg = np.rad2deg(psi)
+    return U @ (Dm[:, :, None] * Vt)
+
+
+def _string_states(psi_deg: np.ndarray) -> np.ndarray:
+    """Per frame, the string state of the bow inclination (degrees): ``2·s`` on string ``s``,
+    ``2·s + 1`` for the double stop of ``s`` and ``s + 1``, which holds only within
+    ±:data:`DOUBLE_STOP_WINDOW_DEG` of its midpoint (else the nearer single string)."""
     state = np.argmin(np.abs(psi_deg[:, None] - _STATE_DEG[None]), axis=1)
-    # Double-stop states only inside their window.
     mid = state % 2 == 1
     far = np.abs(psi_deg - _STATE_DEG[state]) > DOUBLE_STOP_WINDOW_DEG
     fix = mid & far
     state[fix] = np.where(psi_deg[fix] > _STATE_DEG[state[fix]], state[fix] - 1, state[fix] + 1)
-    lower = state // 2
-    double = state % 2 == 1
-    rows_f = np.arange(F)
-    upper = np.minimum(lower + double, 3)
-    # The played string as a continuous coordinate (between strings during a crossing), from the
-    # inclination; the hair meets that (virtual) string line at the contact coordinate.
+    return state
+
+
+def _hair_on_played_string(psi_deg: np.ndarray, t: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(dist, position, beta)`` of the hair line against the played string, a continuous string
+    coordinate from the inclination (between strings during a crossing): see :func:`_line_closest`."""
     sigma = np.interp(-psi_deg, -np.asarray(STRING_INCLINATION_DEG), [0.0, 1.0, 2.0, 3.0])
     Bv, Nv = string_endpoints()
     s0 = np.clip(np.floor(sigma), 0, 2).astype(np.int64)
@@ -631,20 +681,27 @@ def decode(x: np.ndarray, fps: float, min_run: int = MIN_RUN) -> OracleResult:
     Bs = (1 - fr) * Bv[s0] + fr * Bv[s0 + 1]
     us = (1 - fr) * Nv[s0] + fr * Nv[s0 + 1] - Bs
     us = us / np.linalg.norm(us, axis=-1, keepdims=True)
-    dist, position, beta = _line_closest(t, R[:, :, 0], Bs, us)
-    floor = min(float(np.percentile(dist, 10)), CONTACT_FLOOR_MAX)
-    contact = dist < floor + CONTACT_MARGIN + 3.0 * noise
-    # Velocity: the rate of the contact coordinate along the hair (+ toward the tip).
-    v = savgol_filter(position, 5, 2, deriv=1, mode="interp") * fps if F >= 5 else np.gradient(position) * fps
-    a_fixed = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]))]) / fps  # travel along the hair
-    # Pitch per string from the fingertips.
-    tips = xs[:, list(sk.idx(*(f"l_{f}_tip" for f in sk.FINGERS))), :]
-    stops = _stopped_semitones(tips)  # [F,4]
-    open_ = np.asarray(OPEN_STRINGS, dtype=np.float64)
-    semi = open_[lower] + stops[rows_f, lower]
-    semi_up = np.where(double, open_[upper] + stops[rows_f, upper], np.nan)
+    return _line_closest(t, R[:, :, 0], Bs, us)
 
-    # --- segmentation --------------------------------------------------------------------------
+
+def _bow_velocity_and_travel(position: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(v, travel)``: the rate (m/s, + toward the tip) of the contact coordinate along the hair,
+    and the distance travelled along the hair since the first frame (its integral, m)."""
+    from scipy.signal import savgol_filter
+
+    F = len(position)
+    v = savgol_filter(position, 5, 2, deriv=1, mode="interp") * fps if F >= 5 else np.gradient(position) * fps
+    travel = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]))]) / fps
+    return v, travel
+
+
+def _segment_strokes(
+    v: np.ndarray, travel: np.ndarray, contact: np.ndarray, label: np.ndarray, noise: float, w: int, fps: float,
+    min_run: int,
+) -> list[list[int]]:
+    """Decode's step 5: the notes ``[onset, offset, label_start, label_end, stroke, label]`` (frames)
+    of the bow strokes (runs of one sign of the velocity on the string, split at speed dips) and of
+    the (string, pitch) label changes inside each stroke."""
     sig_v = noise * 1.2 * fps * np.sqrt(12.0 / (w * (w * w - 1.0))) if w >= 5 else noise * fps * 0.5
     v_thr = max(0.015, 3.0 * sig_v)
     moving = contact & (np.abs(v) > v_thr)
@@ -652,33 +709,43 @@ def decode(x: np.ndarray, fps: float, min_run: int = MIN_RUN) -> OracleResult:
     notes = []
     runs = [(s, e) for s, e in _runs_of(sign) if sign[s] != 0]
     runs = [r for s, e in runs for r in _split_at_dips(np.abs(v), s, e, min_run)]
-    runs = [(s, e) for s, e in runs if e - s >= min_run and abs(a_fixed[e - 1] - a_fixed[s]) > 0.004]
-    label = state * 10000 + np.rint(semi).astype(np.int64) * 100 + np.where(double, np.rint(np.nan_to_num(semi_up)), 0).astype(np.int64)
+    runs = [(s, e) for s, e in runs if e - s >= min_run and abs(travel[e - 1] - travel[s]) > 0.004]
     eps = 0.3 * v_thr
     mode_w = 1 if w < 5 else 5
-    runs_done: list[tuple[int, int]] = []
-    for s, e in runs:
-        # The stroke starts where the speed was (about) zero before the run: walk back while the
-        # speed keeps falling; the first frame at rest is the reversal.
-        i = s
-        while i > 0 and contact[i - 1] and abs(v[i - 1]) < abs(v[i]) and s - i < 6:
-            i -= 1
-            if abs(v[i]) <= eps:
-                break
-        j = e
-        while j < F and contact[j] and abs(v[j]) < abs(v[j - 1]) and j - e < 6:
-            j += 1
-            if abs(v[j - 1]) <= eps:
-                break
+    for k, (s, e) in enumerate(runs):
+        i, j = _stroke_reversals(v, contact, s, e, eps)
         # Labels are read while the bow moves; the first note starts at the reversal before the
         # run, the last ends at the stop after it. (onset frame, offset frame, label frames)
         lab = _clean_labels(_mode_filter(label[s:e], mode_w), min_run)
-        segs = [[s + a0, s + a1, s + a0, s + a1, len(runs_done), int(lab[a0])] for a0, a1 in _runs_of(lab)]
-        runs_done.append((s, e))
+        segs = [[s + a0, s + a1, s + a0, s + a1, k, int(lab[a0])] for a0, a1 in _runs_of(lab)]
         segs[0][0] = i
         segs[-1][1] = j
         notes += segs
-    notes = _tidy_run_edges(notes, min_run)
+    return _tidy_run_edges(notes, min_run)
+
+
+def _stroke_reversals(v: np.ndarray, contact: np.ndarray, s: int, e: int, eps: float) -> tuple[int, int]:
+    """Where the moving run ``[s, e)`` of a stroke starts and stops: walked out (up to 6 frames each
+    way, on the string) while the speed keeps falling, to the first frame at rest (speed ``<= eps``)."""
+    i = s
+    while i > 0 and contact[i - 1] and abs(v[i - 1]) < abs(v[i]) and s - i < 6:
+        i -= 1
+        if abs(v[i]) <= eps:
+            break
+    j = e
+    while j < len(v) and contact[j] and abs(v[j]) < abs(v[j - 1]) and j - e < 6:
+        j += 1
+        if abs(v[j - 1]) <= eps:
+            break
+    return i, j
+
+
+def _read_notes(
+    notes: list[list[int]], state: np.ndarray, v: np.ndarray, beta: np.ndarray, stops: np.ndarray, fps: float
+) -> np.ndarray:
+    """Decode's step 6: ``[N, 4]`` (onset_s, offset_s, pitch, velocity) sorted by onset and pitch,
+    each segment read over its central frames; consecutive segments of one stroke that read the same
+    pitches are one note (label noise), and a double stop is two notes."""
     out = []
     for a0, a1, l0, l1, run, _ in notes:
         n = l1 - l0
@@ -689,7 +756,6 @@ def decode(x: np.ndarray, fps: float, min_run: int = MIN_RUN) -> OracleResult:
         p_lo = OPEN_STRINGS[lo] + int(np.rint(np.median(stops[c0:c1, lo])))
         p_hi = OPEN_STRINGS[lo + 1] + int(np.rint(np.median(stops[c0:c1, lo + 1]))) if st % 2 == 1 else -1
         out.append([a0 / fps, a1 / fps, p_lo, p_hi, vel, run])
-    # Merge consecutive notes of one stroke that read the same pitches (label noise).
     keep: list[list[float]] = []
     for r in out:
         k = keep[-1] if keep else None
@@ -705,21 +771,7 @@ def decode(x: np.ndarray, fps: float, min_run: int = MIN_RUN) -> OracleResult:
     arr = np.array(rows_out, dtype=np.float64).reshape(-1, 4)
     if len(arr):
         arr = arr[np.lexsort((arr[:, 2], arr[:, 0]))]
-    string = np.where(contact, lower, -1)
-    return OracleResult(
-        notes=arr,
-        string=string,
-        semitone=np.where(contact, semi, np.nan),
-        bow_velocity=v,
-        bow_position=np.where(contact, position, np.nan),
-        contact=contact,
-        fps=float(fps),
-        double_stop=double & contact,
-        semitone_upper=np.where(contact, semi_up, np.nan),
-        beta=beta,
-        inclination=psi,
-        noise_std=noise,
-    )
+    return arr
 
 
 def _tidy_run_edges(notes: list[list[int]], min_run: int) -> list[list[int]]:
