@@ -54,6 +54,36 @@ def test_entry_matches_direct_computation_and_round_trips(prepared):
     assert isinstance(a["motion"], np.memmap)
 
 
+
+def _sha(arrays: dict) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        h.update(k.encode())
+        h.update(np.ascontiguousarray(arrays[k]).tobytes())
+    return h.hexdigest()[:16]
+
+
+#: Every entry's arrays (sha256 over the names and bytes, 16 hex digits) with its split, and the
+#: statistics', as this version of ``prepare`` writes them for the module's dataset.
+PREPARED_SHA = {
+    "perf0_piece00": ("val", "bd9c7e17fe58e1e4"), "perf0_piece01": ("train", "8b8a7018e3a51955"),
+    "perf0_piece02": ("test", "0ec812206b9e565a"), "perf0_piece03": ("train", "e0bb5dd3c3f93998"),
+    "perf1_piece00": ("val", "11663ad4109e4ec1"), "perf1_piece01": ("train", "59268ddce98806e9"),
+    "perf1_piece02": ("test", "588c562961213915"), "perf1_piece03": ("train", "8ccd492e2bce5ff2"),
+}  # fmt: skip
+STATS_SHA = "9cc005110107b9b1"
+
+
+def test_prepared_arrays_are_the_recorded_bytes(prepared):
+    """The cache's arrays and statistics are bit-identical to the ones recorded for this dataset."""
+    root, man = prepared
+    got = {t.name: (t.split, _sha(C.open_entry(Path(t.entry), man.feature_cfg, t.name))) for t in man.takes}
+    assert got == PREPARED_SHA
+    assert _sha(man.stats) == STATS_SHA
+    assert man.splits == {"train": ["piece01", "piece03"], "val": ["piece00"], "test": ["piece02"]}
+
 def test_stats_from_training_split_only(prepared):
     root, man = prepared
     train = [t for t in man.takes if t.split == "train"]

@@ -537,6 +537,40 @@ def prepare(
     cfg = feature_config(feature_cfg)
     scfg = split_config(split)
     data_dir, cache_dir = Path(data_dir), Path(cache_dir)
+    take_dirs, partial = _dataset_takes(data_dir, on_error)
+    root = cache_dir / "takes"
+    root.mkdir(parents=True, exist_ok=True)
+    _remove_stale_writes(root)
+    skipped: list[dict] = []
+    for folder, files in partial:
+        skipped.append({"name": folder.name, "error": f"take folder {folder} has {', '.join(files)} but no meta.json"})
+        warnings.warn(skipped[-1]["error"] + "; left out", stacklevel=2)
+    entries, infos, status, todo = _match_entries(take_dirs, root, cfg, on_error, progress, skipped)
+    t0 = time.perf_counter()
+    if todo:
+        for name, e in _build_entries(todo, cfg, workers, on_error, progress, infos):
+            skipped.append({"name": name, "error": str(e)})
+            status[name] = "skipped"
+    build_s = time.perf_counter() - t0
+    takes, splits = _split_takes(data_dir, infos, entries, scfg, len(skipped))
+    man = Manifest(
+        cache_dir=str(cache_dir.resolve()), data_dir=str(data_dir.resolve()), feature_cfg=cfg, split_cfg=scfg,
+        takes=takes, splits=splits, stats_file=str(_training_stats(data_dir, cache_dir, cfg, takes).resolve()),
+        skipped=skipped,
+    )  # fmt: skip
+    mpath = manifest_path(data_dir, cache_dir, cfg, scfg)
+    _atomic_write_bytes(mpath, lambda tmp: Path(tmp).write_text(json.dumps(man.to_json(), indent=1)))
+    if prune:
+        _prune_entries(cache_dir, {Path(t.entry).name for t in takes})
+    if report:
+        print(format_report(man, status, build_s))
+    return man
+
+
+def _dataset_takes(data_dir: Path, on_error: str) -> tuple[list[Path], list[tuple[Path, list[str]]]]:
+    """``(take_dirs, partial)``: the take folders under ``data_dir`` and the folders with take files
+    but no ``meta.json`` (an error unless ``on_error`` is ``"skip"``); no takes, or two of one name,
+    is an error."""
     try:
         take_dirs = find_takes(data_dir)
     except TakeError as e:
@@ -552,20 +586,28 @@ def prepare(
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise PrepareError(f"dataset {data_dir}: take names must be unique, repeated: {dup}")
-    root = cache_dir / "takes"
-    root.mkdir(parents=True, exist_ok=True)
-    for stale in root.glob(".tmp-*"):  # interrupted writes; never read
+    return take_dirs, partial
+
+
+def _remove_stale_writes(root: Path) -> None:
+    """Remove interrupted entry writes (``.tmp-*``, never read): older than an hour, or whose writer
+    is gone."""
+    for stale in root.glob(".tmp-*"):
         if time.time() - stale.stat().st_mtime > 3600 or _owner_gone(stale):
             shutil.rmtree(stale, ignore_errors=True)
 
+
+def _match_entries(
+    take_dirs: list[Path], root: Path, cfg: dict, on_error: str, progress: bool, skipped: list[dict]
+) -> tuple[dict[str, Path], dict[str, dict], dict[str, str], list[tuple[Path, Path]]]:
+    """Hash each take into its entry folder under ``root``: ``(entries, infos, status, todo)``, the
+    entry of each take, the infos of the up-to-date ones (``"cached"``) and the takes to build
+    (``"built"`` or ``"rebuilt"``). A take that cannot be hashed raises, or is appended to
+    ``skipped``."""
     infos: dict[str, dict] = {}
     entries: dict[str, Path] = {}
     status: dict[str, str] = {}
-    skipped: list[dict] = []
     todo: list[tuple[Path, Path]] = []
-    for folder, files in partial:
-        skipped.append({"name": folder.name, "error": f"take folder {folder} has {', '.join(files)} but no meta.json"})
-        warnings.warn(skipped[-1]["error"] + "; left out", stacklevel=2)
     for d in tqdm(take_dirs, desc="hashing takes", unit="take", disable=not progress, leave=False):
         try:
             key = take_key(d, cfg)
@@ -584,45 +626,54 @@ def prepare(
         else:
             status[d.name] = "rebuilt" if entry.exists() else "built"
             todo.append((d, entry))
+    return entries, infos, status, todo
 
-    t0 = time.perf_counter()
-    if todo:
-        bar = tqdm(total=len(todo), desc="preparing takes", unit="take", disable=not progress)
-        failures: list[tuple[str, PrepareError]] = []
-        if workers <= 1:
-            for d, entry in todo:
+
+def _build_entries(
+    todo: list[tuple[Path, Path]], cfg: dict, workers: int, on_error: str, progress: bool, infos: dict[str, dict]
+) -> list[tuple[str, PrepareError]]:
+    """Build the entries of ``todo`` (``workers`` processes, a progress bar) into ``infos``; returns
+    the takes that failed, ``(name, error)``, when ``on_error`` is ``"skip"`` (else the first failure
+    raises)."""
+    bar = tqdm(total=len(todo), desc="preparing takes", unit="take", disable=not progress)
+    failures: list[tuple[str, PrepareError]] = []
+    if workers <= 1:
+        for d, entry in todo:
+            try:
+                infos[d.name] = _build_entry(str(d), str(entry), cfg)
+            except PrepareError as e:
+                if on_error == "raise":
+                    bar.close()
+                    raise
+                failures.append((d.name, e))
+            bar.update(1)
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futs = {pool.submit(_build_entry, str(d), str(entry), cfg): d for d, entry in todo}
+            for fut in as_completed(futs):
+                d = futs[fut]
                 try:
-                    infos[d.name] = _build_entry(str(d), str(entry), cfg)
+                    infos[d.name] = fut.result()
                 except PrepareError as e:
                     if on_error == "raise":
+                        for f in futs:
+                            f.cancel()
                         bar.close()
                         raise
                     failures.append((d.name, e))
                 bar.update(1)
-        else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                futs = {pool.submit(_build_entry, str(d), str(entry), cfg): d for d, entry in todo}
-                for fut in as_completed(futs):
-                    d = futs[fut]
-                    try:
-                        infos[d.name] = fut.result()
-                    except PrepareError as e:
-                        if on_error == "raise":
-                            for f in futs:
-                                f.cancel()
-                            bar.close()
-                            raise
-                        failures.append((d.name, e))
-                    bar.update(1)
-        bar.close()
-        for name, e in failures:
-            skipped.append({"name": name, "error": str(e)})
-            status[name] = "skipped"
-    build_s = time.perf_counter() - t0
+    bar.close()
+    return failures
 
+
+def _split_takes(
+    data_dir: Path, infos: dict[str, dict], entries: dict[str, Path], scfg: dict, n_skipped: int
+) -> tuple[list[TakeEntry], dict[str, list[str]]]:
+    """``(takes, splits)``: the usable takes in name order, each with its split (by piece, see
+    :func:`make_splits`); no usable take, or an empty training split, is an error."""
     kept = [n for n in sorted(infos)]
     if not kept:
-        raise PrepareError(f"dataset {data_dir}: no usable takes ({len(skipped)} skipped)")
+        raise PrepareError(f"dataset {data_dir}: no usable takes ({n_skipped} skipped)")
     splits = make_splits([infos[n] for n in kept], scfg["val_fraction"], scfg["test_fraction"], scfg["seed"], scfg["split_file"])
     split_of = {p: s for s in SPLITS for p in splits[s]}
     takes = [
@@ -633,36 +684,38 @@ def prepare(
         )  # fmt: skip
         for n in kept
     ]
-    train = [Path(t.entry) for t in takes if t.split == "train"]
-    if not train:
+    if not any(t.split == "train" for t in takes):
         raise PrepareError(f"dataset {data_dir}: the training split is empty")
+    return takes, splits
+
+
+def _training_stats(data_dir: Path, cache_dir: Path, cfg: dict, takes: list[TakeEntry]) -> Path:
+    """The statistics file of the training split's entries (``stats-<hash>.npz``), computed and
+    written atomically unless it exists."""
+    train = [Path(t.entry) for t in takes if t.split == "train"]
     stats_file = cache_dir / f"stats-{_digest([cfg, [Path(e).name for e in train]])}.npz"
     if not stats_file.is_file():
         st = compute_stats(train, cfg)
+
         def _write_stats(tmp: str) -> None:
             with open(tmp, "wb") as f:
                 np.savez(f, **st)
 
         _atomic_write_bytes(stats_file, _write_stats)
-    man = Manifest(
-        cache_dir=str(cache_dir.resolve()), data_dir=str(data_dir.resolve()), feature_cfg=cfg, split_cfg=scfg,
-        takes=takes, splits=splits, stats_file=str(stats_file.resolve()), skipped=skipped,
-    )  # fmt: skip
-    mpath = manifest_path(data_dir, cache_dir, cfg, scfg)
-    _atomic_write_bytes(mpath, lambda tmp: Path(tmp).write_text(json.dumps(man.to_json(), indent=1)))
-    if prune:
-        keep = {Path(t.entry).name for t in takes}
-        for other in cache_dir.glob("manifest-*.json"):
-            try:
-                keep |= {Path(t["entry"]).name for t in json.loads(other.read_text())["takes"]}
-            except Exception:
-                continue
-        for e in root.iterdir():
-            if not e.name.startswith(".") and e.name not in keep:
-                shutil.rmtree(e, ignore_errors=True)
-    if report:
-        print(format_report(man, status, build_s))
-    return man
+    return stats_file
+
+
+def _prune_entries(cache_dir: Path, keep: set[str]) -> None:
+    """Remove the entries under ``cache_dir/takes`` that neither ``keep`` nor any manifest in
+    ``cache_dir`` names."""
+    for other in cache_dir.glob("manifest-*.json"):
+        try:
+            keep |= {Path(t["entry"]).name for t in json.loads(other.read_text())["takes"]}
+        except Exception:
+            continue
+    for e in (cache_dir / "takes").iterdir():
+        if not e.name.startswith(".") and e.name not in keep:
+            shutil.rmtree(e, ignore_errors=True)
 
 
 def _owner_gone(tmp: Path) -> bool:
