@@ -217,3 +217,62 @@ def test_bvh_mixamo_map(tmp_path):
     lp = got[:, sk.JOINT_INDEX["l_palm_centre"]]
     want = 0.5 * got[:, sk.JOINT_INDEX["l_wrist"]] + 0.25 * (got[:, sk.JOINT_INDEX["l_middle_mcp"]] + got[:, sk.JOINT_INDEX["l_ring_mcp"]])
     np.testing.assert_allclose(lp, want, atol=1e-9)
+
+
+def _sha(*arrays) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(np.nan_to_num(a, nan=-1.0)).tobytes())
+    return h.hexdigest()[:16]
+
+
+def test_a_drifting_clock_is_fitted_as_recorded():
+    """``fit_clock`` over 120 s of clicks on a clock 0.8 s ahead and 1000 ppm fast (seven correlation
+    windows): the drift is recovered within 1 %, and the whole fit is the one recorded for this input."""
+    from violin_lightning.data.importers import align
+
+    rng = np.random.default_rng(5)
+    sr = 12000
+    events = np.sort(rng.uniform(1, 118, 260))
+    y = 1e-4 * rng.standard_normal(int(125 * sr)).astype(np.float32)
+    for e in 0.8 + (1 + 1e-3) * events:
+        i = int(e * sr)
+        y[i : i + 200] += (0.5 * rng.standard_normal(200) * np.exp(-np.arange(200) / 30)).astype(np.float32)
+    env, rate = align.onset_envelope(y, sr)
+    fit = align.fit_clock("mocap", env, rate, events, (0.0, 120.0), 5.0)
+    assert abs(fit.drift - 1e-3) < 1e-5
+    assert (fit.offset_s, fit.drift) == pytest.approx((0.764140760874033, 0.00099590007378049), rel=1e-9)
+    assert (fit.method, fit.drift_method, fit.confidence, fit.low_confidence) == ("correlation", "windows", 1.0, False)
+    assert fit.details == {"peak_r": 0.596, "margin": 0.866, "matched": 0.969, "windows": 7, "inliers": 7,
+                           "residual_ms": 1.03, "drift_se_ppm": 13.0, "drift_significant": True,
+                           "drift_fitted_ppm": 995.9}  # fmt: skip
+
+
+def test_a_clapped_recording_is_written_and_imported_as_recorded(tmp_path, take40):
+    """A recording with a clap, its mocap 1.12 s behind the audio and its MIDI 0.25 s ahead: the
+    files written and the take imported from them are bit-identical to the ones recorded."""
+    import soundfile as sf
+
+    from violin_lightning.data.importers import markers as mk
+
+    paths, _ = _planted(tmp_path, take40, mocap=-1.12, midi=0.25, timecode=False, clap=True, lead=3.0)
+    md = mk.read_c3d(paths["c3d"])
+    audio, _ = sf.read(paths["audio"], dtype="float32")
+    assert md.labels[-2:] == ["CLAP", "CLAPB"] and md.points.shape == (2808, 94, 3) and len(audio) == 1126400
+    assert (_sha(md.points), _sha(audio)) == ("c9a7113a873c2562", "ed6b3f922181e2a7")
+    res = import_recording(paths["c3d"], tmp_path / "out")
+    al = res.report["alignment"]
+    assert (al["mocap"]["method"], al["mocap"]["offset_s"], al["midi"]["method"], al["midi"]["offset_s"]) == (
+        "clap", -1.1204, "correlation", 0.25477)
+    assert (al["take_start_in_audio_s"], al["take_seconds"]) == (0.0, 45.6667)
+    t = res.take
+    assert t.n_frames == 2740
+    assert (_sha(t.joints), _sha(t.violin), _sha(t.bow), _sha(t.audio)) == (
+        "0277d546a82664a7", "43e2c4c6d0acf4fc", "d567ac7d11d3ae77", "e8d1b849e6a60cd5")
+    assert {k: v["rms_mm"] for k, v in res.report["rigid"].items()} == {
+        "violin": {"median": 0.603, "p95": 0.864, "max": 1.139}, "bow": {"median": 0.538, "p95": 0.824, "max": 1.179}}
+    assert (res.report["marker_gap_frames_filled"], res.report["take_gaps"]["frames"]) == (48, 312)
+    notes = t.midi.instruments[0].notes
+    assert len(notes) == 95 and notes[0].start == pytest.approx(3.3047728295317698, abs=1e-12)
