@@ -203,20 +203,7 @@ def solve_motion(
     each take frame (default: the same clock, resampled from the file's rate to ``fps``).
     ``body=False``: only the violin and bow (the joints come from elsewhere, e.g. a BVH)."""
     path = md.path
-    mmap.check_labels(md.labels, path, rigid_only=not body)
-    used = mmap.labels(rigid_only=not body)
-    cols = [md.index(lab) for lab in used]
-    P = md.points[:, cols]
-    raw_missing = np.isnan(P).any(-1)
-    # Markers a joint needs that are never present.
-    never = {lab for lab, k in zip(used, range(len(used))) if raw_missing[:, k].all()}
-    if never and body:
-        for j in sk.JOINTS:
-            dead = [lab for lab in mmap.joint_labels(j) if lab in never]
-            if dead:
-                raise RecordingError(
-                    path, f"joint {j}: marker(s) {', '.join(dead)} are missing (NaN) in every frame (map {mmap.path.name})"
-                )
+    used, P = _used_markers(md, mmap, body)
     ratio = md.fps / fps
     max_gap_src = max(int(np.floor(max_gap_frames * ratio + 1e-9)), 0)
     # The rigid fits leave missing markers out; only markers that joints use are filled.
@@ -236,52 +223,101 @@ def solve_motion(
     F = len(source_frames)
     Q = pr.sample_at(P, source_frames)
     pts = {lab: Q[:, k] for k, lab in enumerate(used)}
-    joints = solve_joints(mmap, pts, F) if body else np.full((F, sk.J, 3), np.nan)
-    for j in sk.JOINTS if body else ():
+    joints = _solve_joints_on_grid(mmap, pts, F, path) if body else np.full((F, sk.J, 3), np.nan)
+    threshold = (max_residual_mm if max_residual_mm is not None else mmap.residual_threshold_mm) * 1e-3
+    poses, rigid_rep, residuals = {}, {}, {}
+    for obj, spec in mmap.rigid.items():
+        poses[obj], rigid_rep[obj], obj_residuals = _fit_rigid_object(obj, list(spec.markers), pts, templates[obj], threshold, path)
+        residuals.update(obj_residuals)
+    joint_gaps = {j: int(np.isnan(joints[:, sk.JOINT_INDEX[j]]).any(-1).sum()) for j in sk.JOINTS} if body else {}
+    report = {
+        "markers_used": len(used),
+        "marker_gaps": _marker_gap_report(mmap, used, gap_runs, joint_labels),
+        "marker_gap_frames_filled": int(filled.sum()),
+        "rigid": rigid_rep,
+        "joint_gap_frames": {j: n for j, n in joint_gaps.items() if n},
+    }
+    return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report, residuals=residuals)
+
+
+def _used_markers(md: MarkerData, mmap: MarkerMap, body: bool) -> tuple[list[str], np.ndarray]:
+    """``(labels, points [N, M, 3])`` of the markers the map uses (only the rigid objects' unless
+    ``body``); a marker a joint needs that is missing in every frame is an error."""
+    path = md.path
+    mmap.check_labels(md.labels, path, rigid_only=not body)
+    used = mmap.labels(rigid_only=not body)
+    cols = [md.index(lab) for lab in used]
+    P = md.points[:, cols]
+    raw_missing = np.isnan(P).any(-1)
+    # Markers a joint needs that are never present.
+    never = {lab for lab, k in zip(used, range(len(used))) if raw_missing[:, k].all()}
+    if never and body:
+        for j in sk.JOINTS:
+            dead = [lab for lab in mmap.joint_labels(j) if lab in never]
+            if dead:
+                raise RecordingError(
+                    path, f"joint {j}: marker(s) {', '.join(dead)} are missing (NaN) in every frame (map {mmap.path.name})"
+                )
+    return used, P
+
+
+def _solve_joints_on_grid(mmap: MarkerMap, pts: dict[str, np.ndarray], F: int, path: Path) -> np.ndarray:
+    """The 73 joints ``[F, J, 3]`` from the sampled markers; a joint that no frame can compute is an error."""
+    joints = solve_joints(mmap, pts, F)
+    for j in sk.JOINTS:
         if np.isnan(joints[:, sk.JOINT_INDEX[j]]).all():
             labs = mmap.joint_labels(j)
             raise RecordingError(
                 path, f"joint {j}: its markers ({', '.join(labs)}) are never all present in the take's span; "
                 f"it cannot be computed (map {mmap.path.name})"
             )
-    threshold = (max_residual_mm if max_residual_mm is not None else mmap.residual_threshold_mm) * 1e-3
-    poses, rigid_rep, residuals = {}, {}, {}
-    for obj, spec in mmap.rigid.items():
-        labels = list(spec.markers)
-        X = np.stack([pts[lab] for lab in labels], 1)
-        pose, rms, n_used = pr.rigid_fit(X, templates[obj])
-        fitted = n_used >= pr.MIN_RIGID_MARKERS
-        if not fitted.any():
-            most = int(n_used.max()) if len(n_used) else 0
-            raise RecordingError(
-                path,
-                f"{obj}: fewer than {pr.MIN_RIGID_MARKERS} of its markers ({', '.join(labels)}) are present in every "
-                f"frame (at most {most}); its pose cannot be fitted",
-            )
-        over = fitted & (rms > threshold)
-        if over.sum() > pr.NONRIGID_FRACTION * fitted.sum():
-            worst = _worst_marker(X, pose, templates[obj], labels)
-            raise RecordingError(
-                path,
-                f"{obj}: markers {', '.join(labels)} do not move rigidly with the template: RMS residual median "
-                f"{np.nanmedian(rms[fitted]) * 1e3:.1f} mm, over the {threshold * 1e3:.1f} mm threshold in "
-                f"{100.0 * over.sum() / fitted.sum():.0f}% of the frames (largest misfit: {worst}); check the labels "
-                "and the template, or raise --max-residual-mm",
-            )
-        pose[over] = np.nan
-        poses[obj] = pose
-        residuals[f"{obj}_rms_mm"] = (rms * 1e3).astype(np.float32)
-        residuals[f"{obj}_markers"] = n_used.astype(np.int8)
-        r = rms[fitted] * 1e3
-        rigid_rep[obj] = {
-            "markers": labels,
-            "rms_mm": {"median": _r(np.median(r)), "p95": _r(np.percentile(r, 95)), "max": _r(r.max())},
-            "threshold_mm": _r(threshold * 1e3),
-            "frames_over_threshold": int(over.sum()),
-            "frames_with_too_few_markers": int((~fitted).sum()),
-            "frames_with_a_missing_marker": int((fitted & (n_used < len(labels))).sum()),
-        }
-    # Marker gap report (in the file's frames).
+    return joints
+
+
+def _fit_rigid_object(
+    obj: str, labels: list[str], pts: dict[str, np.ndarray], template: np.ndarray, threshold: float, path: Path
+) -> tuple[np.ndarray, dict, dict[str, np.ndarray]]:
+    """``(pose [F, 4, 3], report, residuals)`` of one rigid object fitted to its markers' template
+    per frame (NaN where its residual is over ``threshold``, m). Too few markers in every frame, or
+    markers that do not move rigidly in more than :data:`~.processing.NONRIGID_FRACTION` of the
+    fitted frames, is an error."""
+    X = np.stack([pts[lab] for lab in labels], 1)
+    pose, rms, n_used = pr.rigid_fit(X, template)
+    fitted = n_used >= pr.MIN_RIGID_MARKERS
+    if not fitted.any():
+        most = int(n_used.max()) if len(n_used) else 0
+        raise RecordingError(
+            path,
+            f"{obj}: fewer than {pr.MIN_RIGID_MARKERS} of its markers ({', '.join(labels)}) are present in every "
+            f"frame (at most {most}); its pose cannot be fitted",
+        )
+    over = fitted & (rms > threshold)
+    if over.sum() > pr.NONRIGID_FRACTION * fitted.sum():
+        worst = _worst_marker(X, pose, template, labels)
+        raise RecordingError(
+            path,
+            f"{obj}: markers {', '.join(labels)} do not move rigidly with the template: RMS residual median "
+            f"{np.nanmedian(rms[fitted]) * 1e3:.1f} mm, over the {threshold * 1e3:.1f} mm threshold in "
+            f"{100.0 * over.sum() / fitted.sum():.0f}% of the frames (largest misfit: {worst}); check the labels "
+            "and the template, or raise --max-residual-mm",
+        )
+    pose[over] = np.nan
+    residuals = {f"{obj}_rms_mm": (rms * 1e3).astype(np.float32), f"{obj}_markers": n_used.astype(np.int8)}
+    r = rms[fitted] * 1e3
+    report = {
+        "markers": labels,
+        "rms_mm": {"median": _r(np.median(r)), "p95": _r(np.percentile(r, 95)), "max": _r(r.max())},
+        "threshold_mm": _r(threshold * 1e3),
+        "frames_over_threshold": int(over.sum()),
+        "frames_with_too_few_markers": int((~fitted).sum()),
+        "frames_with_a_missing_marker": int((fitted & (n_used < len(labels))).sum()),
+    }
+    return pose, report, residuals
+
+
+def _marker_gap_report(mmap: MarkerMap, used: list[str], gap_runs: list, joint_labels: set[str]) -> dict:
+    """Per marker with gaps (in the file's frames): runs, frames, filled runs and the longest run;
+    a marker only a rigid object uses names it (its gaps are left out of the fit, never filled)."""
     per_marker = {}
     rigid_of = {lab: obj for obj, spec in mmap.rigid.items() for lab in spec.markers}
     for k, lab in enumerate(used):
@@ -293,15 +329,7 @@ def solve_motion(
             }  # fmt: skip
             if lab in rigid_of and lab not in joint_labels:
                 per_marker[lab]["rigid"] = rigid_of[lab]
-    joint_gaps = {j: int(np.isnan(joints[:, sk.JOINT_INDEX[j]]).any(-1).sum()) for j in sk.JOINTS} if body else {}
-    report = {
-        "markers_used": len(used),
-        "marker_gaps": per_marker,
-        "marker_gap_frames_filled": int(filled.sum()),
-        "rigid": rigid_rep,
-        "joint_gap_frames": {j: n for j, n in joint_gaps.items() if n},
-    }
-    return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report, residuals=residuals)
+    return per_marker
 
 
 def _r(x: float, nd: int = 3) -> float:
@@ -466,6 +494,27 @@ def fit_clocks(
     dur_audio = len(audio) / sr
     R = float(opts.max_offset_s)
     onsets = align.midi_onsets(midi)
+    _check_clock_spans(opts, onsets, dur_audio, mocap_duration, audio_path, midi_path, mocap_path)
+    env = rate = None
+    if opts.align and (opts.offset_midi is None or opts.offset_mocap is None or opts.drift_mocap_ppm is None):
+        env, rate = align.onset_envelope(audio, sr)
+    midi_fit = _fit_midi_clock(opts, env, rate, onsets)
+    sync = _mocap_sync_event(audio, sr, audio_path, md, mmap, side, env, R)
+    events = align.bow_change_times(violin_src, bow_src, src_fps)
+    mocap_fit = _fit_mocap_clock(opts, env, rate, events, mocap_duration, sync)
+    mocap_fit.details["bow_changes"] = int(len(events))
+    midi_fit.details["onsets"] = int(len(onsets))
+    return midi_fit, mocap_fit, {"midi": midi_fit.summary(), "mocap": mocap_fit.summary(), "search_range_s": R}
+
+
+def _check_clock_spans(
+    opts: ImportOptions, onsets: np.ndarray, dur_audio: float, mocap_duration: float, audio_path: Path, midi_path: Path,
+    mocap_path: Path,
+) -> None:
+    """Errors before any clock is fitted: a MIDI without notes, or (when aligning) one whose notes all
+    lie outside the audio's span, or a mocap whose length differs from the audio's by more than the
+    search range."""
+    R = float(opts.max_offset_s)
     if len(onsets) == 0:
         raise RecordingError(midi_path, "MIDI has no notes")
     if opts.align and opts.offset_midi is None:
@@ -483,59 +532,79 @@ def fit_clocks(
             f"{abs(dur_audio - mocap_duration):.1f} s, beyond the alignment search range (±{R:g} s, --max-offset-s). "
             "Trim them to the same performance, raise --max-offset-s, or give --offset-mocap",
         )
-    env = rate = None
-    if opts.align and (opts.offset_midi is None or opts.offset_mocap is None or opts.drift_mocap_ppm is None):
-        env, rate = align.onset_envelope(audio, sr)
 
-    def override(clock: str, off: float, ppm: float | None) -> align.ClockFit:
-        return align.ClockFit(clock, float(off), float(ppm or 0.0) * 1e-6, method="override",
-                              drift_method="override" if ppm is not None else "none")  # fmt: skip
 
-    # MIDI.
+def _override_clock(clock: str, off: float, ppm: float | None):
+    """The clock the user gave (``--offset-<clock>``, ``--drift-<clock>-ppm``)."""
+    from violin_lightning.data.importers import align
+
+    return align.ClockFit(clock, float(off), float(ppm or 0.0) * 1e-6, method="override",
+                          drift_method="override" if ppm is not None else "none")  # fmt: skip
+
+
+def _fit_midi_clock(opts: ImportOptions, env: np.ndarray | None, rate: float | None, onsets: np.ndarray):
+    """The MIDI's clock: the user's, none (``--no-align``), or its onsets correlated with the audio's."""
+    from violin_lightning.data.importers import align
+
     if opts.offset_midi is not None:
-        midi_fit = override("midi", opts.offset_midi, opts.drift_midi_ppm)
-    elif not opts.align:
-        midi_fit = align.ClockFit("midi", 0.0, method="none")
-    else:
-        span = (float(onsets[0]) - 1.0, float(onsets[-1]) + 1.0)
-        midi_fit = align.fit_clock("midi", env, rate, onsets, span, R)
-        if opts.drift_midi_ppm is not None:
-            midi_fit.drift, midi_fit.drift_method = opts.drift_midi_ppm * 1e-6, "override"
-    # Mocap: a sync event, else bow changes.
-    sync = None
+        return _override_clock("midi", opts.offset_midi, opts.drift_midi_ppm)
+    if not opts.align:
+        return align.ClockFit("midi", 0.0, method="none")
+    span = (float(onsets[0]) - 1.0, float(onsets[-1]) + 1.0)
+    midi_fit = align.fit_clock("midi", env, rate, onsets, span, float(opts.max_offset_s))
+    if opts.drift_midi_ppm is not None:
+        midi_fit.drift, midi_fit.drift_method = opts.drift_midi_ppm * 1e-6, "override"
+    return midi_fit
+
+
+def _mocap_sync_event(
+    audio: np.ndarray, sr: int, audio_path: Path, md: MarkerData | None, mmap: MarkerMap, side: dict,
+    env: np.ndarray | None, R: float,
+) -> tuple[str, float, dict] | None:
+    """``(method, offset_s, details)`` of a sync event between the mocap and the audio: their start
+    timecodes, else a clap seen by the clapperboard's markers and heard in the audio; None without one."""
+    from violin_lightning.data.importers import align
+
     tc_m = md.start_timecode_s if md is not None else None
     tc_a = _audio_timecode(audio_path, side) if tc_m is not None else None
     if tc_m is not None and tc_a is not None:
-        sync = ("timecode", tc_m - tc_a, {"mocap_timecode": md.timecode, "audio_timecode_s": round(tc_a, 4)})
-    elif md is not None and mmap.clap is not None and all(lab in md.labels for lab in mmap.clap) and env is not None:
+        return ("timecode", tc_m - tc_a, {"mocap_timecode": md.timecode, "audio_timecode_s": round(tc_a, 4)})
+    if md is not None and mmap.clap is not None and all(lab in md.labels for lab in mmap.clap) and env is not None:
         c = align.clap_time(md.get(mmap.clap[0]), md.get(mmap.clap[1]), md.fps)
         if c is not None:
             t_a, strength = align.audio_clap_time(audio, sr, c[0] - R, c[0] + R)
             if np.isfinite(t_a):
-                sync = ("clap", t_a - c[0], {"clap_mocap_s": round(c[0], 4), "clap_audio_s": round(t_a, 4),
+                return ("clap", t_a - c[0], {"clap_mocap_s": round(c[0], 4), "clap_audio_s": round(t_a, 4),
                                              "clap_distance_mm": round(c[1] * 1e3, 1), "clap_strength": round(strength, 1)})  # fmt: skip
-    events = align.bow_change_times(violin_src, bow_src, src_fps)
+    return None
+
+
+def _fit_mocap_clock(
+    opts: ImportOptions, env: np.ndarray | None, rate: float | None, events: np.ndarray, mocap_duration: float,
+    sync: tuple[str, float, dict] | None,
+):
+    """The mocap's clock: the user's, none (``--no-align``), or its bow changes correlated with the
+    audio's onsets, with the offset of the sync event when there is one."""
+    from violin_lightning.data.importers import align
+
     if opts.offset_mocap is not None:
-        mocap_fit = override("mocap", opts.offset_mocap, opts.drift_mocap_ppm)
-    elif not opts.align:
-        mocap_fit = align.ClockFit("mocap", 0.0, method="none")
+        return _override_clock("mocap", opts.offset_mocap, opts.drift_mocap_ppm)
+    if not opts.align:
+        return align.ClockFit("mocap", 0.0, method="none")
+    fixed = sync[1] if sync is not None else None
+    if len(events) >= 2:
+        mocap_fit = align.fit_clock("mocap", env, rate, events, (0.0, mocap_duration), float(opts.max_offset_s), fixed_offset=fixed)
     else:
-        fixed = sync[1] if sync is not None else None
-        if len(events) >= 2:
-            mocap_fit = align.fit_clock("mocap", env, rate, events, (0.0, mocap_duration), R, fixed_offset=fixed)
-        else:
-            mocap_fit = align.ClockFit("mocap", fixed or 0.0, method="none", confidence=0.0 if fixed is None else 1.0,
-                                       low_confidence=fixed is None, details={"reason": "no bow changes"})  # fmt: skip
-        if sync is not None:
-            mocap_fit.method = sync[0]
-            mocap_fit.offset_s = sync[1]
-            mocap_fit.details.update(sync[2])
-            mocap_fit.confidence, mocap_fit.low_confidence = max(mocap_fit.confidence, 0.9), False
-        if opts.drift_mocap_ppm is not None:
-            mocap_fit.drift, mocap_fit.drift_method = opts.drift_mocap_ppm * 1e-6, "override"
-    mocap_fit.details["bow_changes"] = int(len(events))
-    midi_fit.details["onsets"] = int(len(onsets))
-    return midi_fit, mocap_fit, {"midi": midi_fit.summary(), "mocap": mocap_fit.summary(), "search_range_s": R}
+        mocap_fit = align.ClockFit("mocap", fixed or 0.0, method="none", confidence=0.0 if fixed is None else 1.0,
+                                   low_confidence=fixed is None, details={"reason": "no bow changes"})  # fmt: skip
+    if sync is not None:
+        mocap_fit.method = sync[0]
+        mocap_fit.offset_s = sync[1]
+        mocap_fit.details.update(sync[2])
+        mocap_fit.confidence, mocap_fit.low_confidence = max(mocap_fit.confidence, 0.9), False
+    if opts.drift_mocap_ppm is not None:
+        mocap_fit.drift, mocap_fit.drift_method = opts.drift_mocap_ppm * 1e-6, "override"
+    return mocap_fit
 
 
 def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str, opts: ImportOptions | None = None) -> ImportResult:
@@ -556,24 +625,8 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
     audio_path = _companion(markers_path, opts.audio, AUDIO_SUFFIXES, "audio", "audio")
     midi_path = _companion(markers_path, opts.midi, MIDI_SUFFIXES, "MIDI", "midi")
     side = _sidecar(markers_path)
-    bvh_data = bmap = None
-    if is_bvh:
-        from violin_lightning.data.importers import bvh as bvh_mod
-
-        bmap = bvh_mod.BvhMap.load(opts.bvh_map)
-        bvh_data = bvh_mod.read_bvh(markers_path, bmap)
-        inst = _instruments_path(markers_path, opts)
-        md = read_markers(inst, units, up)
-        mocap_duration = bvh_data.duration
-    else:
-        md = read_markers(markers_path, units, up)
-        mocap_duration = md.duration
-    performer = opts.performer or side.get("performer") or md.subject
-    if not performer or not str(performer).strip():
-        raise RecordingError(
-            markers_path, f"no performer: pass --performer or write it in {markers_path.with_suffix('.json').name}"
-        )
-    piece = opts.piece or side.get("piece") or markers_path.stem
+    md, bvh_data, bmap = _read_mocap(markers_path, opts, units, up)
+    performer, piece = _performer_and_piece(markers_path, opts, side, md)
     static_path = _static_path(markers_path, opts)
     static = read_markers(static_path, units, up) if static_path else None
     templates, tpl_rep = rigid_templates(mmap, static)
@@ -583,58 +636,29 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
 
     # Clocks: the audio's is the take's; MIDI and mocap are mapped onto it.
     violin_src, bow_src = _rigid_poses_on_source_clock(md, mmap, templates)
+    mocap_duration = bvh_data.duration if is_bvh else md.duration
     midi_fit, mocap_fit, align_rep = fit_clocks(
         opts, audio, sr, audio_path, midi, midi_path, markers_path, mocap_duration, violin_src, bow_src, md.fps,
         md, mmap, side,
     )  # fmt: skip
-    dur_audio = len(audio) / sr
     last_mocap = (bvh_data.n_frames - 1) / bvh_data.fps if is_bvh else (md.n_frames - 1) / md.fps
-    t0 = max(0.0, float(mocap_fit.to_audio(0.0)))
-    t1 = min(dur_audio, float(mocap_fit.to_audio(last_mocap)))
-    s0 = int(np.ceil(t0 * sr - 1e-6))
+    s0, n_take = _take_span(mocap_fit, len(audio) / sr, sr, last_mocap, opts.fps, markers_path, audio_path)
     t0 = s0 / sr
-    n_take = int(np.floor((t1 - t0) * opts.fps + 1e-9)) + 1
-    n_take = min(n_take, int(np.floor((dur_audio - t0) * opts.fps + 1e-9)))
-    if n_take < 2:
-        raise RecordingError(
-            markers_path,
-            f"the mocap and the audio {audio_path.name} do not overlap once aligned (mocap offset "
-            f"{mocap_fit.offset_s:+.3f} s); check the files or give --offset-mocap",
-        )
-    t_take = t0 + np.arange(n_take) / opts.fps  # audio time of each take frame
-    t_mocap = mocap_fit.from_audio(t_take)
+    t_mocap = mocap_fit.from_audio(t0 + np.arange(n_take) / opts.fps)  # the mocap time of each take frame
     motion = solve_motion(
         md, mmap, templates, opts.fps, t_mocap * md.fps, opts.max_gap_frames, opts.lowpass_hz, opts.max_residual_mm,
         body=not is_bvh,
     )  # fmt: skip
     if is_bvh:
-        from violin_lightning.data.importers import bvh as bvh_mod
-
-        J = bvh_mod.map_joints(bmap, bvh_data)
-        motion.joints = pr.sample_at(J, t_mocap * bvh_data.fps)
-        motion.report["bvh"] = {"file": str(markers_path), "map": str(bmap.path), "frames": bvh_data.n_frames,
-                                "fps": bvh_data.fps, "instruments": str(md.path)}  # fmt: skip
+        _put_bvh_joints(motion, bmap, bvh_data, t_mocap, markers_path, md)
     t_end = n_take / opts.fps
     audio_take = audio[s0 : s0 + int(round(t_end * sr))]
-    # MIDI on the take's clock: t_take = midi_offset + (1 + drift) t_midi - t0.
-    midi_take, midi_rep = map_midi(midi, midi_fit.offset_s - t0, 1.0 + midi_fit.drift, t_end)
-    if midi_rep["notes"] == 0:
-        raise RecordingError(
-            midi_path,
-            f"MIDI has no notes in the take's span (audio {t0:.2f} to {t0 + t_end:.2f} s) once aligned "
-            f"(offset {midi_fit.offset_s:+.3f} s); check the file or give --offset-midi",
-        )
+    midi_take, midi_rep = _take_midi(midi, midi_fit, t0, t_end, midi_path)
     gaps = take_gaps(motion.joints, motion.violin, motion.bow, opts.max_gap_frames)
     align_rep["take_start_in_audio_s"] = round(t0, 6)
     align_rep["take_seconds"] = round(t_end, 4)
     report = {
-        "source": str(markers_path),
-        "map": str(mmap.path),
-        "marker_file": {"file": str(md.path), "frames": md.n_frames, "fps": md.fps, "units": f"{md.units} ({md.units_from})",
-                        "up": f"{md.up} ({md.up_from})", "labels": len(md.labels)},  # fmt: skip
-        "static": str(static_path) if static_path else None,
-        "templates": tpl_rep,
-        "audio": {"file": str(audio_path), "seconds": _r(dur_audio), "sample_rate": sr, "trimmed_s": _r(dur_audio - len(audio_take) / sr)},
+        **_sources_report(markers_path, mmap, md, static_path, tpl_rep, audio_path, len(audio), len(audio_take), sr),
         "midi": {"file": str(midi_path), **midi_rep},
         "alignment": align_rep,
         "alignment_text": [midi_fit.describe(), mocap_fit.describe(),
@@ -662,6 +686,91 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
         warnings.warn(f"{final}: {100 * gaps['fraction']:.0f}% of the take's frames are gaps", RecordingWarning, stacklevel=2)
     save_take_with_report(take, final, text, opts.overwrite, motion.residuals)
     return ImportResult(take=take, take_dir=final, report=report, text=text)
+
+
+def _take_midi(midi: pretty_midi.PrettyMIDI, midi_fit, t0: float, t_end: float, midi_path: Path) -> tuple[pretty_midi.PrettyMIDI, dict]:
+    """The MIDI on the take's clock, ``t_take = midi_offset + (1 + drift) t_midi - t0`` (see
+    :func:`map_midi`); no note in the take's span is an error."""
+    midi_take, midi_rep = map_midi(midi, midi_fit.offset_s - t0, 1.0 + midi_fit.drift, t_end)
+    if midi_rep["notes"] == 0:
+        raise RecordingError(
+            midi_path,
+            f"MIDI has no notes in the take's span (audio {t0:.2f} to {t0 + t_end:.2f} s) once aligned "
+            f"(offset {midi_fit.offset_s:+.3f} s); check the file or give --offset-midi",
+        )
+    return midi_take, midi_rep
+
+
+def _sources_report(
+    markers_path: Path, mmap: MarkerMap, md: MarkerData, static_path: Path | None, tpl_rep: dict, audio_path: Path,
+    n_audio: int, n_take_audio: int, sr: int,
+) -> dict:
+    """The report's sources: the recording, the map, the marker file, the static trial, the rigid
+    templates and the audio (``n_audio`` samples, of which ``n_take_audio`` are the take's)."""
+    return {
+        "source": str(markers_path),
+        "map": str(mmap.path),
+        "marker_file": {"file": str(md.path), "frames": md.n_frames, "fps": md.fps, "units": f"{md.units} ({md.units_from})",
+                        "up": f"{md.up} ({md.up_from})", "labels": len(md.labels)},  # fmt: skip
+        "static": str(static_path) if static_path else None,
+        "templates": tpl_rep,
+        "audio": {"file": str(audio_path), "seconds": _r(n_audio / sr), "sample_rate": sr,
+                  "trimmed_s": _r(n_audio / sr - n_take_audio / sr)},  # fmt: skip
+    }
+
+
+def _read_mocap(markers_path: Path, opts: ImportOptions, units: str, up: str):
+    """``(markers, bvh, bvh_map)``: the marker file, or for a BVH the instruments' markers, the BVH
+    and its map (None for a marker recording)."""
+    if markers_path.suffix.lower() != ".bvh":
+        return read_markers(markers_path, units, up), None, None
+    from violin_lightning.data.importers import bvh as bvh_mod
+
+    bmap = bvh_mod.BvhMap.load(opts.bvh_map)
+    bvh_data = bvh_mod.read_bvh(markers_path, bmap)
+    inst = _instruments_path(markers_path, opts)
+    return read_markers(inst, units, up), bvh_data, bmap
+
+
+def _performer_and_piece(markers_path: Path, opts: ImportOptions, side: dict, md: MarkerData) -> tuple[str, str]:
+    """The take's performer (the option, the sidecar or the marker file's subject: one is required)
+    and piece (the option, the sidecar, else the recording's stem)."""
+    performer = opts.performer or side.get("performer") or md.subject
+    if not performer or not str(performer).strip():
+        raise RecordingError(
+            markers_path, f"no performer: pass --performer or write it in {markers_path.with_suffix('.json').name}"
+        )
+    return performer, opts.piece or side.get("piece") or markers_path.stem
+
+
+def _take_span(
+    mocap_fit, dur_audio: float, sr: int, last_mocap: float, fps: int, markers_path: Path, audio_path: Path
+) -> tuple[int, int]:
+    """``(s0, n_take)``: the audio sample the take starts at and its frames, the part of the audio
+    that the aligned mocap covers; less than two frames is an error."""
+    t0 = max(0.0, float(mocap_fit.to_audio(0.0)))
+    t1 = min(dur_audio, float(mocap_fit.to_audio(last_mocap)))
+    s0 = int(np.ceil(t0 * sr - 1e-6))
+    t0 = s0 / sr
+    n_take = int(np.floor((t1 - t0) * fps + 1e-9)) + 1
+    n_take = min(n_take, int(np.floor((dur_audio - t0) * fps + 1e-9)))
+    if n_take < 2:
+        raise RecordingError(
+            markers_path,
+            f"the mocap and the audio {audio_path.name} do not overlap once aligned (mocap offset "
+            f"{mocap_fit.offset_s:+.3f} s); check the files or give --offset-mocap",
+        )
+    return s0, n_take
+
+
+def _put_bvh_joints(motion: Motion, bmap, bvh_data, t_mocap: np.ndarray, markers_path: Path, md: MarkerData) -> None:
+    """A BVH recording's joints, sampled at the take's frames, into ``motion`` (with the report's ``bvh``)."""
+    from violin_lightning.data.importers import bvh as bvh_mod
+
+    J = bvh_mod.map_joints(bmap, bvh_data)
+    motion.joints = pr.sample_at(J, t_mocap * bvh_data.fps)
+    motion.report["bvh"] = {"file": str(markers_path), "map": str(bmap.path), "frames": bvh_data.n_frames,
+                            "fps": bvh_data.fps, "instruments": str(md.path)}  # fmt: skip
 
 
 def _instruments_path(bvh_path: Path, opts: ImportOptions) -> Path:
