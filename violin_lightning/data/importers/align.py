@@ -287,38 +287,16 @@ def fit_clock(
     none = ClockFit(clock, fixed_offset or 0.0, method="none", confidence=0.0, low_confidence=True,
                     details={"reason": "too few events to correlate"})  # fmt: skip
     if len(starts) < MIN_WINDOWS_FOR_DRIFT:
-        coarse, r, margin = correlate(env, rate, events, lo, hi, (t0, t1))
-        if not np.isfinite(coarse):
-            return none
-        off, share = match_offset(peaks, events, coarse)
-        if not np.isfinite(off):
-            off = coarse
-        conf = float(np.clip(min(margin / (2 * MIN_MARGIN), share / MIN_INLIER_SHARE), 0, 1))
-        fit = ClockFit(clock, off if fixed_offset is None else fixed_offset, 0.0, confidence=conf,
-                       low_confidence=margin < MIN_MARGIN or share < MIN_MATCHED_SHARE,
-                       details={"peak_r": round(r, 3), "margin": round(margin, 3), "matched": round(share, 3)})  # fmt: skip
-        if fixed_offset is not None:
-            fit.method = "sync"
-            fit.details["correlation_offset_s"] = round(off, 5)
-        return fit
+        fit = _fit_offset_only(clock, env, rate, events, peaks, lo, hi, other_span, fixed_offset)
+        return none if fit is None else fit
     # Windows: a coarse full-range search each, a robust line through them, then refined local offsets.
-    c, o, r, m = [], [], [], []
-    for s0 in starts:
-        oo, rr, mm = correlate(env, rate, events, lo, hi, (s0, s0 + WINDOW_S))
-        if np.isfinite(oo):
-            c.append(s0 + WINDOW_S / 2), o.append(oo), r.append(rr), m.append(mm)
-    c, o, r, m = (np.array(x) for x in (c, o, r, m))
+    c, o, r, m = _window_offsets(env, rate, events, lo, hi, starts)
     if len(c) < 2:
         return none
     a, b, _ = _robust_line(c, o, np.clip(m, 0.02, 1.0))
     if fixed_offset is not None:
         a = fixed_offset
-    loc, shares = [], []
-    for cc in c:
-        sel = events[(events >= cc - WINDOW_S / 2) & (events < cc + WINDOW_S / 2)]
-        oo, sh = match_offset(peaks, sel, a + b * cc)
-        loc.append(oo), shares.append(sh)
-    loc, shares = np.array(loc), np.array(shares)
+    loc, shares = _refined_window_offsets(peaks, events, c, a, b)
     inl = np.isfinite(loc) & (np.abs(loc - (a + b * c)) < INLIER_S)
     if inl.sum() >= 2:
         if fixed_offset is None:
@@ -354,6 +332,54 @@ def fit_clock(
             "drift_fitted_ppm": round(float(b_fit) * 1e6, 1),
         },
     )  # fmt: skip
+
+
+def _fit_offset_only(
+    clock: str, env: np.ndarray, rate: float, events: np.ndarray, peaks: np.ndarray, lo: float, hi: float,
+    span: tuple[float, float], fixed_offset: float | None,
+) -> ClockFit | None:
+    """:func:`fit_clock` over too short a span to fit a drift: one correlation over the whole span,
+    refined by the matched onset peaks (None when the correlation finds nothing)."""
+    coarse, r, margin = correlate(env, rate, events, lo, hi, span)
+    if not np.isfinite(coarse):
+        return None
+    off, share = match_offset(peaks, events, coarse)
+    if not np.isfinite(off):
+        off = coarse
+    conf = float(np.clip(min(margin / (2 * MIN_MARGIN), share / MIN_INLIER_SHARE), 0, 1))
+    fit = ClockFit(clock, off if fixed_offset is None else fixed_offset, 0.0, confidence=conf,
+                   low_confidence=margin < MIN_MARGIN or share < MIN_MATCHED_SHARE,
+                   details={"peak_r": round(r, 3), "margin": round(margin, 3), "matched": round(share, 3)})  # fmt: skip
+    if fixed_offset is not None:
+        fit.method = "sync"
+        fit.details["correlation_offset_s"] = round(off, 5)
+    return fit
+
+
+def _window_offsets(
+    env: np.ndarray, rate: float, events: np.ndarray, lo: float, hi: float, starts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(centres, offsets, peak_r, margins)`` of the correlation windows (:data:`WINDOW_S` from each
+    of ``starts``) whose coarse search finds an offset in ``[lo, hi]``."""
+    c, o, r, m = [], [], [], []
+    for s0 in starts:
+        oo, rr, mm = correlate(env, rate, events, lo, hi, (s0, s0 + WINDOW_S))
+        if np.isfinite(oo):
+            c.append(s0 + WINDOW_S / 2), o.append(oo), r.append(rr), m.append(mm)
+    return tuple(np.array(x) for x in (c, o, r, m))
+
+
+def _refined_window_offsets(
+    peaks: np.ndarray, events: np.ndarray, c: np.ndarray, a: float, b: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(offsets, matched shares)`` per window centre ``c``: its events matched with the audio's
+    onset peaks around the line ``a + b·c`` (:func:`match_offset`)."""
+    loc, shares = [], []
+    for cc in c:
+        sel = events[(events >= cc - WINDOW_S / 2) & (events < cc + WINDOW_S / 2)]
+        oo, sh = match_offset(peaks, sel, a + b * cc)
+        loc.append(oo), shares.append(sh)
+    return np.array(loc), np.array(shares)
 
 
 # --- events from the recordings ---------------------------------------------------------------------
