@@ -385,55 +385,17 @@ def write_recording(
     room = lambda n: (1e-4 * rng.standard_normal(n)).astype(np.float32)  # noqa: E731
     lead, tail = int(round(ck.audio_lead_s * sr)), int(round(ck.audio_tail_s * sr))
     audio = np.concatenate([room(lead), np.asarray(take.audio, np.float32), room(tail)])
-    dur_audio = len(audio) / sr
-    planted = ck.audio_lead_s or ck.audio_tail_s or ck.mocap_offset_s or ck.mocap_drift or ck.clap
-    if planted:
-        # Mocap frames k at audio time offset + (1 + drift) k / fps, i.e. take time tau = that - lead.
-        end_audio = dur_audio - 0.5 * ck.audio_tail_s
-        n = int(np.floor((end_audio - ck.mocap_offset_s) / (1 + ck.mocap_drift) * fps))
-        t_audio = ck.mocap_offset_s + (1 + ck.mocap_drift) * np.arange(n) / fps
-        clean = _resample_markers(clean, fps, t_audio - ck.audio_lead_s)
+    if ck.audio_lead_s or ck.audio_tail_s or ck.mocap_offset_s or ck.mocap_drift or ck.clap:
+        clean = _markers_on_mocap_clock(clean, fps, ck, len(audio) / sr)
     if ck.clap:
-        t_clap = ck.audio_lead_s - 0.5  # audio time
-        t_mocap = (t_clap - ck.mocap_offset_s) / (1 + ck.mocap_drift)
-        k = np.arange(len(clean))
-        dt = k / fps - t_mocap
-        base = clean[:, labels.index("SACR")].mean(0) + np.array([0.3, 0.6, 0.1])
-        near = np.abs(dt) < 0.5
-        arm = np.full((len(clean), 3), np.nan)
-        board = np.full((len(clean), 3), np.nan)
-        board[near] = base
-        # The arm closes at 1 m/s onto the board and opens again (contact at dt = 0).
-        arm[near] = base + np.abs(dt[near, None]) * np.array([0.0, 0.0, 1.0]) * 1.0
-        clean = np.concatenate([clean, arm[:, None], board[:, None]], 1)
-        labels = labels + list(CLAP_LABELS)
-        i = int(round(t_clap * sr))
-        burst = int(0.015 * sr)
-        audio[i : i + burst] += (0.8 * rng.standard_normal(burst) * np.exp(-np.arange(burst) / (0.004 * sr))).astype(np.float32)
+        labels, clean = _plant_clap(labels, clean, audio, fps, sr, ck, rng)
     pts, deg = degrade(labels, clean, noise_mm, occluded_fraction, gap_frames, gap_rate_hz, fps, seed)
     # MIDI on its own clock.
     midi = _midi_on_clock(take.midi, ck.audio_lead_s, ck.midi_offset_s, ck.midi_drift)
     out_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=".tmp", dir=out_dir))
-    written: dict[str, Path] = {}
     try:
-        tc = ck.audio_start_timecode_s + ck.mocap_offset_s if ck.timecode else None
-        if "c3d" in formats:
-            written["c3d"] = mk.write_c3d(
-                tmp / f"{name}.c3d", labels, pts, fps, subject=take.performer, timecode_s=tc, timecode_rate=TIMECODE_RATE
-            )
-        if "trc" in formats:
-            written["trc"] = mk.write_trc(tmp / f"{name}.trc", labels, pts, fps, up=trc_up)
-        sf.write(tmp / f"{name}.wav", audio, sr, subtype="PCM_16")
-        if ck.timecode:
-            from violin_lightning.data.importers.align import add_bwf_time_reference
-
-            add_bwf_time_reference(tmp / f"{name}.wav", ck.audio_start_timecode_s)
-        written["audio"] = tmp / f"{name}.wav"
-        midi.write(str(tmp / f"{name}.mid"))
-        written["midi"] = tmp / f"{name}.mid"
-        (tmp / f"{name}.json").write_text(json.dumps({"performer": take.performer, "piece": take.piece}, indent=2))
-        written["sidecar"] = tmp / f"{name}.json"
+        written = _write_recording_files(tmp, name, take, formats, labels, pts, fps, audio, sr, midi, ck, trc_up)
         if static:
             s_labels, s_pts = static_trial(take, noise_mm=noise_mm, seed=seed)
             written["static"] = mk.write_c3d(tmp / f"{name}_static.c3d", s_labels, s_pts, take.fps)
@@ -445,6 +407,67 @@ def write_recording(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return final, deg
+
+
+def _markers_on_mocap_clock(clean: np.ndarray, fps: float, ck: Clocks, dur_audio: float) -> np.ndarray:
+    """The markers resampled at the mocap's frames: frame ``k`` at audio time ``offset + (1 + drift)
+    k / fps``, i.e. take time that minus the audio's lead; the mocap ends half the audio's tail
+    before the audio does."""
+    end_audio = dur_audio - 0.5 * ck.audio_tail_s
+    n = int(np.floor((end_audio - ck.mocap_offset_s) / (1 + ck.mocap_drift) * fps))
+    t_audio = ck.mocap_offset_s + (1 + ck.mocap_drift) * np.arange(n) / fps
+    return _resample_markers(clean, fps, t_audio - ck.audio_lead_s)
+
+
+def _plant_clap(
+    labels: list[str], clean: np.ndarray, audio: np.ndarray, fps: float, sr: int, ck: Clocks, rng: np.random.Generator
+) -> tuple[list[str], np.ndarray]:
+    """A clapperboard half a second before the take: its two markers (:data:`CLAP_LABELS`, the arm
+    closing at 1 m/s onto the board) appended to the markers, and its click added to ``audio`` in
+    place."""
+    t_clap = ck.audio_lead_s - 0.5  # audio time
+    t_mocap = (t_clap - ck.mocap_offset_s) / (1 + ck.mocap_drift)
+    k = np.arange(len(clean))
+    dt = k / fps - t_mocap
+    base = clean[:, labels.index("SACR")].mean(0) + np.array([0.3, 0.6, 0.1])
+    near = np.abs(dt) < 0.5
+    arm = np.full((len(clean), 3), np.nan)
+    board = np.full((len(clean), 3), np.nan)
+    board[near] = base
+    # The arm closes at 1 m/s onto the board and opens again (contact at dt = 0).
+    arm[near] = base + np.abs(dt[near, None]) * np.array([0.0, 0.0, 1.0]) * 1.0
+    clean = np.concatenate([clean, arm[:, None], board[:, None]], 1)
+    i = int(round(t_clap * sr))
+    burst = int(0.015 * sr)
+    audio[i : i + burst] += (0.8 * rng.standard_normal(burst) * np.exp(-np.arange(burst) / (0.004 * sr))).astype(np.float32)
+    return labels + list(CLAP_LABELS), clean
+
+
+def _write_recording_files(
+    tmp: Path, name: str, take: Take, formats: tuple[str, ...], labels: list[str], pts: np.ndarray, fps: float,
+    audio: np.ndarray, sr: int, midi, ck: Clocks, trc_up: str,
+) -> dict[str, Path]:
+    """The recording's files in ``tmp``: the marker files (C3D with the mocap's start timecode), the
+    audio (with its Broadcast WAV timecode), the MIDI and the sidecar. Returns ``{kind: path}``."""
+    written: dict[str, Path] = {}
+    tc = ck.audio_start_timecode_s + ck.mocap_offset_s if ck.timecode else None
+    if "c3d" in formats:
+        written["c3d"] = mk.write_c3d(
+            tmp / f"{name}.c3d", labels, pts, fps, subject=take.performer, timecode_s=tc, timecode_rate=TIMECODE_RATE
+        )
+    if "trc" in formats:
+        written["trc"] = mk.write_trc(tmp / f"{name}.trc", labels, pts, fps, up=trc_up)
+    sf.write(tmp / f"{name}.wav", audio, sr, subtype="PCM_16")
+    if ck.timecode:
+        from violin_lightning.data.importers.align import add_bwf_time_reference
+
+        add_bwf_time_reference(tmp / f"{name}.wav", ck.audio_start_timecode_s)
+    written["audio"] = tmp / f"{name}.wav"
+    midi.write(str(tmp / f"{name}.mid"))
+    written["midi"] = tmp / f"{name}.mid"
+    (tmp / f"{name}.json").write_text(json.dumps({"performer": take.performer, "piece": take.piece}, indent=2))
+    written["sidecar"] = tmp / f"{name}.json"
+    return written
 
 
 def _midi_on_clock(midi, lead_s: float, offset_s: float, drift: float):
