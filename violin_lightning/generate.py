@@ -69,8 +69,6 @@ def generate(
     motion follows it (``guide_mode`` "constrain" or "snap", ``guide_rows``
     "contact" or "hands"; :mod:`violin_lightning.models.guidance`) and ``transcription.mid`` is written.
     Bad input raises :class:`InputError`."""
-    from violin_lightning.data.features import read_audio
-
     t_start, timings, messages = time.perf_counter(), {}, []
 
     def note(msg: str) -> None:
@@ -81,15 +79,7 @@ def generate(
                                     guide, guide_mode, guide_rows, skeleton)  # fmt: skip
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     t0 = time.perf_counter()
-    audio, sr = read_audio(audio_path)
-    m = checkpoints.load_m(ckpt, checkpoints.resolve_device(device))
-    spec = checkpoints.data_spec(m, window)
-    validate.check_window(spec.window, spec.n_prev, f"M checkpoint {ckpt}")
-    validate.check_guide_mode(guide_mode, m, f"M checkpoint {ckpt}")
-    a, how = checkpoints.find_a(m, a_ckpt)
-    t = checkpoints.load_t(t_ckpt, m.device) if guide == "t" else None
-    if not 0 <= int(performer) < spec.n_performers:
-        raise InputError(f"performer {performer} is outside 0..{spec.n_performers - 1} for M checkpoint {ckpt}")
+    audio, sr, m, spec, (a, how), t = _load_inputs(audio_path, ckpt, device, window, guide_mode, a_ckpt, guide, t_ckpt, performer)
     timings["load"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     mel = spec.mel(audio, sr, f"audio file {audio_path}")
@@ -106,17 +96,8 @@ def generate(
     timings["transcribe"] = time.perf_counter() - t0
     with atomic_output_dir(out_dir, overwrite) as tmp:
         t0 = time.perf_counter()
-        targets = plan.targets(guide_rows) if plan is not None and guide_mode == "constrain" else None
-        stream = guide_stream(plan, F) if plan is not None and m.hparams.get("guide_conditioning") else None
-        lf = generate_long(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
-                           mode=mode, overlap=overlap, batch_windows=int(batch_windows), targets=targets, stream=stream)  # fmt: skip
-        if plan is not None and guide_mode == "snap":
-            lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
-        if skeleton != "raw":  # one length per bone over the whole piece; the rows the guide set stay
-            pinned = None if plan is None else torch.from_numpy((targets or plan.targets("hands"))[0])[None]
-            lf.x = fit_skeleton(torch.from_numpy(lf.x)[None], skeleton, pinned)[0].numpy()
-        if m.device.type == "cuda":
-            torch.cuda.synchronize()
+        lf = _sample_motion(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
+                            mode, overlap, int(batch_windows), plan, guide_mode, guide_rows, skeleton)  # fmt: skip
         timings["sample"] = time.perf_counter() - t0
         x = lf.x
         if not np.isfinite(x).all():
@@ -131,30 +112,10 @@ def generate(
                     audio_sample_rate=int(sr))  # fmt: skip
         if smoothed is not None:
             meta["x_local_smoothed"] = smoothed
-        files = {"motion.npz": export.write_motion_npz(tmp / "motion.npz", x, spec.fps, **meta)}
-        if guide != "none":
-            files["transcription.mid"] = export.write_notes_midi(tmp / "transcription.mid", notes, audio_path.stem)
-        world = geometry.anchor_to_world(x)
-        bvh_err = None
-        if bvh:
-            files["motion.bvh"] = export.write_bvh(tmp / "motion.bvh", world[0], spec.fps)
-            try:
-                bvh_err = export.bvh_roundtrip_error(files["motion.bvh"], world[0])
-            except ImportError:
-                note("bvhio is not installed: the BVH round trip is not checked")
+        files, world, bvh_err = _write_motion(tmp, x, spec.fps, meta, notes, guide != "none", audio_path, bvh, note)
         timings["export"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        if video:
-            more, msg = render.write_preview(tmp, x, world, audio, sr, spec.fps, camera, progress)
-            files.update(more)
-            if msg:
-                note(msg)
-        timings["preview"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        more, n_notes, msg = _replay(tmp, a, how, x, spec, int(seed))
-        files.update(more)
-        (_say if more else note)(msg)
-        timings["replay"] = time.perf_counter() - t0
+        n_notes = _preview_and_replay(tmp, files, timings, x, world, audio, sr, spec, video, camera, progress, a, how,
+                                      int(seed), note)  # fmt: skip
     timings["total"] = time.perf_counter() - t_start
     result = {
         "out_dir": out_dir, "files": {k: out_dir / v.name for k, v in files.items()}, "n_frames": F,
@@ -169,6 +130,86 @@ def generate(
          f"{result['rtf']:.2f}), total {timings['total']:.1f} s; seam jerk ratio {seams['ratio']:.2f}"
          + (f"; BVH round trip {bvh_err['mean_mm']:.2f} mm mean" if bvh_err else ""))  # fmt: skip
     return result
+
+
+def _load_inputs(audio_path: Path, ckpt: Path, device: str, window, guide_mode: str, a_ckpt, guide: str, t_ckpt, performer):
+    """``(audio, sr, M, data spec, (A, how A was found), T)``: the audio file, the M checkpoint with
+    its data settings, the A that replays the motion and, for ``guide="t"``, the transcriber; a window,
+    guide mode or performer that M does not have is an :class:`InputError`."""
+    from violin_lightning.data.features import read_audio
+
+    audio, sr = read_audio(audio_path)
+    m = checkpoints.load_m(ckpt, checkpoints.resolve_device(device))
+    spec = checkpoints.data_spec(m, window)
+    validate.check_window(spec.window, spec.n_prev, f"M checkpoint {ckpt}")
+    validate.check_guide_mode(guide_mode, m, f"M checkpoint {ckpt}")
+    a, how = checkpoints.find_a(m, a_ckpt)
+    t = checkpoints.load_t(t_ckpt, m.device) if guide == "t" else None
+    if not 0 <= int(performer) < spec.n_performers:
+        raise InputError(f"performer {performer} is outside 0..{spec.n_performers - 1} for M checkpoint {ckpt}")
+    return audio, sr, m, spec, (a, how), t
+
+
+def _sample_motion(
+    m, mel: np.ndarray, performer: int, W: int, settings: SamplerSettings, mode: str, overlap: float, batch_windows: int,
+    plan, guide_mode: str, guide_rows: str, skeleton: str,
+):
+    """M's long-form motion for the whole mel (:func:`~violin_lightning.models.longform.generate_long`),
+    constrained to or snapped onto the guide ``plan`` when there is one, then fitted to one skeleton
+    (``skeleton``; the rows the guide set stay)."""
+    targets = plan.targets(guide_rows) if plan is not None and guide_mode == "constrain" else None
+    stream = guide_stream(plan, len(mel)) if plan is not None and m.hparams.get("guide_conditioning") else None
+    lf = generate_long(m, mel, performer, W, settings, mode=mode, overlap=overlap, batch_windows=batch_windows,
+                       targets=targets, stream=stream)  # fmt: skip
+    if plan is not None and guide_mode == "snap":
+        lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
+    if skeleton != "raw":  # one length per bone over the whole piece; the rows the guide set stay
+        pinned = None if plan is None else torch.from_numpy((targets or plan.targets("hands"))[0])[None]
+        lf.x = fit_skeleton(torch.from_numpy(lf.x)[None], skeleton, pinned)[0].numpy()
+    if m.device.type == "cuda":
+        torch.cuda.synchronize()
+    return lf
+
+
+def _write_motion(
+    tmp: Path, x: np.ndarray, fps: float, meta: dict, notes, transcription: bool, audio_path: Path, bvh: bool, note
+):
+    """``(files, world, bvh_error)``: ``motion.npz``, ``transcription.mid`` (the guide's ``notes``,
+    when ``transcription``) and ``motion.bvh`` with its round-trip error (None without a BVH, or without bvhio
+    to read it back) in ``tmp``; ``world`` is the motion anchored in the world."""
+    files = {"motion.npz": export.write_motion_npz(tmp / "motion.npz", x, fps, **meta)}
+    if transcription:
+        files["transcription.mid"] = export.write_notes_midi(tmp / "transcription.mid", notes, audio_path.stem)
+    world = geometry.anchor_to_world(x)
+    bvh_err = None
+    if bvh:
+        files["motion.bvh"] = export.write_bvh(tmp / "motion.bvh", world[0], fps)
+        try:
+            bvh_err = export.bvh_roundtrip_error(files["motion.bvh"], world[0])
+        except ImportError:
+            note("bvhio is not installed: the BVH round trip is not checked")
+    return files, world, bvh_err
+
+
+def _preview_and_replay(
+    tmp: Path, files: dict, timings: dict, x: np.ndarray, world, audio: np.ndarray, sr: int, spec, video: bool,
+    camera: str, progress: bool, a, how: str, seed: int, note,
+) -> int | None:
+    """The preview (when ``video``) and the replay of A's reading of ``x`` in ``tmp``, added to
+    ``files`` and timed in ``timings``; returns the replay's number of notes (None without A)."""
+    t0 = time.perf_counter()
+    if video:
+        more, msg = render.write_preview(tmp, x, world, audio, sr, spec.fps, camera, progress)
+        files.update(more)
+        if msg:
+            note(msg)
+    timings["preview"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    more, n_notes, msg = _replay(tmp, a, how, x, spec, seed)
+    files.update(more)
+    (_say if more else note)(msg)
+    timings["replay"] = time.perf_counter() - t0
+    return n_notes
 
 
 def _run(cfg) -> dict:
