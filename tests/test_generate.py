@@ -288,6 +288,32 @@ def test_generate_end_to_end_with_odd_path(m_ckpt, a_ckpt, tmp_path, mode, monke
     assert r["windows"] == (4 if mode == "autoregressive" else 6) and r["rtf"] > 0
 
 
+
+#: generate() on the module's M (DDIM-4, seed 0, performer 1) for write_audio's 2.5 s: the motion's sum
+#: and absolute sum, its first and last values, the window starts, the junctions and the seam jerk ratio.
+GENERATED = {
+    "autoregressive": (27.064573191638715, 2728.893491901524, 0.015049454756081104, -0.14378893375396729,
+                       [0, 24, 48, 72], [24, 48, 72], 1.178197590929639),
+    "inpaint": (32.41981288688561, 2731.3047596699225, 0.015049455687403679, -0.13458141684532166,
+                [0, 12, 24, 36, 48, 60], [12, 24, 36, 48, 60, 72], 2.278361516282768),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("mode", sorted(GENERATED))
+def test_generated_motion_is_the_recorded_one(m_ckpt, a_ckpt, tmp_path, mode):
+    """The whole path from audio to motion.npz (mel, long-form sampling, the skeleton fit) gives the
+    motion recorded for this input, window layout and seam measure included."""
+    audio = write_audio(tmp_path / "in.wav", 2.5)
+    r = gen.generate(audio, m_ckpt, tmp_path / mode, performer=1, steps=4, mode=mode, overlap=0.5, a_ckpt=a_ckpt,
+                     progress=False, video=False)  # fmt: skip
+    d = np.load(tmp_path / mode / "motion.npz")
+    x = d["x_local"].astype(np.float64)
+    total, absolute, first, last, starts, junctions, ratio = GENERATED[mode]
+    np.testing.assert_allclose([x.sum(), np.abs(x).sum(), x[0, 0, 0], x[-1, -1, -1]], [total, absolute, first, last],
+                               rtol=1e-5)  # fmt: skip
+    assert d["window_starts"].tolist() == starts and d["junctions"].tolist() == junctions
+    assert r["seams"]["ratio"] == pytest.approx(ratio, rel=1e-5)
+
 def test_preview_mp4_has_its_frames_duration_and_audio(m_ckpt, tmp_path):
     """preview.mp4 through the ffmpeg of imageio-ffmpeg: read back, it holds one video frame per motion frame
     (45 at 30 fps for 1.5 s of audio), lasts the audio's 1.5 s, and carries an AAC audio stream."""
