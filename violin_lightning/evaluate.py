@@ -60,40 +60,17 @@ def _test(trainer, module, loader) -> dict:
 def evaluate(cfg: DictConfig) -> dict:
     """Score every arm of ``cfg.ckpt`` and the baselines on the test split and write the table."""
     import lightning as L
-    from torch.utils.data import DataLoader, Subset
 
-    from violin_lightning.metrics.table import format_table, write_table
+    from violin_lightning.metrics.table import format_table
     from violin_lightning.models.baselines import PoseBaseline
 
     L.seed_everything(int(cfg.seed), workers=True)
     device = checkpoints.resolve_device(str(cfg.device))
     seeds = [int(s) for s in (cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds])]
     arms = resolve_arms(cfg.ckpt)
-    loaded: dict[str, object] = {}
-    for spec in arms.values():
-        if spec["ckpt"] != "mean" and spec["ckpt"] not in loaded:
-            loaded[spec["ckpt"]] = checkpoints.load_m(spec["ckpt"], device)
-    for m in loaded.values():
-        validate.check_compatible(m, cfg.data, f"M checkpoint {m.checkpoint_path}")
+    loaded, a, judge, judge_path, t = _load_models(cfg, arms, device)
     first = next(iter(loaded.values()))
-    a, how = checkpoints.find_a(first, cfg.get("a_ckpt"))
-    if a is None:
-        raise InputError(f"the ARD column needs A: {how}")
-    judge_path = cfg.get("judge_a_ckpt") or (Path(cfg.paths.runs_dir) / "a" / "judge.ckpt")
-    judge = checkpoints.load_a(judge_path, device, layout=first.layout()) if Path(judge_path).is_file() else None
-    needs_t = any((s["guide"] or {}).get("source", "t") == "t" for s in arms.values() if s["guide"])
-    t = checkpoints.load_t(cfg.t_ckpt, device) if needs_t else None
-    for m in loaded.values():
-        validate.check_steps(str(cfg.sampler), int(cfg.steps), m, f"M checkpoint {m.checkpoint_path}")
-    dm = hydra.utils.instantiate(cfg.data)
-    dm.prepare_data()
-    dm.setup("test")
-    for m in loaded.values():
-        validate.check_compatible(m, dm, f"M checkpoint {m.checkpoint_path}")
-    split = str(cfg.get("split", "test"))
-    ds = dm.dataset(split)
-    n_win = len(ds) if cfg.get("n_windows") is None else min(int(cfg.n_windows), len(ds))
-    loader = DataLoader(Subset(ds, range(n_win)), batch_size=dm.eval_batch_size, shuffle=False)
+    dm, split, ds, n_win, loader = _test_data(cfg, loaded)
     trainer = hydra.utils.instantiate(cfg.trainer, logger=False, callbacks=[], enable_checkpointing=False,
                                       limit_test_batches=None, enable_model_summary=False)  # fmt: skip
     sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
@@ -114,26 +91,85 @@ def evaluate(cfg: DictConfig) -> dict:
         m.set_audio_generator(a)
         m.set_judge(judge)
         m.guidance = guidance
-        per_seed = []
-        for seed in seeds:
-            m.test_sampling = sampling | {"seed": seed, "skeleton": skeletons[name]}
-            res = _test(trainer, m, loader)
-            per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_win})
-            seed_rows.append(_row(f"{name} (seed {seed})", per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
-        mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
-        row, groups = _row(name, mean)
-        rows.append(row | {"s/window": mean["test/s_per_window"]})
+        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, sampling, skeletons[name], n_win)
+        rows.append(row)
         group_rows += groups
-        if len(seeds) > 1:
-            std = {k: float(np.std([r[k] for r in per_seed])) for k in per_seed[0]}
-            seed_rows.append(_row(f"{name} (std over {len(seeds)} seeds)", std)[0])
+        seed_rows += per_seed_rows
     for name, kind in BASELINES.items():
         row, groups = _row(name, _test(trainer, PoseBaseline(kind, dm.fps, dm.pitch_min, **base_kw).to(device), loader))
         rows.append(row)
         group_rows += groups
     rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
+    protocol = _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t)
+    md, csv = _write_tables(Path(str(cfg.out)), rows, group_rows, seed_rows, protocol, split, len(seeds) > 1)
+    print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
+    print(f"table: {md} ({csv})")
+    return {"rows": rows, "table": str(md)}
+
+
+def _load_models(cfg: DictConfig, arms: dict, device) -> tuple[dict, object, object, Path, object]:
+    """``(loaded, A, judge, judge_path, T)``: every arm's M (by checkpoint, checked against the data
+    config and the sampler), the A of the ARD column (from the first M, or ``a_ckpt``), the judge A
+    when its checkpoint exists (else None) and T when a guide transcribes."""
+    loaded: dict[str, object] = {}
+    for spec in arms.values():
+        if spec["ckpt"] != "mean" and spec["ckpt"] not in loaded:
+            loaded[spec["ckpt"]] = checkpoints.load_m(spec["ckpt"], device)
+    for m in loaded.values():
+        validate.check_compatible(m, cfg.data, f"M checkpoint {m.checkpoint_path}")
+    first = next(iter(loaded.values()))
+    a, how = checkpoints.find_a(first, cfg.get("a_ckpt"))
+    if a is None:
+        raise InputError(f"the ARD column needs A: {how}")
+    judge_path = cfg.get("judge_a_ckpt") or (Path(cfg.paths.runs_dir) / "a" / "judge.ckpt")
+    judge = checkpoints.load_a(judge_path, device, layout=first.layout()) if Path(judge_path).is_file() else None
+    needs_t = any((s["guide"] or {}).get("source", "t") == "t" for s in arms.values() if s["guide"])
+    t = checkpoints.load_t(cfg.t_ckpt, device) if needs_t else None
+    for m in loaded.values():
+        validate.check_steps(str(cfg.sampler), int(cfg.steps), m, f"M checkpoint {m.checkpoint_path}")
+    return loaded, a, judge, judge_path, t
+
+
+def _test_data(cfg: DictConfig, loaded: dict):
+    """``(datamodule, split, dataset, n_windows, loader)``: the split's first ``n_windows`` windows
+    (all by default) in order; every M must match the data module."""
+    from torch.utils.data import DataLoader, Subset
+
+    dm = hydra.utils.instantiate(cfg.data)
+    dm.prepare_data()
+    dm.setup("test")
+    for m in loaded.values():
+        validate.check_compatible(m, dm, f"M checkpoint {m.checkpoint_path}")
+    split = str(cfg.get("split", "test"))
+    ds = dm.dataset(split)
+    n_win = len(ds) if cfg.get("n_windows") is None else min(int(cfg.n_windows), len(ds))
+    loader = DataLoader(Subset(ds, range(n_win)), batch_size=dm.eval_batch_size, shuffle=False)
+    return dm, split, ds, n_win, loader
+
+
+def _score_over_seeds(
+    trainer, m, loader, name: str, seeds: list[int], sampling: dict, skeleton: str, n_win: int
+) -> tuple[dict, list[dict], list[dict]]:
+    """One M row: ``(row, group rows, seed rows)``, the mean over ``seeds`` of M's test run with
+    ``sampling`` and ``skeleton`` (each seed's row, and the spread over several, in the seed rows)."""
+    per_seed, seed_rows = [], []
+    for seed in seeds:
+        m.test_sampling = sampling | {"seed": seed, "skeleton": skeleton}
+        res = _test(trainer, m, loader)
+        per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_win})
+        seed_rows.append(_row(f"{name} (seed {seed})", per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
+    mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
+    row, groups = _row(name, mean)
+    if len(seeds) > 1:
+        std = {k: float(np.std([r[k] for r in per_seed])) for k in per_seed[0]}
+        seed_rows.append(_row(f"{name} (std over {len(seeds)} seeds)", std)[0])
+    return row | {"s/window": mean["test/s_per_window"]}, groups, seed_rows
+
+
+def _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t) -> dict:
+    """The table's protocol: sampler, seeds, windows, test takes, models, units, arms and guides."""
     sampler = sampling["sampler"].upper()
-    protocol = {
+    return {
         "sampler": f"{sampler}-{sampling['steps']} (eta {sampling['eta']})" if sampler == "DDIM"
         else f"{sampler}-{first.hparams.timesteps}",
         "steps": sampling["steps"] if sampler == "DDIM" else int(first.hparams.timesteps),
@@ -151,18 +187,24 @@ def evaluate(cfg: DictConfig) -> dict:
         "guide_context": "each window's guide is its slice of its take's guide (the whole take transcribed)"
         if cfg.get("guide_context", "take") == "take" else "each window transcribed and planned alone",
     }  # fmt: skip
-    out = Path(str(cfg.out))
+
+
+def _write_tables(
+    out: Path, rows: list[dict], group_rows: list[dict], seed_rows: list[dict], protocol: dict, split: str, several_seeds: bool
+) -> tuple[Path, Path]:
+    """Table 1 at ``out`` (Markdown and CSV, returned), the per-group table at ``<out>_groups`` and,
+    with several seeds, every seed at ``<out>_seeds``."""
+    from violin_lightning.metrics.table import write_table
+
     md, csv = write_table(rows, out, COLUMNS, protocol, title=f"Table 1 ({split} split)", float_format=FLOAT_FORMAT,
                           notes=["DTW is (1/F)·the warping path's sum of per-frame mean-abs costs (docs/paper.md).",
                                  "Baselines: the training mean pose; the ground truth of another test take."])  # fmt: skip
     write_table(group_rows, out.with_name(out.name + "_groups"), GROUP_COLUMNS, protocol,
                 title="Per-group L1, DTW and Jerk", float_format=".5f")  # fmt: skip
-    if len(seeds) > 1:
+    if several_seeds:
         write_table(seed_rows, out.with_name(out.name + "_seeds"), COLUMNS, protocol, title="Every seed",
                     float_format=FLOAT_FORMAT)  # fmt: skip
-    print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
-    print(f"table: {md} ({csv})")
-    return {"rows": rows, "table": str(md)}
+    return md, csv
 
 
 @utils.task_wrapper
