@@ -126,6 +126,26 @@ def test_mean_pose_row_has_zero_jerk(table):
     assert num(rows["Ground truth"], "Jerk") > 0 and num(rows["M"], "Jerk") > 0 and num(rows["Mean pose"], "L1") > 0
 
 
+
+#: The default table's M and Other-take rows as recorded (DDIM-50, seed 0, 6 windows).
+TABLE_REFERENCE = {
+    "M": {"L1": 0.03688192740082741, "DTW": 0.036881931126117706, "Jerk": 8.363249435205944e-06,
+          "ARD": 1.0758880376815796, "ARD (judge)": 1.0813632011413574, "note F1": 0.1666666716337204,
+          "string acc": 0.21875, "bowing F1": 0.3333333432674408},
+    "Other take (GT)": {"L1": 0.039555538445711136, "DTW": 0.039548564702272415, "Jerk": 0.000744093325920403,
+                        "ARD": 1.0771538019180298, "ARD (judge)": 1.081190824508667, "note F1": 0.0,
+                        "string acc": 0.44476011395454407, "bowing F1": 0.0},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("method", sorted(TABLE_REFERENCE))
+def test_the_table_rows_are_the_recorded_ones(table, method):
+    """violin-evaluate's route (arms, trainer.test, the baselines, the table writer) gives the rows
+    recorded for the smoke experiment: M sampled per window and the Other-take baseline."""
+    rows, _, _ = table
+    got = {col: num(rows[method], col) for col in TABLE_REFERENCE[method]}
+    assert got == pytest.approx(TABLE_REFERENCE[method], rel=1e-5, abs=1e-9)
+
 @pytest.mark.slow
 def test_the_judge_column_is_read_by_the_judge(trained, table):
     """A judge that differs from A gives a different ARD; A as its own judge gives A's ARD; and A given as
