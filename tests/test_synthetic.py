@@ -1,4 +1,4 @@
-"""The synthetic violinist (data/synthetic.py) and the oracle (instrument.decode) on its takes."""
+"""The synthetic violinist (data/synthetic/) and the oracle (instrument.decode) on its takes."""
 
 from __future__ import annotations
 
@@ -83,7 +83,7 @@ def test_performers_differ_and_are_deterministic():
     styles = syn.performer_styles(6, seed=0)
     assert [s.name for s in styles] == [f"p{i}" for i in range(6)]
     assert styles == syn.performer_styles(6, seed=0)
-    for key, (lo, hi) in syn._STYLE_RANGES.items():
+    for key, (lo, hi) in syn.STYLE_RANGES.items():
         vals = np.array([getattr(s, key) for s in styles])
         assert np.all((vals >= lo) & (vals <= hi))
         assert np.ptp(vals) > 0.5 * (hi - lo), key  # stratified: every parameter spreads
@@ -278,10 +278,11 @@ def test_make_dataset_from_midi_folder(tmp_path):
 def test_oracle_note_f1_on_corpus_parts(tmp_path_factory):
     pytest.importorskip("music21")
     from violin_lightning.data.scores import corpus_scores
+    from violin_lightning.data.synthetic.dataset import excerpt
 
     parts = corpus_scores(tmp_path_factory.mktemp("corpus"), max_parts=6, progress=False)
     f1 = []
     for i, part in enumerate(parts):
-        t = syn.synthesize_take(syn._excerpt(part, 30.0), i % 6, i, audio="silent")
+        t = syn.synthesize_take(excerpt(part, 30.0), i % 6, i, audio="silent")
         f1.append(note_f1(t.score.as_array(), ins.decode(t.model_tensor(), t.fps).notes))
     assert np.mean(f1) >= 0.98, f1
