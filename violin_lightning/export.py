@@ -12,8 +12,9 @@ convention), ``fps``, ``joint_names``, ``parents`` and any metadata given. Metre
 
 * Fixed bone offsets: each bone's length is the per-take median of the observed parent-child
   distance; its direction is the bone's direction in a rest pose (default: the first frame of
-  :func:`violin_lightning.data.rest_pose.rest_pose_arrays` when the layout is the skeleton's,
-  otherwise the first frame of the motion).
+  :func:`violin_lightning.data.rest_pose.rest_pose_arrays`, which stands in the rest posture of
+  :mod:`violin_lightning.data.synthetic.rest`, when the layout is the skeleton's, otherwise the
+  first frame of the motion).
 * Per-frame rotations (``Zrotation Xrotation Yrotation`` channels, degrees, ``R = Rz·Rx·Ry``) are
   solved top-down so that the children of a joint point along the observed bone directions: a
   joint with one child gets the smallest rotation (swing) that turns the rest direction, as carried
@@ -175,7 +176,9 @@ def _topological(parents: Sequence[int]) -> list[int]:
 
 
 def default_rest(names: Sequence[str]) -> np.ndarray | None:
-    """World rest positions ``[J, 3]`` for the skeleton's layout (the rest-pose fixture), else None."""
+    """World rest positions ``[J, 3]`` for the skeleton's layout, else None: the first frame of the
+    rest-pose fixture, which stands in the synthetic violinist's rest posture
+    (:mod:`violin_lightning.data.synthetic.rest`, the one home of the rest constants)."""
     if tuple(names) != sk.JOINTS:
         return None
     from violin_lightning.data.rest_pose import rest_pose_arrays
