@@ -165,6 +165,9 @@ def render_violin(
     (F/1)^0.3) and the brightness; without them the loudness follows each note's velocity over a
     ``DYNAMIC_RANGE_DB`` range. ``style`` may carry ``vibrato_rate_hz`` (default 5.5) and
     ``vibrato_width_semitones`` (peak deviation, default 0.2). Deterministic per ``seed``.
+
+    The random draws come from one generator, in this order: per note (its release, pitch, phase,
+    attack and swell), then the bow noise, the room, the body's share of the room and the noise floor.
     """
     check_sample_rate(sample_rate, fps)
     sr = int(sample_rate)
@@ -177,30 +180,51 @@ def render_violin(
     if n_total <= 0:
         return np.zeros(0, dtype=np.float32)
     rng = np.random.default_rng([int(seed), 0x7A1])
+    vibrato = _vibrato_of(style)
+    bow_amp, bright_curve = _bow_curves(bow_speed, bow_force, fps, sr, n_total)
+    tone, bow_env = _play_notes(score, rng, sr, n_total, vibrato, bow_amp is None, bright_curve)
+    if bow_amp is not None:
+        tone *= bow_amp
+        bow_env *= bow_amp
+    noise = sps.sosfilt(_noise_filter(sr), rng.standard_normal(n_total, dtype=np.float32))
+    x = tone + 0.12 * bow_env * noise
+    return _body_and_room(x, rng, sr, n_total)
+
+
+def _vibrato_of(style: object | None) -> tuple[float, float]:
+    """``(rate_hz, width_semitones)`` of ``style``'s vibrato (defaults 5.5 Hz, 0.2 semitones)."""
     vib_rate = getattr(style, "vibrato_rate_hz", None)
     vib_rate = 5.5 if vib_rate is None else float(vib_rate)
     vib_width = getattr(style, "vibrato_width_semitones", None)
     vib_width = 0.2 if vib_width is None else float(vib_width)
+    return vib_rate, vib_width
 
-    bow_amp = None
-    bright_curve = None
-    if bow_speed is not None:
-        v = np.abs(_frames_to_samples(bow_speed, fps, sr, n_total, "bow_speed"))
-        bow_amp = np.power(np.minimum(v / BOW_SPEED_REF, 3.0), 0.9)
+
+def _bow_curves(bow_speed, bow_force, fps: float, sr: int, n_total: int):
+    """``(amplitude, brightness)`` per sample from the bow's speed and force per frame, or
+    ``(None, None)`` without bow curves (the notes' velocities set the loudness then)."""
+    if bow_speed is None:
         if bow_force is not None:
-            force = np.maximum(_frames_to_samples(bow_force, fps, sr, n_total, "bow_force"), 0.0)
-            bow_amp = bow_amp * np.power(np.minimum(force / BOW_FORCE_REF, 3.0), 0.3)
-            bright_curve = np.clip(0.25 + 0.5 * force / BOW_FORCE_REF, 0.0, 1.0)
-        else:
-            bright_curve = np.clip(0.2 + 0.6 * np.minimum(v / BOW_SPEED_REF, 1.0), 0.0, 1.0)
-    elif bow_force is not None:
-        raise ValueError("bow_force needs bow_speed")
+            raise ValueError("bow_force needs bow_speed")
+        return None, None
+    v = np.abs(_frames_to_samples(bow_speed, fps, sr, n_total, "bow_speed"))
+    bow_amp = np.power(np.minimum(v / BOW_SPEED_REF, 3.0), 0.9)
+    if bow_force is not None:
+        force = np.maximum(_frames_to_samples(bow_force, fps, sr, n_total, "bow_force"), 0.0)
+        bow_amp = bow_amp * np.power(np.minimum(force / BOW_FORCE_REF, 3.0), 0.3)
+        bright_curve = np.clip(0.25 + 0.5 * force / BOW_FORCE_REF, 0.0, 1.0)
+    else:
+        bright_curve = np.clip(0.2 + 0.6 * np.minimum(v / BOW_SPEED_REF, 1.0), 0.0, 1.0)
+    return bow_amp, bright_curve
 
+
+def _play_notes(score: Score, rng, sr: int, n_total: int, vibrato, by_velocity: bool, bright_curve):
+    """The notes' tone and bow envelope (where and how hard the bow is on the string, which drives the
+    bow noise), ``[n_total]`` each. A new onset stops the ringing of earlier notes (the bow or finger
+    takes the string): each note is cut at the next onset after it, ignoring notes of its own chord."""
     dark, bright = _wavetables(sr)
     tone = np.zeros(n_total)
-    bow_env = np.zeros(n_total)  # where and how hard the bow is on the string (drives bow noise)
-    # a new onset stops the ringing of earlier notes (the bow or finger takes the string): find
-    # the next onset after each note, ignoring notes of the same chord
+    bow_env = np.zeros(n_total)
     onsets = np.unique(np.round([n.start for n in score.notes], 6))
     prev_slur = -1
     prev_end = -1.0
@@ -218,64 +242,77 @@ def render_violin(
         t = np.arange(i2 - i0) / sr
         legato = note.slur >= 0 and note.slur == prev_slur and abs(note.start - prev_end) < 0.03
         prev_slur, prev_end = note.slur, note.end
-
-        # pitch: vibrato ramped in after 150-300 ms on notes over 300 ms, slow drift, attack glitch
-        dev = np.zeros_like(t)
-        if dur > 0.3:
-            delay = rng.uniform(0.15, 0.3)
-            width = vib_width * rng.uniform(0.8, 1.2) * (0.25 if is_open else 1.0)
-            rate = vib_rate * rng.uniform(0.93, 1.07)
-            ramp = _raised_cosine((t - delay) / 0.3)
-            dev += width * ramp * np.sin(2 * np.pi * rate * t + rng.uniform(0, 2 * np.pi))
-        for _ in range(2):
-            dev += rng.uniform(0.01, 0.03) * np.sin(
-                2 * np.pi * rng.uniform(0.3, 2.0) * t + rng.uniform(0, 2 * np.pi)
-            )
-        if not legato:
-            n_g = min(len(t), int(0.08 * sr))
-            dev[:n_g] += rng.uniform(-0.25, 0.25) * np.exp(-t[:n_g] / 0.015)
-        f = _midi_hz(note.pitch + dev)
-        phase = rng.uniform() + np.cumsum(f) / sr
-        pos = (phase - np.floor(phase)) * _TABLE
-        idx = pos.astype(np.intp)
-        w = pos - idx
-        p = int(np.clip(note.pitch, 0, 127))
-        if bright_curve is not None:
-            wave_d = _lerp(dark[p], idx, w)
-            wave = wave_d + bright_curve[i0:i2] * (_lerp(bright[p], idx, w) - wave_d)
-        else:
-            mix = float(np.clip(note.velocity / 127.0, 0.05, 1.0))
-            wave = _lerp(dark[p] + mix * (bright[p] - dark[p]), idx, w)
-
-        # envelope: bowed attack, sustain with a small swell or fade, free release after the note end
-        attack = 0.012 if legato else rng.uniform(0.03, 0.06)
-        n_att = min(len(t), int(attack * sr) + 1)
-        env = 1.0 + rng.uniform(-0.12, 0.12) * np.minimum(t / dur, 1.0)
-        env[:n_att] *= _raised_cosine(t[:n_att] / attack)
-        after = t > dur
-        env[after] *= np.exp(-(t[after] - dur) / tau)
-        cut = t > t_cut
-        env[cut] *= np.exp(-(t[cut] - t_cut) / 0.012)
-        if bow_amp is None:
-            level = 10.0 ** ((note.velocity - 127.0) / 127.0 * DYNAMIC_RANGE_DB / 20.0)
-        else:
-            level = 1.0
-        on_bow = np.where(after, 0.0, env)
-        if not legato:
-            n_scr = min(len(t), int(min(0.1, dur) * sr))
-            on_bow[:n_scr] += 1.5 * np.exp(-t[:n_scr] / 0.02)  # scratch at the bow change
+        dev = _pitch_deviation(rng, t, dur, is_open, legato, vibrato, sr)
+        wave = _wave(rng, note, dev, sr, dark, bright, None if bright_curve is None else bright_curve[i0:i2])
+        env, on_bow = _envelope(rng, t, dur, tau, t_cut, legato, sr)
+        level = 10.0 ** ((note.velocity - 127.0) / 127.0 * DYNAMIC_RANGE_DB / 20.0) if by_velocity else 1.0
         tone[i0:i2] += level * env * wave
         bow_env[i0:i2] += level * on_bow
+    return tone, bow_env
 
-    if bow_amp is not None:
-        tone *= bow_amp
-        bow_env *= bow_amp
 
-    noise = sps.sosfilt(_noise_filter(sr), rng.standard_normal(n_total, dtype=np.float32))
-    x = tone + 0.12 * bow_env * noise
+def _pitch_deviation(
+    rng, t: np.ndarray, dur: float, is_open: bool, legato: bool, vibrato, sr: int
+) -> np.ndarray:
+    """A note's pitch deviation (semitones) over ``t``: vibrato ramped in after 150-300 ms on notes
+    over 300 ms (a quarter as wide on open strings), slow drift, and a glitch at a bowed attack."""
+    vib_rate, vib_width = vibrato
+    dev = np.zeros_like(t)
+    if dur > 0.3:
+        delay = rng.uniform(0.15, 0.3)
+        width = vib_width * rng.uniform(0.8, 1.2) * (0.25 if is_open else 1.0)
+        rate = vib_rate * rng.uniform(0.93, 1.07)
+        ramp = _raised_cosine((t - delay) / 0.3)
+        dev += width * ramp * np.sin(2 * np.pi * rate * t + rng.uniform(0, 2 * np.pi))
+    for _ in range(2):
+        dev += rng.uniform(0.01, 0.03) * np.sin(
+            2 * np.pi * rng.uniform(0.3, 2.0) * t + rng.uniform(0, 2 * np.pi)
+        )
+    if not legato:
+        n_g = min(len(t), int(0.08 * sr))
+        dev[:n_g] += rng.uniform(-0.25, 0.25) * np.exp(-t[:n_g] / 0.015)
+    return dev
 
-    # body and room in one convolution: body IR, plus the body IR through a diffuse exponential
-    # tail (RT60 0.45-0.7 s, 8 ms pre-delay); then a noise floor 58 dB below full scale
+
+def _wave(rng, note, dev: np.ndarray, sr: int, dark, bright, bright_curve) -> np.ndarray:
+    """A note's waveform from the wavetables at its pitch plus ``dev``, from a random phase: between
+    the dark and the bright table by ``bright_curve`` per sample, else by the note's velocity."""
+    f = _midi_hz(note.pitch + dev)
+    phase = rng.uniform() + np.cumsum(f) / sr
+    pos = (phase - np.floor(phase)) * _TABLE
+    idx = pos.astype(np.intp)
+    w = pos - idx
+    p = int(np.clip(note.pitch, 0, 127))
+    if bright_curve is not None:
+        wave_d = _lerp(dark[p], idx, w)
+        return wave_d + bright_curve * (_lerp(bright[p], idx, w) - wave_d)
+    mix = float(np.clip(note.velocity / 127.0, 0.05, 1.0))
+    return _lerp(dark[p] + mix * (bright[p] - dark[p]), idx, w)
+
+
+def _envelope(rng, t: np.ndarray, dur: float, tau: float, t_cut: float, legato: bool, sr: int):
+    """A note's envelope (a bowed attack, a sustain with a small swell or fade, a free release after
+    the note's end, cut at ``t_cut``) and its bow envelope (the envelope while the bow is on the
+    string, plus the scratch of a bow change)."""
+    attack = 0.012 if legato else rng.uniform(0.03, 0.06)
+    n_att = min(len(t), int(attack * sr) + 1)
+    env = 1.0 + rng.uniform(-0.12, 0.12) * np.minimum(t / dur, 1.0)
+    env[:n_att] *= _raised_cosine(t[:n_att] / attack)
+    after = t > dur
+    env[after] *= np.exp(-(t[after] - dur) / tau)
+    cut = t > t_cut
+    env[cut] *= np.exp(-(t[cut] - t_cut) / 0.012)
+    on_bow = np.where(after, 0.0, env)
+    if not legato:
+        n_scr = min(len(t), int(min(0.1, dur) * sr))
+        on_bow[:n_scr] += 1.5 * np.exp(-t[:n_scr] / 0.02)  # scratch at the bow change
+    return env, on_bow
+
+
+def _body_and_room(x: np.ndarray, rng, sr: int, n_total: int) -> np.ndarray:
+    """``x`` through the body and the room in one convolution (the body IR, plus the body IR through a
+    diffuse exponential tail: RT60 0.45-0.7 s, 8 ms pre-delay), a noise floor 58 dB below full scale
+    and a soft limiter (keeps ff below full scale): float32."""
     rt60 = rng.uniform(0.45, 0.7)
     n_ir = int(0.6 * sr)
     ti = np.arange(n_ir) / sr
@@ -291,7 +328,7 @@ def render_violin(
         sps.butter(1, 1500.0, fs=sr, output="sos"), rng.standard_normal(n_total, dtype=np.float32)
     )
     y = _GAIN * y + 10 ** (-58.0 / 20.0) * floor / (np.std(floor) + 1e-12)
-    y = np.tanh(y)  # soft limiter: keeps ff below full scale
+    y = np.tanh(y)
     return y.astype(np.float32)
 
 
