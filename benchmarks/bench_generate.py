@@ -1,6 +1,6 @@
 """Long-form generation on the CPU: wall time, real-time factor and seams for a synthetic piece.
 
-Synthesises a piece (``scores.generate_melody`` performed by ``synthetic.synthesize_take``, NumPy
+Synthesises a piece (``score.melody.generate_melody`` performed by ``synthetic.synthesize_take``, NumPy
 violin audio) of ``--seconds`` at M's fps, writes its audio to a WAV, and runs
 :func:`violin_lightning.generate.generate` for each mode (autoregressive, inpaint) and each DDIM step
 count (default 50 and 10). Reports per run: sampling seconds and RTF (sampling time / audio time),
@@ -29,7 +29,7 @@ from benchmarks.common import fmt_share, measure
 
 
 def make_piece(path: Path, seconds: float, fps: int, sample_rate: int, seed: int = 0) -> Path:
-    from violin_lightning.data.scores import generate_melody
+    from violin_lightning.data.score.melody import generate_melody
     from violin_lightning.data.synthetic import synthesize_take
 
     take = synthesize_take(generate_melody(seed, duration_s=seconds), performer=0, seed=seed, fps=fps,

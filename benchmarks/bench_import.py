@@ -28,7 +28,7 @@ from violin_lightning.data.importers import synthetic_markers as sm  # noqa: E40
 from violin_lightning.data.importers.marker_map import MarkerMap  # noqa: E402
 from violin_lightning.data.importers.recording import ImportOptions, import_recording  # noqa: E402
 from violin_lightning.data.importers.roundtrip import compare, format_comparison, joint_valid_mask  # noqa: E402
-from violin_lightning.data.scores import generate_melody  # noqa: E402
+from violin_lightning.data.score.melody import generate_melody  # noqa: E402
 from violin_lightning.data.synthetic import synthesize_take  # noqa: E402
 from violin_lightning.data.take import Take  # noqa: E402
 

@@ -39,7 +39,7 @@ import numpy as np  # noqa: E402
 from violin_lightning import instrument as ins  # noqa: E402
 from violin_lightning import skeleton as sk  # noqa: E402
 from violin_lightning.data import synthetic as syn  # noqa: E402
-from violin_lightning.data.scores import generate_melody  # noqa: E402
+from violin_lightning.data.score.melody import generate_melody  # noqa: E402
 
 NOISE_MM = (0, 2, 5, 10, 20, 40)
 

@@ -18,7 +18,7 @@ import soundfile as sf
 
 from violin_lightning import instrument
 from violin_lightning.data.audio import fluidsynth_available, render_fluidsynth
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.generate import generate
 from violin_lightning.metrics.notes import note_f1, onset_f1

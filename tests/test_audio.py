@@ -17,7 +17,7 @@ from violin_lightning.data.audio import (
     render_violin,
 )
 from violin_lightning.data.score import Note, Score
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 
 SR = 24000
 HOP = 240  # 10 ms analysis hop

@@ -118,7 +118,7 @@ def test_the_scorer_reports_jerk_as_a_ratio_to_the_ground_truth():
 def test_the_synthetic_violinists_bones_are_rigid():
     """Every bone of a synthetic take keeps its length within 2 mm (std over the take), the neck to
     the head exactly (the head follows the chinrest at a fixed neck length)."""
-    from violin_lightning.data.scores import generate_melody
+    from violin_lightning.data.score.melody import generate_melody
     from violin_lightning.data.synthetic import synthesize_take
 
     for seed in (0, 3):

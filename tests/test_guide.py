@@ -11,7 +11,7 @@ from violin_lightning import instrument as ins
 from violin_lightning import skeleton as sk
 from violin_lightning.data.features import notes_array
 from violin_lightning.data.guide import guide_from_notes, tidy_transcription
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.metrics.notes import note_f1
 

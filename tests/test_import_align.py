@@ -18,7 +18,7 @@ from violin_lightning import skeleton as sk
 from violin_lightning.data.importers import synthetic_markers as sm
 from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
 from violin_lightning.data.importers.recording import ImportOptions, import_recording
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.data.take import Take
 

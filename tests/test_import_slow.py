@@ -10,7 +10,7 @@ from violin_lightning.data.importers import synthetic_markers as sm
 from violin_lightning.data.importers.marker_map import MarkerMap
 from violin_lightning.data.importers.recording import ImportOptions, import_recording
 from violin_lightning.data.importers.roundtrip import compare, joint_valid_mask
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.data.take import Take
 

@@ -10,7 +10,7 @@ import pytest
 from violin_lightning import export
 from violin_lightning import skeleton as sk
 from violin_lightning.data.rest_pose import rest_pose_arrays
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import performer_styles, rest, synthesize_take
 
 J = sk.JOINT_INDEX

@@ -9,7 +9,7 @@ import torch
 
 from violin_lightning import geometry
 from violin_lightning import skeleton as sk
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.metrics import body
 from violin_lightning.models.rigid import fit_skeleton, rigid_bones

@@ -11,15 +11,16 @@ import numpy as np
 import pretty_midi
 import pytest
 
-from violin_lightning.data import scores as S
 from violin_lightning.data.score import Note, Score
-from violin_lightning.data.scores import (
+from violin_lightning.data.score import corpus as C
+from violin_lightning.data.score import playable as P
+from violin_lightning.data.score.melody import generate_melody
+from violin_lightning.data.score.midi import score_from_midi
+from violin_lightning.data.score.playable import (
     ScoreError,
     ScoreWarning,
     double_stop_playable,
-    generate_melody,
     max_simultaneous,
-    score_from_midi,
     validate_score,
 )
 from violin_lightning.instrument import OPEN_STRINGS
@@ -120,7 +121,7 @@ def test_out_of_range_notes_are_transposed_by_octaves_with_a_warning():
     with pytest.warns(ScoreWarning, match="'bad'.*transposed by octaves.*3 note"):
         out = validate_score(sc)
     assert [n.pitch for n in out.notes] == [64, 98, 69, 66]  # 40+24, 110-12, 69, 30+36
-    assert all(S.VIOLIN_MIN <= n.pitch <= S.VIOLIN_MAX for n in out.notes)
+    assert all(P.VIOLIN_MIN <= n.pitch <= P.VIOLIN_MAX for n in out.notes)
     assert out.meta["validation"]["transposed by octaves into the violin's range"] == 3
 
 
@@ -143,7 +144,7 @@ def test_very_short_note_is_lengthened():
     sc = _score([(69, 0, 0.005, 80), (71, 0.5, 1.0, 80)])
     with pytest.warns(ScoreWarning, match="lengthened"):
         out = validate_score(sc)
-    assert out.notes[0].duration == pytest.approx(S.MIN_NOTE_S)
+    assert out.notes[0].duration == pytest.approx(P.MIN_NOTE_S)
 
 
 def test_overlaps_beyond_a_double_stop_are_trimmed_or_refused():
@@ -291,7 +292,7 @@ def test_melody_tempo_argument_sets_the_beat():
 def test_corpus_without_music21_raises_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "music21", None)
     with pytest.raises(ImportError, match=r"\[corpus\]"):
-        S.corpus_scores(tmp_path)
+        C.corpus_scores(tmp_path)
 
 
 @needs_music21
@@ -312,7 +313,7 @@ def test_part_to_score_ties_chords_grace_slurs_and_tempo_clamp():
     for el in (a, g, b1, b2, d, ch):
         part.append(el)
     part.insert(0, spanner.Slur(b1, d))
-    score, grace = S.part_to_score(part, part, "unit")
+    score, grace = C.part_to_score(part, part, "unit")
     assert grace == 1
     arr = score.as_array()
     want = np.array([[0.0, 0.3, 69], [0.3, 0.9, 72], [0.9, 1.2, 74], [1.2, 1.8, 62], [1.2, 1.8, 69]])
@@ -323,35 +324,35 @@ def test_part_to_score_ties_chords_grace_slurs_and_tempo_clamp():
 @needs_music21
 @pytest.mark.slow
 def test_corpus_scores_extracts_and_caches_a_few_parts(tmp_path, monkeypatch):
-    scores = S.corpus_scores(tmp_path, max_parts=2, progress=False)
+    scores = C.corpus_scores(tmp_path, max_parts=2, progress=False)
     assert len(scores) == 2
     for sc in scores:
         assert len(sc.notes) > 20
-        assert all(S.VIOLIN_MIN <= n.pitch <= S.VIOLIN_MAX and n.end > n.start for n in sc.notes)
+        assert all(P.VIOLIN_MIN <= n.pitch <= P.VIOLIN_MAX and n.end > n.start for n in sc.notes)
         assert max_simultaneous(sc) <= 2
         assert sc.meta["source"] == "music21"
     cached = sorted(tmp_path.glob("*.json"))
     assert cached and all(
-        json.loads(p.read_text())["extractor_version"] == S.CORPUS_EXTRACTOR_VERSION for p in cached
+        json.loads(p.read_text())["extractor_version"] == C.CORPUS_EXTRACTOR_VERSION for p in cached
     )
     assert not list(tmp_path.glob("*.tmp"))
 
     def no_parse(*a, **k):
         raise AssertionError("the cache was not used")
 
-    monkeypatch.setattr(S, "_extract_file", no_parse)
-    again = S.corpus_scores(tmp_path, max_parts=2, progress=False)
+    monkeypatch.setattr(C, "_extract_file", no_parse)
+    again = C.corpus_scores(tmp_path, max_parts=2, progress=False)
     assert [s.as_array().tolist() for s in again] == [s.as_array().tolist() for s in scores]
 
 
 @needs_music21
 @pytest.mark.slow
 def test_corpus_quartet_part_has_slurs_and_drops_grace_notes(tmp_path):
-    files = dict(S.corpus_violin_files())
+    files = dict(C.corpus_violin_files())
     rel = "mozart/k80/movement1.mxl"
     assert rel in files
     assert len(files) >= 50  # quartets, Bach, Corelli, Schumann
-    rec = S._extract_file(rel, files[rel])
+    rec = C._extract_file(rel, files[rel])
     assert rec["skipped"] == []
     names = [d["meta"]["part_name"] for d in rec["parts"]]
     assert names == ["Violin I", "Violin II"]

@@ -10,7 +10,7 @@ from violin_lightning import instrument as ins
 from violin_lightning import skeleton as sk
 from violin_lightning.data import synthetic as syn
 from violin_lightning.data.score import Note, Score
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.take import Take
 
 #: The fixed list of generated melodies the oracle is held to.
@@ -277,7 +277,7 @@ def test_make_dataset_from_midi_folder(tmp_path):
 @pytest.mark.slow
 def test_oracle_note_f1_on_corpus_parts(tmp_path_factory):
     pytest.importorskip("music21")
-    from violin_lightning.data.scores import corpus_scores
+    from violin_lightning.data.score.corpus import corpus_scores
     from violin_lightning.data.synthetic.dataset import excerpt
 
     parts = corpus_scores(tmp_path_factory.mktemp("corpus"), max_parts=6, progress=False)

@@ -26,7 +26,8 @@ import numpy as np
 
 from violin_lightning.data.audio import render_violin
 from violin_lightning.data.score import Note, Score
-from violin_lightning.data.scores import generate_melody, validate_score
+from violin_lightning.data.score.melody import generate_melody
+from violin_lightning.data.score.playable import validate_score
 from violin_lightning.data.take import MIDI_FILE, Take
 
 #: The demo's dataset (conf/data/synthetic.yaml with conf/experiment/demo.yaml), two short pieces.

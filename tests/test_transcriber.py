@@ -59,7 +59,7 @@ def test_orphan_frames_start_a_note_whose_attack_was_missed():
 
 def test_the_pitch_tracker_reads_synthesised_violin():
     from violin_lightning.data.features import notes_array
-    from violin_lightning.data.scores import generate_melody
+    from violin_lightning.data.score.melody import generate_melody
     from violin_lightning.data.synthetic import synthesize_take
     from violin_lightning.models.transcriber import track_notes
 

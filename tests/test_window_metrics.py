@@ -10,7 +10,7 @@ import torch
 
 from violin_lightning import geometry, instrument
 from violin_lightning.data.features import midi_rolls
-from violin_lightning.data.scores import generate_melody
+from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.metrics import functional as Fm
 from violin_lightning.metrics import notes

@@ -429,7 +429,8 @@ def render_audio(score: Score, backend: str = "numpy", **kw) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> None:
     """Render a generated melody (or a MIDI file) to a WAV file; ``--benchmark`` reports speed."""
-    from violin_lightning.data.scores import generate_melody, score_from_midi
+    from violin_lightning.data.score.melody import generate_melody
+    from violin_lightning.data.score.midi import score_from_midi
 
     ap = argparse.ArgumentParser(description="Render violin audio from a MIDI file or a generated melody.")
     ap.add_argument("--midi", help="MIDI file to render (default: a generated melody)")

@@ -2,7 +2,7 @@
 bow to play these notes, laid out on motion frames.
 
 :func:`guide_from_notes` plans with the synthetic violinist's own planners (:mod:`.synthetic`): the
-notes are checked and repaired like any score (:func:`~violin_lightning.data.scores.validate_score`:
+notes are checked and repaired like any score (:func:`~violin_lightning.data.score.playable.validate_score`:
 octave transposition into the violin's range, at most a double stop, ...; the repairs are counted in
 ``Guide.repairs``, never raised), grouped into events (:func:`~.synthetic.group_events`), fingered by
 :func:`~violin_lightning.instrument.plan_fingering` (Viterbi over string and hand position) and bowed
@@ -204,7 +204,7 @@ def tidy_transcription(notes: np.ndarray, fps: float) -> tuple[np.ndarray, dict[
 def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np.ndarray | None = None):
     """The notes inside the frames, as a validated :class:`Score`, and the repair counts."""
     from violin_lightning.data.score import Score
-    from violin_lightning.data.scores import ScoreError, ScoreWarning, validate_score
+    from violin_lightning.data.score.playable import ScoreError, ScoreWarning, validate_score
 
     end = n_frames / fps
     n = np.asarray(notes, np.float64).reshape(-1, 4)

@@ -10,6 +10,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from violin_lightning.data.score import Score
+from violin_lightning.data.score.corpus import corpus_scores
+from violin_lightning.data.score.melody import generate_melody
+from violin_lightning.data.score.midi import score_from_midi
 from violin_lightning.data.synthetic.performance import AUDIO_BACKENDS, synthesize_take
 
 
@@ -17,16 +20,14 @@ def _scores_for(
     source: str, n_pieces: int, piece_seconds: float, seed: int, cache_dir: Path | None
 ) -> list[Score]:
     """The dataset's pieces from ``source`` (see :func:`make_dataset`)."""
-    from violin_lightning.data import scores as scores_mod
-
     if source == "melody":
         return [
-            scores_mod.generate_melody(seed * 1000 + i, piece_seconds, name=f"melody_{seed:03d}_{i:03d}")
+            generate_melody(seed * 1000 + i, piece_seconds, name=f"melody_{seed:03d}_{i:03d}")
             for i in range(n_pieces)
         ]
     if source == "corpus":
         cache = cache_dir if cache_dir is not None else Path.home() / ".cache" / "violin_lightning" / "corpus"
-        parts = scores_mod.corpus_scores(cache, max_parts=n_pieces, progress=False)
+        parts = corpus_scores(cache, max_parts=n_pieces, progress=False)
         return [excerpt(p, piece_seconds) for p in parts[:n_pieces]]
     src = Path(source)
     if not src.is_dir():
@@ -36,7 +37,7 @@ def _scores_for(
     files = sorted([*src.glob("*.mid"), *src.glob("*.midi")])
     if not files:
         raise ValueError(f"{src}: no .mid/.midi files")
-    return [excerpt(scores_mod.score_from_midi(f), piece_seconds) for f in files[:n_pieces]]
+    return [excerpt(score_from_midi(f), piece_seconds) for f in files[:n_pieces]]
 
 
 def excerpt(score: Score, seconds: float) -> Score:
@@ -73,7 +74,7 @@ def make_dataset(
     """Write ``n_performers × n_pieces`` synthetic takes under ``out_dir`` (one directory per take,
     ``p{performer}_{piece}``, written with :meth:`Take.save`), with a progress bar.
 
-    ``source``: ``"melody"`` (seeded :func:`~violin_lightning.data.scores.generate_melody` pieces of
+    ``source``: ``"melody"`` (seeded :func:`~violin_lightning.data.score.melody.generate_melody` pieces of
     about ``piece_seconds``), ``"corpus"`` (music21 corpus violin parts, cut to ``piece_seconds``;
     needs the ``corpus`` extra; parts are cached under ``cache_dir``) or a directory of MIDI files.
     Every performer plays every piece; take ``(performer p, piece i)`` uses seed

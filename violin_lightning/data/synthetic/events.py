@@ -11,6 +11,7 @@ import numpy as np
 
 from violin_lightning import instrument as ins
 from violin_lightning.data.score import Note, Score
+from violin_lightning.data.score.playable import CHORD_TOLERANCE_S, ScoreWarning, validate_score
 from violin_lightning.data.synthetic.smooth import spline_noise
 from violin_lightning.data.synthetic.style import PerformerStyle
 
@@ -18,8 +19,6 @@ from violin_lightning.data.synthetic.style import PerformerStyle
 LEAD_IN_S = 0.3
 #: Silence after the last note (s).
 TAIL_S = 0.5
-#: Notes whose onsets lie this close form one double stop (s).
-CHORD_TOLERANCE_S = 0.03
 
 
 @dataclass
@@ -83,15 +82,13 @@ def rubato_warp(rng: np.random.Generator, times: np.ndarray, amount: float, t_en
 
 
 def playable_score(score: Score) -> Score:
-    """``score`` checked and repaired for the violin (:func:`~violin_lightning.data.scores.validate_score`,
+    """``score`` checked and repaired for the violin (:func:`~violin_lightning.data.score.playable.validate_score`,
     its repair warnings silenced); ``ValueError`` naming the piece when it has no notes."""
-    from violin_lightning.data import scores
-
     if not score.notes:
         raise ValueError(f"score {score.name!r} has no notes")
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", category=scores.ScoreWarning)
-        return scores.validate_score(score)
+        warnings.simplefilter("ignore", category=ScoreWarning)
+        return validate_score(score)
 
 
 def performed_events(

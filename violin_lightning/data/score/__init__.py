@@ -1,5 +1,16 @@
-"""A score: the notes a take plays, independent of where they came from (MIDI file, generated
-melody, corpus part)."""
+"""A score: the notes a take plays, independent of where they came from. This module holds the
+:class:`Score` and :class:`Note` types (and their MIDI and array forms); the modules beside it hold
+where scores come from and how they are made playable:
+
+* :mod:`.playable` — :func:`~.playable.validate_score` makes a score playable on a violin (range,
+  note lengths, at most a double stop on adjacent strings) or refuses it, naming the score and note;
+* :mod:`.midi` — :func:`~.midi.score_from_midi` reads the violin part of a MIDI file;
+* :mod:`.melody` — :func:`~.melody.generate_melody`, a seeded melody generator;
+* :mod:`.corpus` — :func:`~.corpus.corpus_scores`, violin parts of the music21 corpus.
+
+Every source goes through :func:`~.playable.validate_score`. Times are in seconds, pitches are MIDI
+note numbers, velocities are 1..127.
+"""
 
 from __future__ import annotations
 
@@ -42,13 +53,19 @@ class Score:
         return max((n.end for n in self.notes), default=0.0)
 
     def shifted(self, dt: float) -> Score:
-        return Score([replace(n, start=n.start + dt, end=n.end + dt) for n in self.notes], self.name, dict(self.meta))
+        return Score(
+            [replace(n, start=n.start + dt, end=n.end + dt) for n in self.notes], self.name, dict(self.meta)
+        )
 
     def to_pretty_midi(self, program: int = GM_VIOLIN) -> pretty_midi.PrettyMIDI:
         pm = pretty_midi.PrettyMIDI(initial_tempo=120.0)
         inst = pretty_midi.Instrument(program=program, name="violin")
         for n in self.notes:
-            inst.notes.append(pretty_midi.Note(velocity=int(n.velocity), pitch=int(n.pitch), start=float(n.start), end=float(n.end)))
+            inst.notes.append(
+                pretty_midi.Note(
+                    velocity=int(n.velocity), pitch=int(n.pitch), start=float(n.start), end=float(n.end)
+                )
+            )
         pm.instruments.append(inst)
         return pm
 
@@ -65,7 +82,9 @@ class Score:
     def as_array(self) -> np.ndarray:
         """``[N, 4]`` float64 array of (onset_s, offset_s, pitch_midi, velocity_1_127), the shared
         notes-array layout."""
-        return np.array([[n.start, n.end, n.pitch, n.velocity] for n in self.notes], dtype=np.float64).reshape(-1, 4)
+        return np.array(
+            [[n.start, n.end, n.pitch, n.velocity] for n in self.notes], dtype=np.float64
+        ).reshape(-1, 4)
 
     @classmethod
     def from_array(cls, notes: np.ndarray, name: str = "score", slur: np.ndarray | None = None) -> Score:
@@ -74,7 +93,10 @@ class Score:
         a = np.asarray(notes, dtype=np.float64).reshape(-1, 4)
         groups = np.full(len(a), -1) if slur is None else np.asarray(slur).reshape(-1)
         return cls(
-            [Note(int(round(p)), float(s), float(e), int(round(v)), int(g)) for (s, e, p, v), g in zip(a, groups)],
+            [
+                Note(int(round(p)), float(s), float(e), int(round(v)), int(g))
+                for (s, e, p, v), g in zip(a, groups)
+            ],
             name,
         )
 
