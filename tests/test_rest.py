@@ -24,6 +24,7 @@ def test_the_rest_pose_stands_in_the_rest_posture():
     """At its first frame the fixture's torso has neither turned nor breathed: every body joint of the
     rest posture is where the rest posture puts it, and the limbs have the rest posture's lengths."""
     joints = rest_pose_arrays(1)[0][0]
+    assert (np.linalg.norm(joints, axis=-1) > 0.1).all()  # every joint placed (none left at the origin)
     for name, p in rest.BODY_REST.items():
         np.testing.assert_allclose(joints[J[name]], p, atol=1e-12, err_msg=name)
     for side in ("l", "r"):

@@ -118,7 +118,6 @@ def rest_pose_arrays(n_frames: int = 60, fps: int = 60) -> tuple[np.ndarray, np.
     )
     psi = np.full(n_frames, np.deg2rad(ins.STRING_INCLINATION_DEG[BOW_STRING]))
     place_arms(joints, torso.R, psi, 1.0, ELBOW_RAISE)
-    assert np.isfinite(joints).all()
     return joints, bow, violin
 
 
