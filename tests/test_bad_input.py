@@ -97,6 +97,7 @@ CASES: list[Case] = [
     Case("violin-generate", (*GEN, "camera=foo"), "an unknown camera", "camera must be one of"),
     Case("violin-generate", (*GEN, "mode=foo"), "an unknown long-form mode", "mode must be one of autoregressive, inpaint"),
     Case("violin-generate", (*GEN, "overlap=0.7"), "an overlap over half a window", "overlap must be <= 0.5, got 0.7"),
+    Case("violin-generate", (*GEN, "blend=0.7"), "a cross-fade over half a window", "blend must be <= 0.5, got 0.7"),
     Case("violin-generate", (*GEN, "window=0"), "an empty window", "window must be >= 1, got 0"),
     Case("violin-generate", (*GEN, "window=2"), "a window shorter than the previous frames", "window=2 is too short"),
     Case("violin-generate", (*GEN, "batch_windows=0"), "no windows per round", "batch_windows must be >= 1, got 0"),

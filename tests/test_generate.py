@@ -125,6 +125,65 @@ def test_inpaint_cross_fade_matches_analytic_reference(batch_windows):
         np.testing.assert_allclose(call["prev"][0, :, 0, 0].numpy(), ref[s0 - N_PREV : s0], atol=1e-6)
 
 
+@pytest.mark.parametrize("n_frames,blend", [(75, 6), (75, 12), (40, 4), (20, 6)])
+def test_autoregressive_blend_matches_analytic_reference(n_frames, blend):
+    """Each window after the first starts ``blend`` frames before the previous one ends, is prefixed by the
+    ``n_prev`` output frames before its start, and the output cross-fades over the shared frames."""
+    s = StandIn()
+    lf = longform.generate_autoregressive(s, frame_mel(n_frames), 0, WINDOW, SETTINGS, blend=blend)
+    H = WINDOW - blend
+    starts = list(range(0, max(n_frames - blend, 1), H))
+    assert lf.starts == starts and lf.overlap == blend and lf.x.shape == (n_frames, sk.N_ROWS, 3)
+    assert starts[-1] + WINDOW >= n_frames
+    w = longform.raised_cosine(blend)
+    ref = np.zeros(n_frames)
+    for f in range(n_frames):
+        k = min(f // H, len(starts) - 1)
+        i = f - starts[k]
+        c_k = 0.001 * starts[k]
+        if k > 0 and i < blend:
+            c_prev = 0.001 * starts[k - 1]
+            ref[f] = g(np.float64(f)) + c_prev + w[i] * (c_k - c_prev)
+        else:
+            ref[f] = g(np.float64(f)) + c_k
+    np.testing.assert_allclose(lf.x[:, 3, 2], ref, atol=1e-6)
+    for k, st in enumerate(starts[1:], 1):
+        assert int(s.calls[k]["mel"][0, 0, 0]) == st
+        np.testing.assert_allclose(s.calls[k]["prev"][0, :, 3, 2].numpy(), ref[st - N_PREV : st], atol=1e-6)
+    assert lf.blends == [(st, min(st + blend, n_frames)) for st in starts[1:]]
+    assert lf.junctions == sorted({j for st in starts[1:] for j in (st, st + blend) if j < n_frames})
+
+
+def test_autoregressive_blend_zero_is_the_abutting_layout():
+    a = longform.generate_autoregressive(StandIn(), frame_mel(75), 0, WINDOW, SETTINGS)
+    b = longform.generate_autoregressive(StandIn(), frame_mel(75), 0, WINDOW, SETTINGS, blend=0)
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.starts == b.starts == [0, 24, 48, 72] and b.blends == [] and b.junctions == [24, 48, 72]
+    with pytest.raises(ValueError, match="blend must be 0..12"):
+        longform.generate_autoregressive(StandIn(), frame_mel(75), 0, WINDOW, SETTINGS, blend=13)
+
+
+@pytest.mark.parametrize("mode", ["autoregressive", "inpaint"])
+def test_guide_rows_stay_on_the_guide_through_the_cross_fade(mode):
+    """The stand-in's free prediction ignores the guide; the guide's rows must still be the guide's in
+    every output frame, blends included (the incoming window's rows are the guide's there too)."""
+    n = 75
+    mask = np.zeros((n, sk.N_ROWS), bool)
+    mask[:, 10:14] = True
+    value = np.zeros((n, sk.N_ROWS, 3), np.float32)
+    value[:, 10:14] = 0.5 + 0.01 * np.arange(n, dtype=np.float32)[:, None, None]
+    kw = {"blend": 8 / WINDOW} if mode == "autoregressive" else {"overlap": 8 / WINDOW}
+    lf = longform.generate_long(StandIn(), frame_mel(n), 0, WINDOW, SETTINGS, mode=mode, targets=(mask, value), **kw)
+    assert lf.overlap == 8 and lf.blends
+    np.testing.assert_allclose(lf.x[:, 10:14], value[:, 10:14], atol=1e-6)
+    f = np.arange(n)
+    k = np.minimum(f // (WINDOW - 8), len(lf.starts) - 1)
+    inside = np.ones(n, bool)
+    for a, b in lf.blends:
+        inside[a:b] = False
+    np.testing.assert_allclose(lf.x[inside, 5, 0], g(f[inside].astype(np.float64)) + 0.001 * np.asarray(lf.starts)[k[inside]], atol=1e-6)
+
+
 def test_raised_cosine_is_a_partition_of_unity():
     w = longform.raised_cosine(16)
     np.testing.assert_allclose(w + w[::-1], 1.0, atol=1e-12)

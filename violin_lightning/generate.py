@@ -56,7 +56,7 @@ def _replay(tmp: Path, a, how: str, x: np.ndarray, spec, seed: int) -> tuple[dic
 def generate(
     audio_path, ckpt, out_dir, performer: int = 0, sampler: str = "ddim", steps: int = 50, eta: float = 0.0,
     mode: str = "autoregressive", overlap: float = 0.5, seed: int = 0, device: str = "auto", a_ckpt=None,
-    video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16,
+    video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16, blend: float = 0.0,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
     t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None, skeleton: str = "planted",
 ) -> dict:
@@ -76,7 +76,7 @@ def generate(
         _say(msg)
 
     validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed,
-                                    guide, guide_mode, guide_rows, skeleton)  # fmt: skip
+                                    guide, guide_mode, guide_rows, skeleton, blend)  # fmt: skip
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     t0 = time.perf_counter()
     audio, sr, m, spec, (a, how), t = _load_inputs(audio_path, ckpt, device, window, guide_mode, a_ckpt, guide, t_ckpt, performer)
@@ -97,7 +97,7 @@ def generate(
     with atomic_output_dir(out_dir, overwrite) as tmp:
         t0 = time.perf_counter()
         lf = _sample_motion(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
-                            mode, overlap, int(batch_windows), plan, guide_mode, guide_rows, skeleton)  # fmt: skip
+                            mode, overlap, int(batch_windows), plan, guide_mode, guide_rows, skeleton, float(blend))  # fmt: skip
         timings["sample"] = time.perf_counter() - t0
         x = lf.x
         if not np.isfinite(x).all():
@@ -152,7 +152,7 @@ def _load_inputs(audio_path: Path, ckpt: Path, device: str, window, guide_mode: 
 
 def _sample_motion(
     m, mel: np.ndarray, performer: int, W: int, settings: SamplerSettings, mode: str, overlap: float, batch_windows: int,
-    plan, guide_mode: str, guide_rows: str, skeleton: str,
+    plan, guide_mode: str, guide_rows: str, skeleton: str, blend: float = 0.0,
 ):
     """M's long-form motion for the whole mel (:func:`~violin_lightning.models.longform.generate_long`),
     constrained to or snapped onto the guide ``plan`` when there is one, then fitted to one skeleton
@@ -160,7 +160,7 @@ def _sample_motion(
     targets = plan.targets(guide_rows) if plan is not None and guide_mode == "constrain" else None
     stream = guide_stream(plan, len(mel)) if plan is not None and m.hparams.get("guide_conditioning") else None
     lf = generate_long(m, mel, performer, W, settings, mode=mode, overlap=overlap, batch_windows=batch_windows,
-                       targets=targets, stream=stream)  # fmt: skip
+                       targets=targets, stream=stream, blend=blend)  # fmt: skip
     if plan is not None and guide_mode == "snap":
         lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
     if skeleton != "raw":  # one length per bone over the whole piece; the rows the guide set stay
@@ -216,6 +216,7 @@ def _run(cfg) -> dict:
     cli.checked(validate.check_generate, cfg)
     return generate(cfg.audio, cfg.ckpt, cfg.out, performer=int(cfg.performer), sampler=cfg.sampler, steps=int(cfg.steps),
                     eta=float(cfg.eta), mode=cfg.mode, overlap=float(cfg.overlap), seed=int(cfg.seed),
+                    blend=float(cfg.get("blend", 0.0)),
                     device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video), window=cfg.get("window"),
                     batch_windows=int(cfg.batch_windows), camera=str(cfg.camera), postfilter=bool(cfg.postfilter),
                     overwrite=bool(cfg.overwrite), guide=str(cfg.guide), t_ckpt=cfg.get("t_ckpt"),

@@ -253,7 +253,8 @@ def _device(name: str, device: Any) -> None:
 
 def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overlap: Any, performer: Any, window: Any,
                            batch_windows: Any, camera: str, seed: Any = 0, guide: str = "none",
-                           guide_mode: str = "constrain", guide_rows: str = "hands", skeleton: str = "planted") -> None:  # fmt: skip
+                           guide_mode: str = "constrain", guide_rows: str = "hands", skeleton: str = "planted",
+                           blend: Any = 0) -> None:  # fmt: skip
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
     :func:`violin_lightning.generate.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS
@@ -265,6 +266,7 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
     _number("seed", seed, integer=True, low=0)
     _choice("mode", mode, MODES)
     _number("overlap", overlap, low=0, low_open=True, high=0.5)
+    _number("blend", blend, low=0, high=0.5)
     _number("performer", performer, integer=True, low=0)
     _number("window", window, integer=True, low=1, allow_none=True)
     _number("batch_windows", batch_windows, integer=True, low=1)
@@ -287,7 +289,7 @@ def check_generate(cfg: DictConfig) -> None:
         _checkpoint("a_ckpt", cfg.a_ckpt, "A")
     check_generate_options(cfg.sampler, cfg.steps, cfg.eta, cfg.mode, cfg.overlap, cfg.performer, cfg.get("window"),
                            cfg.batch_windows, cfg.camera, cfg.get("seed", 0), cfg.guide, cfg.guide_mode, cfg.guide_rows,
-                           cfg.get("skeleton", "planted"))  # fmt: skip
+                           cfg.get("skeleton", "planted"), cfg.get("blend", 0))  # fmt: skip
     if cfg.guide == "midi":
         if not cfg.get("guide_midi"):
             raise InputError("guide=midi needs guide_midi=<a MIDI file of the notes the audio plays>")

@@ -138,16 +138,32 @@ def _check_targets(targets, F: int) -> None:
         raise InputError(f"the guide has {len(targets[0])} frames but the audio has {F}")
 
 
+def autoregressive_starts(n_frames: int, window: int, blend: int) -> list[int]:
+    """Window starts ``0, H, 2H, ...`` (``H = window − blend``) until the windows cover ``n_frames``."""
+    H = window - blend
+    return list(range(0, max(n_frames - blend, 1), H))
+
+
 def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings,
-                            targets=None, stream: np.ndarray | None = None) -> LongForm:  # fmt: skip
-    """Windows of ``window`` frames one after another, each conditioned on the last ``n_prev`` frames of
-    the previous one (the first with ``prev_mask`` False). ``mel [F, n_mels]`` log-mel (not normalised).
+                            targets=None, stream: np.ndarray | None = None, blend: int = 0) -> LongForm:  # fmt: skip
+    """Windows of ``window`` frames one after another, each conditioned on the last ``n_prev`` frames before
+    its start (the first with ``prev_mask`` False). ``mel [F, n_mels]`` log-mel (not normalised).
     ``targets``: a guide's ``(mask [F, 77], value [F, 77, 3])`` imposed at every denoising step;
-    ``stream``: its conditioning stream ``[F, 19]`` (an M trained with the guide as a condition)."""
-    F, W, npv = mel.shape[0], int(window), int(m.hparams.n_prev)
+    ``stream``: its conditioning stream ``[F, 19]`` (an M trained with the guide as a condition).
+
+    ``blend`` (``0 <= blend <= window // 2`` frames): each window after the first starts ``blend`` frames
+    before the previous one ends, and the output cross-fades (:func:`raised_cosine`) from the previous
+    window's frames to the new window's over those frames. The new window is still conditioned on the
+    ``n_prev`` frames before its start, so where a window's first frames do not continue the previous
+    window's velocity, the change is spread over the blend instead of landing on one frame. 0: windows
+    abut (the paper's layout)."""
+    F, W, npv, bl = mel.shape[0], int(window), int(m.hparams.n_prev), int(blend)
     _check_targets(targets, F)
-    starts = list(range(0, F, W))
-    out = np.zeros((len(starts) * W, sk.N_ROWS, 3), np.float32)
+    if not 0 <= bl <= W // 2:
+        raise ValueError(f"blend must be 0..{W // 2} frames for windows of {W} frames, got {bl}")
+    starts = autoregressive_starts(F, W, bl)
+    out = np.zeros((starts[-1] + W, sk.N_ROWS, 3), np.float32)
+    w = raised_cosine(bl)[:, None, None].astype(np.float32)
     evals = m.sampling_evaluations(settings.sampler, settings.steps)
     with _bar(len(starts) * evals, f"autoregressive, {len(starts)} windows", settings.progress) as bar:
         for k, s in enumerate(starts):
@@ -164,8 +180,16 @@ def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, set
                 cons = (torch.from_numpy(cm)[None], torch.from_numpy(cv)[None])
             x0, _ = _sample(m, settings, mw[None], performer, [k], bar, prev=prev, prev_mask=pmask,
                             mask=torch.from_numpy(valid)[None], constraint=cons, guide=_stream_windows(stream, [s], W))  # fmt: skip
-            out[s : s + W] = x0[0]
-    return LongForm(out[:F], "autoregressive", W, 0, starts, junctions=starts[1:], rounds=len(starts))
+            if k > 0 and bl > 0:
+                out[s : s + bl] = (1.0 - w) * out[s : s + bl] + w * x0[0, :bl]
+                out[s + bl : s + W] = x0[0, bl:]
+            else:
+                out[s : s + W] = x0[0]
+    if bl == 0:
+        return LongForm(out[:F], "autoregressive", W, 0, starts, junctions=starts[1:], rounds=len(starts))
+    junctions = sorted({j for s in starts[1:] for j in (s, s + bl) if j < F})
+    blends = [(s, min(s + bl, F)) for s in starts[1:] if s < F]
+    return LongForm(out[:F], "autoregressive", W, bl, starts, junctions=junctions, blends=blends, rounds=len(starts))
 
 
 def generate_inpaint(
@@ -215,8 +239,12 @@ def generate_inpaint(
                 s = starts[k]
                 if k == 0:
                     out[s : s + W] = x0[b]
-                else:
-                    out[s : s + ov] = (1.0 - w) * out[s : s + ov] + w * free[b, :ov]
+                else:  # the guide's rows are the guide's in both windows, so they stay on it through the blend
+                    inc = free[b, :ov]
+                    if targets is not None:
+                        gm = _targets_window(targets, s, ov)
+                        inc = np.where(gm[0], gm[1], inc)
+                    out[s : s + ov] = (1.0 - w) * out[s : s + ov] + w * inc
                     out[s + ov : s + W] = x0[b, ov:]
     junctions = sorted({j for s in starts[1:] for j in (s, s + ov) if j < F})
     blends = [(s, min(s + ov, F)) for s in starts[1:] if s < F]
@@ -225,12 +253,15 @@ def generate_inpaint(
 
 def generate_long(
     m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings, mode: str = "autoregressive",
-    overlap: float = 0.5, batch_windows: int = 16, targets=None, stream: np.ndarray | None = None,
+    overlap: float = 0.5, batch_windows: int = 16, targets=None, stream: np.ndarray | None = None, blend: float = 0.0,
 ) -> LongForm:
     """Long-form motion for ``mel [F, n_mels]`` in ``mode`` ("autoregressive" or "inpaint"; ``overlap``
-    is a fraction of the window in (0, 0.5]); ``targets``: a guide's rows, imposed while sampling."""
+    is a fraction of the window in (0, 0.5]); ``targets``: a guide's rows, imposed while sampling;
+    ``blend``: the autoregressive windows' cross-fade (:func:`generate_autoregressive`), a fraction of the
+    window in [0, 0.5]."""
     if mode == "autoregressive":
-        return generate_autoregressive(m, mel, performer, window, settings, targets, stream)
+        bl = min(int(round(float(blend) * window)), window // 2)
+        return generate_autoregressive(m, mel, performer, window, settings, targets, stream, bl)
     if mode == "inpaint":
         ov = max(1, min(int(round(float(overlap) * window)), window // 2))
         return generate_inpaint(m, mel, performer, window, ov, settings, batch_windows, targets, stream)
