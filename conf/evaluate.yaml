@@ -25,9 +25,8 @@ skeleton: raw
 # The A that scores ARD; null = the A stored in M's checkpoint. judge_a: a second A (another seed).
 a_ckpt: null
 judge_a_ckpt: null
-sampler: ddim
-steps: 50
-eta: 0.0
+# The sampler (sampler, steps, eta) is set in task/evaluate.yaml, so that an experiment's
+# task_experiment/evaluate/<experiment>.yaml may change it (experiment=paper: DDPM over all 1,000 steps).
 seeds: [0]
 # The split scored: test (the table), or val (choosing settings without looking at the test pieces).
 split: test

@@ -62,7 +62,7 @@ def evaluate(cfg: DictConfig) -> dict:
     import lightning as L
     from torch.utils.data import DataLoader, Subset
 
-    from violin_lightning.metrics.table import format_table, write_table
+    from violin_lightning.metrics.table import format_table, sampler_protocol, write_table
     from violin_lightning.models.baselines import PoseBaseline
 
     L.seed_everything(int(cfg.seed), workers=True)
@@ -132,11 +132,8 @@ def evaluate(cfg: DictConfig) -> dict:
         rows.append(row)
         group_rows += groups
     rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
-    sampler = sampling["sampler"].upper()
     protocol = {
-        "sampler": f"{sampler}-{sampling['steps']} (eta {sampling['eta']})" if sampler == "DDIM"
-        else f"{sampler}-{first.hparams.timesteps}",
-        "steps": sampling["steps"] if sampler == "DDIM" else int(first.hparams.timesteps),
+        **sampler_protocol(sampling["sampler"], sampling["steps"], sampling["eta"], int(first.hparams.timesteps)),
         "seeds": seeds, "split": split, "n_windows": n_win, "window_frames": int(dm.window), "fps": float(dm.fps),
         "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by (seed, window index)",
         "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}), "ard_model": str(a.checkpoint_path),

@@ -32,6 +32,7 @@ __all__ = [
     "write_table",
     "read_table",
     "protocol_path",
+    "sampler_protocol",
 ]
 
 GROUND_TRUTH = "Ground truth"
@@ -39,6 +40,21 @@ MISSING = "–"
 #: What every results table states (``docs/paper.md``): sampler, its steps, the seed(s), the number of
 #: test windows, and which A scored the ARD.
 PROTOCOL_KEYS: tuple[str, ...] = ("sampler", "steps", "seeds", "n_windows", "ard_model")
+
+
+def sampler_protocol(sampler: str, steps: int, eta: float, timesteps: int) -> dict[str, Any]:
+    """The protocol's ``sampler`` and ``steps`` entries for a table whose motion ``M.sample`` drew with
+    ``sampler`` ("ddim": ``steps`` network evaluations at ``eta``; "ddpm": every one of M's
+    ``timesteps``, whatever ``steps`` says): ``{"sampler": "DDIM-50 (eta 0.0)", "steps": 50}`` or
+    ``{"sampler": "DDPM-1000", "steps": 1000}``."""
+    name = str(sampler).lower()
+    if name == "ddim":
+        return {"sampler": f"DDIM-{int(steps)} (eta {float(eta)})", "steps": int(steps)}
+    if name == "ddpm":
+        return {"sampler": f"DDPM-{int(timesteps)}", "steps": int(timesteps)}
+    raise ValueError(f"results table: unknown sampler {sampler!r} (ddim or ddpm)")
+
+
 #: Default number format: 4 significant digits, like the paper's Table 1 (0.0238, 0.000193, 257).
 DEFAULT_FORMAT = ".4g"
 
