@@ -54,6 +54,7 @@ from torchmetrics.classification import BinaryF1Score
 
 from violin_lightning import skeleton
 from violin_lightning.metrics.classes import TranscriptionMeasures
+from violin_lightning.models.components.compute import compile_trunk
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.rolls import roll_losses, roll_probabilities
@@ -190,6 +191,7 @@ class AudioGeneratorModule(L.LightningModule):
         velocity_stats_batches: int = 16,
         log_media: bool = True,
         media_sample_rate: int = 16000,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         rows = _plain_rows(skeleton.A_INPUT_ROWS if input_rows is None else input_rows)
@@ -210,7 +212,7 @@ class AudioGeneratorModule(L.LightningModule):
             onset_threshold=float(onset_threshold), frame_threshold=float(frame_threshold),
             lr=float(lr), weight_decay=float(weight_decay), warmup_steps=int(warmup_steps),
             velocity_stats_batches=int(velocity_stats_batches), log_media=bool(log_media),
-            media_sample_rate=int(media_sample_rate),
+            media_sample_rate=int(media_sample_rate), compile=bool(compile),
         )  # fmt: skip
         self.save_hyperparameters(hp)
 
@@ -395,6 +397,10 @@ class AudioGeneratorModule(L.LightningModule):
             std = (s_ssq / s_count - mean**2).clamp_min(0).sqrt()
             self.string_normalizer.set_stats(mean.float(), std.float(), eps=1e-3)
         return count
+
+    def configure_model(self) -> None:
+        """``model.compile=true``: compile the transformer trunk in place (``state_dict`` keys unchanged)."""
+        compile_trunk(self.transformer, bool(self.hparams.get("compile", False)))
 
     def setup(self, stage: str) -> None:
         """At fit start, copy the input-row statistics from ``trainer.datamodule.stats`` and estimate

@@ -130,6 +130,7 @@ from violin_lightning import skeleton
 from violin_lightning.data.guide import N_FEATURES as GUIDE_FEATURES
 from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.metrics.scorer import MotionScorer
+from violin_lightning.models.components.compute import compile_trunk, fp32_sampling
 from violin_lightning.models.components.embeddings import TimestepEmbedding, sinusoidal_positions
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
@@ -442,6 +443,7 @@ class MotionDiffusionModule(L.LightningModule):
         guide_jitter: float = 0.0,
         contact_weight: float = 0.0,
         bow_contact_weight: float = 0.0,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         if ard_weighting not in ARD_WEIGHTINGS:
@@ -466,7 +468,7 @@ class MotionDiffusionModule(L.LightningModule):
             oracle_measures=bool(oracle_measures),
             noise_seed=None if noise_seed is None else int(noise_seed), guide_conditioning=bool(guide_conditioning),
             guide_dropout=float(guide_dropout), guide_jitter=float(guide_jitter), contact_weight=float(contact_weight),
-            bow_contact_weight=float(bow_contact_weight),
+            bow_contact_weight=float(bow_contact_weight), compile=bool(compile),
         )  # fmt: skip
         self.save_hyperparameters(hp)
         self.fps = hp["fps"]
@@ -650,6 +652,11 @@ class MotionDiffusionModule(L.LightningModule):
         if self._needs_a() and self._audio_generator is None:
             self.load_audio_generator()
 
+    def configure_model(self) -> None:
+        """``model.compile=true``: compile the skip-transformer trunk in place (the training step's and
+        the sampler's network evaluations run through it; ``state_dict`` keys are unchanged)."""
+        compile_trunk(self.net.trunk, bool(self.hparams.get("compile", False)))
+
     def on_validation_epoch_start(self) -> None:
         # EMAWeightAveraging copies M at its own setup, before ours; until its first update its
         # buffers hold the initial (identity) statistics. The swap at the start of validation then
@@ -794,6 +801,7 @@ class MotionDiffusionModule(L.LightningModule):
         return losses["loss"]
 
     # ------------------------------------------------------------------ sampling
+    @fp32_sampling  # float32 even under bf16-mixed autocast (validation sampling under trainer=gpu)
     @torch.no_grad()
     def sample(
         self,
