@@ -398,13 +398,15 @@ class AudioGeneratorModule(L.LightningModule):
             self.string_normalizer.set_stats(mean.float(), std.float(), eps=1e-3)
         return count
 
-    def configure_model(self) -> None:
-        """``model.compile=true``: compile the transformer trunk in place (``state_dict`` keys unchanged)."""
-        compile_trunk(self.transformer, bool(self.hparams.get("compile", False)))
+    def apply_compile(self) -> bool:
+        """``model.compile=true``: compile the transformer trunk in place (``state_dict`` keys unchanged);
+        called at every stage's setup. Returns whether it is compiled."""
+        return compile_trunk(self.transformer, bool(self.hparams.get("compile", False)))
 
     def setup(self, stage: str) -> None:
         """At fit start, copy the input-row statistics from ``trainer.datamodule.stats`` and estimate
-        the velocity-feature scale on training batches."""
+        the velocity-feature scale on training batches. Every stage: ``model.compile``."""
+        self.apply_compile()
         if stage != "fit":
             return
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None

@@ -634,7 +634,8 @@ class MotionDiffusionModule(L.LightningModule):
 
     def setup(self, stage: str) -> None:
         """At fit start: copy the statistics from ``trainer.datamodule.stats``, check the data layout,
-        and load and check A when it is needed (see the module docstring)."""
+        and load and check A when it is needed (see the module docstring). Every stage: ``model.compile``."""
+        self.apply_compile()
         if stage != "fit":
             return
         dm = getattr(self.trainer, "datamodule", None)
@@ -652,10 +653,11 @@ class MotionDiffusionModule(L.LightningModule):
         if self._needs_a() and self._audio_generator is None:
             self.load_audio_generator()
 
-    def configure_model(self) -> None:
+    def apply_compile(self) -> bool:
         """``model.compile=true``: compile the skip-transformer trunk in place (the training step's and
-        the sampler's network evaluations run through it; ``state_dict`` keys are unchanged)."""
-        compile_trunk(self.net.trunk, bool(self.hparams.get("compile", False)))
+        the sampler's network evaluations run through it; ``state_dict`` keys are unchanged). Called at
+        every stage's setup (after EMA has copied the eager module); returns whether it is compiled."""
+        return compile_trunk(self.net.trunk, bool(self.hparams.get("compile", False)))
 
     def on_validation_epoch_start(self) -> None:
         # EMAWeightAveraging copies M at its own setup, before ours; until its first update its
