@@ -27,6 +27,25 @@ def _busy(t) -> float:
     return t.user + t.system + getattr(t, "nice", 0.0) + getattr(t, "irq", 0.0) + getattr(t, "softirq", 0.0)
 
 
+class Window:
+    """The other processes' CPU share over a window of time that is not one function call (e.g. the
+    steps inside a ``Trainer.fit``): ``start()`` then ``stop() -> Timing``."""
+
+    def __init__(self) -> None:
+        self._me = psutil.Process(os.getpid())
+        self._n = psutil.cpu_count() or 1
+        self._t0 = None
+
+    def start(self) -> None:
+        self._sys0, self._me0, self._t0 = _busy(psutil.cpu_times()), self._me.cpu_times(), time.perf_counter()
+
+    def stop(self) -> Timing:
+        dt = time.perf_counter() - self._t0
+        sys1, me1 = _busy(psutil.cpu_times()), self._me.cpu_times()
+        mine = (me1.user - self._me0.user) + (me1.system - self._me0.system)
+        return Timing(dt, max(0.0, (sys1 - self._sys0) - mine) / (dt * self._n), 1)
+
+
 def measure(fn: Callable[[], object], max_other_share: float = 0.15, tries: int = 3) -> Timing:
     """Time ``fn()``; repeat (up to ``tries``) while other processes used more than ``max_other_share``
     of the cores; return the best run with the lowest contention."""
