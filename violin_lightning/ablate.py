@@ -9,6 +9,10 @@
    rows when T (``runs/t/latest.ckpt``, ``make train-t``) exists (:func:`guided_rows`).
 
 Usage: ``python -m violin_lightning.ablate experiment=demo [--lambdas 0,1.0] [hydra overrides]``.
+
+On a cluster, ``hydra/launcher=submitit_slurm`` (docs/cluster.md) sends phase 1, each arm and the
+evaluation as SLURM jobs (phase 1 and the evaluation as one-job multiruns). Every job is given absolute
+paths (``paths.root_dir``, the phase-1 checkpoint, the sweep folder): none depends on its working directory.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from violin_lightning import utils
+from violin_lightning.launcher import launcher_active, pin_paths
 from violin_lightning.train import CONFIG_PATH
 
 PAPER_LAMBDAS = "0,1.0"
@@ -44,6 +49,14 @@ def _bin(name: str) -> str:
 def run(cmd: list[str]) -> None:
     print("+", " ".join(shlex.quote(c) for c in cmd), flush=True)
     subprocess.run(cmd, check=True)
+
+
+def hydra_job(exe: str, overrides: list[str], out_dir: Path) -> list[str]:
+    """The command of one Hydra run writing to ``out_dir``: a plain run, or, when ``overrides`` choose a
+    launcher (``hydra/launcher=submitit_slurm``), a one-job multirun through it into the same folder."""
+    if launcher_active(overrides):
+        return [_bin(exe), "-m", *overrides, f"hydra.sweep.dir={out_dir}", "hydra.sweep.subdir=."]
+    return [_bin(exe), *overrides, f"hydra.run.dir={out_dir}"]
 
 
 def compose_m(overrides: list[str]):
@@ -92,19 +105,24 @@ def guided_rows(arms: dict[str, Path], main_arm: str) -> dict:
 
 def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retrain: bool = False,
            evaluate: bool = True, guided: bool = True) -> Path:
+    overrides = [o for o in pin_paths(overrides) if not o.startswith(("hydra.run.dir=", "hydra.sweep."))]
     cfg = compose_m(overrides)
     switch = int(cfg.callbacks.two_phase.switch_step)
     runs = Path(cfg.paths.runs_dir)
-    phase1 = Path(phase1) if phase1 else Path(cfg.callbacks.two_phase.link)
+    phase1 = (Path(phase1) if phase1 else Path(cfg.callbacks.two_phase.link)).absolute()
+    sweep = runs / "m" / "ablate" / time.strftime("%Y-%m-%d_%H-%M-%S")
     if retrain or not phase1.exists():
         print(f"phase 1: λ_ARD = 0 for {switch} steps -> {phase1}", flush=True)
-        run([_bin("violin-train-m"), *overrides, f"trainer.max_steps={switch}", "model.lambda_ard=0", "link_name=null"])
+        ov1 = [*overrides, f"trainer.max_steps={switch}", "model.lambda_ard=0", "link_name=null"]
+        if launcher_active(overrides):
+            run(hydra_job("violin-train-m", ov1, sweep / "phase1"))
+        else:  # the run folder of a plain violin-train-m, as before
+            run([_bin("violin-train-m"), *ov1])
         if not phase1.exists():
             raise FileNotFoundError(f"{phase1}: phase 1 finished but wrote no phase1-end checkpoint")
     else:
         print(f"phase 1: reusing {phase1}", flush=True)
 
-    sweep = runs / "m" / "ablate" / time.strftime("%Y-%m-%d_%H-%M-%S")
     run([
         _bin("violin-train-m"), "-m", *overrides, f"model.lambda_ard={lambdas}", f"ckpt_path={phase1.resolve()}",
         "link_name=null", f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=lambda_ard_${model.lambda_ard}",
@@ -132,8 +150,7 @@ def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retra
         else:
             print(f"guided rows: none ({'not asked for' if not guided else f'no T at {t_ckpt}; make train-t'})", flush=True)
         OmegaConf.save(OmegaConf.create(rows), spec)
-        run([_bin("violin-evaluate"), *overrides, f"ckpt={spec}", f"out={sweep / 'table'}",
-             f"hydra.run.dir={sweep / 'evaluate'}"])  # fmt: skip
+        run(hydra_job("violin-evaluate", [*overrides, f"ckpt={spec}", f"out={sweep / 'table'}"], sweep / "evaluate"))
     return sweep
 
 
@@ -146,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-evaluate", action="store_true", help="train the arms only")
     p.add_argument("--no-guided", action="store_true", help="leave the guided rows out of the table")
     p.add_argument("overrides", nargs="*", help="Hydra overrides for violin-train-m, e.g. experiment=demo")
-    a = p.parse_args(argv)
+    a = p.parse_intermixed_args(argv)  # options and Hydra overrides in any order
     os.environ.setdefault("HYDRA_FULL_ERROR", "1")
     sweep = ablate(a.overrides, grid_lambdas() if a.grid else a.lambdas, a.phase1, a.retrain_phase1, not a.no_evaluate,
                    not a.no_guided)

@@ -13,7 +13,9 @@ writer, and ``study.json`` records the wall time of each stage):
             clean or a jittered training guide), the contact losses in training, and λ_ARD on top.
 
 Usage: ``python -m violin_lightning.study [--experiment demo] [--only seeds scaling levers]
-[--runs-dir runs/study] [--steps 1800]``; it needs A, the judge A and T (``make demo`` trains them).
+[--runs-dir runs] [--steps 1800] [hydra overrides]``; it needs A, the judge A and T (``make demo`` trains
+them). Hydra overrides after the options go to every run, e.g. ``hydra/launcher=submitit_slurm`` to train
+and score on a cluster (docs/cluster.md); every run is given absolute paths.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from violin_lightning.ablate import _bin, default_guide, default_skeleton, run
+from violin_lightning.ablate import default_guide, default_skeleton, hydra_job, run
+from violin_lightning.launcher import pin_paths
 from violin_lightning.models.guidance import guide_label
 
 STAGES = ("seeds", "scaling", "levers")
@@ -41,9 +44,9 @@ def train_m(name: str, root: Path, overrides: list[str], steps: int, extra: list
     if ckpt.exists():
         print(f"[study] {name}: reusing {ckpt}", flush=True)
         return ckpt
-    run([_bin("violin-train-m"), *overrides, f"trainer.max_steps={steps}", f"callbacks.two_phase.switch_step={steps}",
-         "model.lambda_ard=0", "link_name=null", "callbacks.two_phase.link=null", f"hydra.run.dir={root / name}",
-         *extra])  # fmt: skip
+    run(hydra_job("violin-train-m", [*overrides, f"trainer.max_steps={steps}", f"callbacks.two_phase.switch_step={steps}",
+                                     "model.lambda_ard=0", "link_name=null", "callbacks.two_phase.link=null", *extra],
+                  root / name))  # fmt: skip
     return ckpt
 
 
@@ -51,7 +54,7 @@ def score(rows: dict, root: Path, name: str, overrides: list[str]) -> Path:
     """Score ``rows`` (``violin-evaluate`` arms) into ``root/name.md``; returns the CSV."""
     spec = root / f"{name}.arms.yaml"
     OmegaConf.save(OmegaConf.create(rows), spec)
-    run([_bin("violin-evaluate"), *overrides, f"ckpt={spec}", f"out={root / name}", f"hydra.run.dir={root / (name + '_run')}"])
+    run(hydra_job("violin-evaluate", [*overrides, f"ckpt={spec}", f"out={root / name}"], root / (name + "_run")))
     return (root / name).with_suffix(".csv")
 
 
@@ -132,11 +135,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="+", choices=STAGES, help="run only these stages")
     p.add_argument("--runs-dir", default="runs", help="where A, the judge A and T are (default: runs)")
     p.add_argument("--steps", type=int, default=1800, help="M's training steps at equal compute (default 1800)")
-    a = p.parse_args(argv)
-    runs = Path(a.runs_dir)
+    p.add_argument("overrides", nargs="*", help="Hydra overrides for every run, e.g. hydra/launcher=submitit_slurm")
+    a = p.parse_intermixed_args(argv)  # options and Hydra overrides in any order
+    runs = Path(a.runs_dir).absolute()
     root = runs / "study"
     root.mkdir(parents=True, exist_ok=True)
-    ov = [f"experiment={a.experiment}", f"paths.runs_dir={runs}"]
+    ov = pin_paths([f"experiment={a.experiment}", f"paths.runs_dir={runs}", *a.overrides])
     for need in ("a/latest.ckpt", "a/judge.ckpt", "t/latest.ckpt"):
         if not (runs / need).exists():
             print(f"study: error: {runs / need} does not exist; run `make demo` first", file=sys.stderr)
