@@ -75,7 +75,7 @@ test: setup ## Run the default test suite (under ~10 minutes on 2 cores)
 test-full: setup ## Run every test, slow ones included
 	$(VENV)/bin/pytest -q -m "slow or not slow"
 
-bench: setup ## Run the benchmarks (speed, memory) and print their tables
+bench: setup ## Run the benchmarks (speed, memory, training throughput and MFU) and print their tables; ARGS="train" for one
 	$(PY) -m benchmarks.run $(ARGS)
 
 lint: setup ## ruff check (the rules in pyproject.toml)
@@ -85,7 +85,7 @@ format: setup ## Apply ruff's fixes and formatting
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
-gpu-check: setup ## The paper config's first steps at full size on a GPU: step time and memory
+gpu-check: setup ## The paper config's first steps at full size on a GPU: ms/step, samples/s, peak memory, MFU (< 5 min)
 	$(PY) -m violin_lightning.gpu_check $(ARGS)
 
 clean: ## Remove caches, runs and build artefacts (keeps .venv and data)
