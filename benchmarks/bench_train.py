@@ -142,7 +142,8 @@ def bench_case(case: str, batch_size: int, steps: int, tries: int, max_other: fl
     task, exp = case.split(":")
     out = root / case.replace(":", "_")
     cfg = compose_task(task, exp, [f"paths.root_dir={out}", f"paths.output_dir={out}", "data.num_workers=0",
-                                   "data.persistent_workers=false", "data.pin_memory=false", "trainer=cpu"])  # fmt: skip
+                                   "data.persistent_workers=false", "data.pin_memory=false", "trainer=cpu",
+                                   *(["model.lambda_ard=0"] if task == "m" else [])])  # phase 1: no A  # fmt: skip
     torch.manual_seed(0)
     module = build(task, cfg)
     batch = random_batch(cfg, batch_size)
