@@ -16,6 +16,7 @@ Public API::
     load_m(path, device="cpu") -> MotionDiffusionModule        # eval mode, no grad, EMA weights
     load_a(path, device="cpu", layout=None) -> AudioGeneratorModule
     load_t(path, device="cpu") -> TranscriberModule              # the transcriber of guided generation
+    upgrade_hparams(hp, kind, path) -> dict                     # renamed hyperparameters -> the current names
     data_spec(m, window=None) -> DataSpec                       # fps, window, mel settings of M's data
     find_a(m, a_ckpt=None) -> (AudioGeneratorModule | None, message)
     resolve_device("auto" | "cpu" | "cuda" | ...) -> torch.device
@@ -36,6 +37,20 @@ from violin_lightning.errors import CheckpointError
 
 #: Hyperparameters an M checkpoint must hold.
 M_REQUIRED = ("n_prev", "n_mels", "timesteps", "n_performers", "fps")
+#: Hyperparameters renamed since earlier versions, per kind of checkpoint: ``{old name: current name}``.
+#: ``velocity_weight`` meant MIDI loudness in A and motion velocity in M; ``velocity_stats_batches`` also
+#: set the string-feature statistics.
+RENAMED_HPARAMS = {
+    "A": {"velocity_weight": "midi_velocity_weight", "velocity_stats_batches": "feature_stats_batches"},
+    "M": {"velocity_weight": "motion_velocity_weight"},
+}
+#: Options that earlier versions had and this one does not, per kind of checkpoint: ``{name: the value
+#: this version always has, from the other hyperparameters}``. A checkpoint that stores that value loads
+#: without the option; any other value is refused.
+RETIRED_HPARAMS = {
+    "A": {"input_mlp": lambda hp: True},  # the input projection is always Linear -> GELU -> Linear
+    "M": {"fusion_heads": lambda hp: hp.get("n_heads")},  # the motion-to-mel attention has n_heads heads
+}
 
 
 def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
@@ -107,6 +122,27 @@ def read_resume_checkpoint(path: os.PathLike | str, what: str = "ckpt_path") -> 
         raise CheckpointError(f"{err}{offer}") from None
 
 
+def upgrade_hparams(hp: dict, kind: str, path: os.PathLike | str) -> dict:
+    """A copy of the hyperparameters ``hp`` of a ``kind`` ("A", "M" or "T") checkpoint at ``path`` with the
+    old names of :data:`RENAMED_HPARAMS` replaced by the current ones, in their place, and the options of
+    :data:`RETIRED_HPARAMS` dropped. A :class:`CheckpointError` names the file and the key when the
+    checkpoint holds both a renamed key and its new name, or a retired option at another value than the
+    one this version always has."""
+    renamed = RENAMED_HPARAMS.get(kind, {})
+    both = [f"{old} and {new}" for old, new in renamed.items() if old in hp and new in hp]
+    if both:
+        raise CheckpointError(f"{kind} checkpoint {path} holds the renamed hyperparameter and its new name: {'; '.join(both)}")
+    out = {renamed.get(k, k): v for k, v in hp.items()}
+    for name, always in RETIRED_HPARAMS.get(kind, {}).items():
+        if name in out and out[name] != (want := always(out)):
+            raise CheckpointError(
+                f"{kind} checkpoint {path} was trained with {name}={out[name]!r}, an option this version no longer "
+                f"has (it always uses {name}={want!r}); load it with the version that trained it"
+            )
+        out.pop(name, None)
+    return out
+
+
 def checkpoint_kind(ckpt: dict) -> str | None:
     """``"A"`` (an AudioGeneratorModule checkpoint), ``"M"`` (a MotionDiffusionModule one), ``"T"`` (a
     TranscriberModule one) or None."""
@@ -149,7 +185,7 @@ def load_m(path: os.PathLike | str, device: str | torch.device = "cpu"):
     path = Path(path)
     ckpt = read_checkpoint(path, "M checkpoint")
     _refuse_kind(path, checkpoint_kind(ckpt), "M")
-    hp = dict(ckpt["hyper_parameters"])
+    hp = upgrade_hparams(ckpt["hyper_parameters"], "M", path)
     accepted = set(inspect.signature(MotionDiffusionModule.__init__).parameters) - {"self"}
     unknown = sorted(set(hp) - accepted)
     if unknown:
@@ -189,8 +225,9 @@ def load_t(path: os.PathLike | str, device: str | torch.device = "cpu"):
     path = Path(path)
     ckpt = read_checkpoint(path, "T checkpoint")
     _refuse_kind(path, checkpoint_kind(ckpt), "T")
+    hp = upgrade_hparams(ckpt["hyper_parameters"], "T", path)
     try:
-        t = TranscriberModule(**ckpt["hyper_parameters"])
+        t = TranscriberModule(**hp)
         t.load_state_dict(ckpt["state_dict"], strict=True)
     except (RuntimeError, ValueError, TypeError) as err:
         raise CheckpointError(f"T checkpoint {path} does not match TranscriberModule: {err}") from None

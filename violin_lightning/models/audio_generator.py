@@ -55,6 +55,7 @@ from torchmetrics.classification import BinaryF1Score
 from violin_lightning import skeleton
 from violin_lightning.metrics.classes import TranscriptionMeasures
 from violin_lightning.models.components.compute import compile_trunk
+from violin_lightning.models.components.hparams import optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.rolls import roll_losses, roll_probabilities
@@ -72,6 +73,17 @@ CHECKPOINT_KEY = "audio_generator"
 LAYOUT_KEYS = ("joints", "n_rows", "pitch_min", "pitch_max", "fps")
 #: Lower bound of the velocity-feature RMS (normalised units per frame).
 VELOCITY_STD_FLOOR = 1e-3
+
+
+#: The type of each of A's hyperparameters (:func:`plain_hparams`), in the order of its arguments.
+_HPARAM_KINDS = dict(
+    d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
+    max_len=int, attn_window=optional(int), pitch_min=int, pitch_max=int, fps=float, input_rows=list,
+    use_velocity_features=bool, string_features=bool, pitch_candidates=bool, candidate_sigma=float,
+    gate_velocity=bool, onset_weight=float, frame_weight=float, midi_velocity_weight=float,
+    onset_pos_weight=float, onset_threshold=float, frame_threshold=float, lr=float, weight_decay=float,
+    warmup_steps=int, feature_stats_batches=int, log_media=bool, media_sample_rate=int, compile=bool,
+)  # fmt: skip
 
 
 class LayoutMismatchError(ValueError):
@@ -143,14 +155,14 @@ class AudioGeneratorModule(L.LightningModule):
             weighted by gates the network predicts per frame and candidate (zero at
             initialisation); the left fingertips must be among ``input_rows``.
         candidate_sigma: width of the candidate kernels in semitones.
-        input_mlp: Linear -> GELU -> Linear input projection (else a single Linear).
         gate_velocity: output velocity ``sigmoid(v) * p_frame`` (see :meth:`probabilities`).
-        onset_weight, frame_weight, velocity_weight: weights of the three loss terms.
+        onset_weight, frame_weight, midi_velocity_weight: weights of the three loss terms (onsets, active
+            notes, MIDI velocity: how loud a note is played).
         onset_pos_weight: ``pos_weight`` of the onset BCE (onsets are sparse).
         onset_threshold, frame_threshold: probability thresholds for decoding notes and frame F1.
         lr, weight_decay, warmup_steps: AdamW; linear warm-up over ``warmup_steps`` optimizer steps,
             constant after.
-        velocity_stats_batches: training batches used to estimate the velocity-feature RMS and the
+        feature_stats_batches: training batches used to estimate the velocity-feature RMS and the
             string-feature statistics.
         log_media: log a piano-roll image and sonified MIDI of a fixed validation window to
             TensorBoard (only with a TensorBoardLogger).
@@ -177,43 +189,28 @@ class AudioGeneratorModule(L.LightningModule):
         string_features: bool = False,
         pitch_candidates: bool = False,
         candidate_sigma: float = 0.35,
-        input_mlp: bool = True,
         gate_velocity: bool = True,
         onset_weight: float = 1.0,
         frame_weight: float = 1.0,
-        velocity_weight: float = 1.0,
+        midi_velocity_weight: float = 1.0,
         onset_pos_weight: float = 5.0,
         onset_threshold: float = 0.5,
         frame_threshold: float = 0.5,
         lr: float = 1e-4,
         weight_decay: float = 0.01,
         warmup_steps: int = 1000,
-        velocity_stats_batches: int = 16,
+        feature_stats_batches: int = 16,
         log_media: bool = True,
         media_sample_rate: int = 16000,
         compile: bool = False,
     ) -> None:
         super().__init__()
+        args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
         rows = _plain_rows(skeleton.A_INPUT_ROWS if input_rows is None else input_rows)
         if int(pitch_max) < int(pitch_min):
             raise ValueError(f"AudioGeneratorModule: pitch_max {pitch_max} < pitch_min {pitch_min}")
         # Plain python types only, so that checkpoints load with torch.load(weights_only=True).
-        hp = dict(
-            d_model=int(d_model), n_heads=int(n_heads), d_ff=int(d_ff), n_enc=int(n_enc), n_dec=int(n_dec),
-            dropout=float(dropout), norm_first=bool(norm_first), positions=str(positions), max_len=int(max_len),
-            attn_window=None if attn_window is None else int(attn_window),
-            pitch_min=int(pitch_min), pitch_max=int(pitch_max), fps=float(fps), input_rows=rows,
-            use_velocity_features=bool(use_velocity_features), string_features=bool(string_features),
-            pitch_candidates=bool(pitch_candidates), candidate_sigma=float(candidate_sigma),
-            input_mlp=bool(input_mlp),
-            gate_velocity=bool(gate_velocity),
-            onset_weight=float(onset_weight), frame_weight=float(frame_weight),
-            velocity_weight=float(velocity_weight), onset_pos_weight=float(onset_pos_weight),
-            onset_threshold=float(onset_threshold), frame_threshold=float(frame_threshold),
-            lr=float(lr), weight_decay=float(weight_decay), warmup_steps=int(warmup_steps),
-            velocity_stats_batches=int(velocity_stats_batches), log_media=bool(log_media),
-            media_sample_rate=int(media_sample_rate), compile=bool(compile),
-        )  # fmt: skip
+        hp = plain_hparams(args | {"input_rows": rows}, _HPARAM_KINDS)
         self.save_hyperparameters(hp)
 
         self.pitch_min = hp["pitch_min"]
@@ -225,6 +222,13 @@ class AudioGeneratorModule(L.LightningModule):
         #: Where this module was loaded from (set by :meth:`load_frozen`), for error messages.
         self.checkpoint_path: str | None = None
 
+        d_in = self._build_input_features(hp, rows)
+        self._build_network(hp, d_in)
+        self._build_metrics(hp)
+
+    def _build_input_features(self, hp: dict, rows: list[int]) -> int:
+        """The normalisers of the input rows and of the derived features (velocities, fingertip-to-string
+        coordinates); returns the width of the input features."""
         n_rows = len(rows)
         self.normalizer = Normalizer((n_rows, 3))
         self.velocity_normalizer = Normalizer((n_rows, 3))
@@ -241,13 +245,13 @@ class AudioGeneratorModule(L.LightningModule):
             shape = (len(tips), 4, N_STRING_FEATURES)
             self.string_normalizer = Normalizer(shape)
             d_in += int(np.prod(shape))
+        return d_in
+
+    def _build_network(self, hp: dict, d_in: int) -> None:
+        """The input projection (Linear -> GELU -> Linear), the trunk, the roll head (at the priors) and the candidate gates (in this
+        order: seeded initialisation and the ``state_dict`` keys depend on it)."""
         d = hp["d_model"]
-        if hp["input_mlp"]:
-            self.input_proj: nn.Module = nn.Sequential(
-                nn.Linear(d_in, d), nn.GELU(), nn.Dropout(hp["dropout"]), nn.Linear(d, d)
-            )
-        else:
-            self.input_proj = nn.Linear(d_in, d)
+        self.input_proj = nn.Sequential(nn.Linear(d_in, d), nn.GELU(), nn.Dropout(hp["dropout"]), nn.Linear(d, d))
         self.transformer = SkipTransformer(
             d, hp["n_heads"], hp["d_ff"], n_enc=hp["n_enc"], n_dec=hp["n_dec"], dropout=hp["dropout"],
             norm_first=hp["norm_first"], positions=hp["positions"], max_len=hp["max_len"], cond_dim=None,
@@ -267,6 +271,8 @@ class AudioGeneratorModule(L.LightningModule):
             nn.init.zeros_(self.candidate_gate.weight)
             nn.init.zeros_(self.candidate_gate.bias)
 
+    def _build_metrics(self, hp: dict) -> None:
+        """Frame F1, the note measures and A's ARD on ground-truth motion, one of each per stage."""
         self.val_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
         self.test_frame_f1 = BinaryF1Score(threshold=hp["frame_threshold"])
         notes_kw = dict(fps=self.fps, pitch_min=self.pitch_min, onset_threshold=hp["onset_threshold"],
@@ -354,7 +360,7 @@ class AudioGeneratorModule(L.LightningModule):
 
         Returns the number of frame pairs used (0 if only string features are used)."""
         self.normalizer.require_initialized("AudioGeneratorModule input normaliser")
-        max_batches = self.hparams.velocity_stats_batches if max_batches is None else max_batches
+        max_batches = self.hparams.feature_stats_batches if max_batches is None else max_batches
         n_rows = len(self.input_rows)
         ssq = torch.zeros(n_rows, 3, dtype=torch.float64)
         count = 0
@@ -488,7 +494,7 @@ class AudioGeneratorModule(L.LightningModule):
         """Loss terms for ``logits [B,F,3,P]`` against the rolls ``midi [B,F,3,P]``
         (:func:`~violin_lightning.models.components.rolls.roll_losses` with A's weights)."""
         hp = self.hparams
-        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight, hp.velocity_weight)
+        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight, hp.midi_velocity_weight)
 
     def _step(self, batch: dict) -> tuple[Tensor, dict[str, Tensor]]:
         mask = batch.get("mask")
@@ -636,8 +642,10 @@ class AudioGeneratorModule(L.LightningModule):
     def from_checkpoint(cls, ckpt: dict, path: str | Path, layout: dict | None = None) -> AudioGeneratorModule:
         """A from an already loaded checkpoint ``ckpt`` (a dict with A's self-description, see
         :meth:`describe`), frozen; ``path`` names the file in errors."""
+        from violin_lightning.checkpoints import upgrade_hparams
+
         desc = ckpt[CHECKPOINT_KEY]
-        model = cls(**desc["hparams"])
+        model = cls(**upgrade_hparams(desc["hparams"], "A", path))
         model.checkpoint_path = str(path)
         current = skeleton.layout()
         stored = desc["layout"]
