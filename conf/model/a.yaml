@@ -21,5 +21,5 @@ fps: ${data.fps}
 lr: 1.0e-4
 weight_decay: 0.01
 warmup_steps: 1000
-# torch.compile of the transformer trunk in place (state_dict keys unchanged; docs/benchmarks.md).
+# torch.compile of the transformer trunk in place (state_dict keys unchanged; docs/cluster.md).
 compile: false

@@ -29,5 +29,5 @@ weight_decay: 0.01
 warmup_steps: 1000
 val_sampler_steps: 50
 val_sample_batches: 1
-# torch.compile of the skip-transformer trunk in place (state_dict keys unchanged; docs/benchmarks.md).
+# torch.compile of the skip-transformer trunk in place (state_dict keys unchanged; docs/cluster.md).
 compile: false
