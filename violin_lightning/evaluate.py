@@ -168,11 +168,10 @@ def _score_over_seeds(
 
 def _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t) -> dict:
     """The table's protocol: sampler, seeds, windows, test takes, models, units, arms and guides."""
-    sampler = sampling["sampler"].upper()
+    from violin_lightning.metrics.table import sampler_protocol
+
     return {
-        "sampler": f"{sampler}-{sampling['steps']} (eta {sampling['eta']})" if sampler == "DDIM"
-        else f"{sampler}-{first.hparams.timesteps}",
-        "steps": sampling["steps"] if sampler == "DDIM" else int(first.hparams.timesteps),
+        **sampler_protocol(sampling["sampler"], sampling["steps"], sampling["eta"], int(first.hparams.timesteps)),
         "seeds": seeds, "split": split, "n_windows": n_win, "window_frames": int(dm.window), "fps": float(dm.fps),
         "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by (seed, window index)",
         "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}), "ard_model": str(a.checkpoint_path),

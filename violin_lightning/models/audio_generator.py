@@ -54,6 +54,7 @@ from torchmetrics.classification import BinaryF1Score
 
 from violin_lightning import skeleton
 from violin_lightning.metrics.classes import TranscriptionMeasures
+from violin_lightning.models.components.compute import compile_trunk
 from violin_lightning.models.components.hparams import optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
@@ -81,7 +82,7 @@ _HPARAM_KINDS = dict(
     use_velocity_features=bool, string_features=bool, pitch_candidates=bool, candidate_sigma=float,
     gate_velocity=bool, onset_weight=float, frame_weight=float, midi_velocity_weight=float,
     onset_pos_weight=float, onset_threshold=float, frame_threshold=float, lr=float, weight_decay=float,
-    warmup_steps=int, feature_stats_batches=int, log_media=bool, media_sample_rate=int,
+    warmup_steps=int, feature_stats_batches=int, log_media=bool, media_sample_rate=int, compile=bool,
 )  # fmt: skip
 
 
@@ -201,6 +202,7 @@ class AudioGeneratorModule(L.LightningModule):
         feature_stats_batches: int = 16,
         log_media: bool = True,
         media_sample_rate: int = 16000,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
@@ -402,9 +404,15 @@ class AudioGeneratorModule(L.LightningModule):
             self.string_normalizer.set_stats(mean.float(), std.float(), eps=1e-3)
         return count
 
+    def apply_compile(self) -> bool:
+        """``model.compile=true``: compile the transformer trunk in place (``state_dict`` keys unchanged);
+        called at every stage's setup. Returns whether it is compiled."""
+        return compile_trunk(self.transformer, bool(self.hparams.get("compile", False)))
+
     def setup(self, stage: str) -> None:
         """At fit start, copy the input-row statistics from ``trainer.datamodule.stats`` and estimate
-        the velocity-feature scale on training batches."""
+        the velocity-feature scale on training batches. Every stage: ``model.compile``."""
+        self.apply_compile()
         if stage != "fit":
             return
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None

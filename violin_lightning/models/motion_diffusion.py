@@ -130,6 +130,7 @@ from violin_lightning import skeleton
 from violin_lightning.data.guide import N_FEATURES as GUIDE_FEATURES
 from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.metrics.scorer import MotionScorer
+from violin_lightning.models.components.compute import compile_trunk, fp32_sampling
 from violin_lightning.models.components.embeddings import TimestepEmbedding, sinusoidal_positions
 from violin_lightning.models.components.hparams import float_list, optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
@@ -159,7 +160,7 @@ _HPARAM_KINDS = dict(
     a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
     warmup_steps=int, adam_betas=float_list, val_sample_batches=int, val_sampler_steps=int, val_seed=int,
     oracle_measures=bool, noise_seed=optional(int), guide_conditioning=bool, guide_dropout=float,
-    guide_jitter=float, contact_weight=float, bow_contact_weight=float,
+    guide_jitter=float, contact_weight=float, bow_contact_weight=float, compile=bool,
 )  # fmt: skip
 
 
@@ -454,6 +455,7 @@ class MotionDiffusionModule(L.LightningModule):
         guide_jitter: float = 0.0,
         contact_weight: float = 0.0,
         bow_contact_weight: float = 0.0,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
@@ -634,7 +636,8 @@ class MotionDiffusionModule(L.LightningModule):
 
     def setup(self, stage: str) -> None:
         """At fit start: copy the statistics from ``trainer.datamodule.stats``, check the data layout,
-        and load and check A when it is needed (see the module docstring)."""
+        and load and check A when it is needed (see the module docstring). Every stage: ``model.compile``."""
+        self.apply_compile()
         if stage != "fit":
             return
         dm = getattr(self.trainer, "datamodule", None)
@@ -651,6 +654,12 @@ class MotionDiffusionModule(L.LightningModule):
                 )
         if self._needs_a() and self._audio_generator is None:
             self.load_audio_generator()
+
+    def apply_compile(self) -> bool:
+        """``model.compile=true``: compile the skip-transformer trunk in place (the training step's and
+        the sampler's network evaluations run through it; ``state_dict`` keys are unchanged). Called at
+        every stage's setup (after EMA has copied the eager module); returns whether it is compiled."""
+        return compile_trunk(self.net.trunk, bool(self.hparams.get("compile", False)))
 
     def on_validation_epoch_start(self) -> None:
         # EMAWeightAveraging copies M at its own setup, before ours; until its first update its
@@ -796,6 +805,7 @@ class MotionDiffusionModule(L.LightningModule):
         return losses["loss"]
 
     # ------------------------------------------------------------------ sampling
+    @fp32_sampling  # float32 even under bf16-mixed autocast (validation sampling under trainer=gpu)
     @torch.no_grad()
     def sample(
         self,
