@@ -256,7 +256,7 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
                            guide_mode: str = "constrain", guide_rows: str = "hands", skeleton: str = "planted",
                            blend: Any = 0) -> None:  # fmt: skip
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
-    :func:`violin_lightning.generate.generate` is called from Python)."""
+    :func:`violin_lightning.generation.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS
     from violin_lightning.models.longform import MODES
 
