@@ -1,0 +1,196 @@
+"""Evaluation from Python: :func:`evaluate` (a composed ``evaluate`` config in, the table's rows out) and
+its steps: loading the models, the test data, each M row over its seeds (a ``trainer.test`` run), the
+protocol and the tables. ``violin-evaluate`` (:mod:`violin_lightning.evaluate`) is its command line;
+the table is described there.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from violin_lightning import checkpoints, validate
+from violin_lightning.arms import guidance_for, resolve_arms
+from violin_lightning.errors import InputError
+from violin_lightning.metrics.functional import REPORT_GROUPS
+
+log = logging.getLogger(__name__)
+
+#: Table 1's columns, then ours, with the ``test/*`` name each is read from.
+KEYS = {"L1": "l1", "DTW": "dtw", "Jerk": "jerk", "Jerk ×GT": "jerk_ratio", "ARD": "ard", "ARD (judge)": "ard_judge", "note F1": "oracle_note_f1",
+        "onset F1": "oracle_onset_f1", "string acc": "oracle_string_accuracy", "semitone err": "oracle_semitone_error",
+        "bowing F1": "bowing_f1", "judge note F1": "judge_note_f1", "T note F1": "guide_note_f1",
+        "bone std (mm)": "bone_std_mm", "bone std max (mm)": "bone_std_max_mm", "foot speed (mm/s)": "foot_speed_mm_s",
+        "foot p95 (mm/s)": "foot_speed_p95_mm_s"}  # fmt: skip
+COLUMNS = ["method", *KEYS, "s/window"]
+FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "Jerk ×GT": ".2f", "ARD": ".4f", "ARD (judge)": ".4f", "note F1": ".3f",
+                "onset F1": ".3f", "string acc": ".3f", "semitone err": ".2f", "bowing F1": ".3f", "judge note F1": ".3f",
+                "T note F1": ".3f", "bone std (mm)": ".2f", "bone std max (mm)": ".1f", "foot speed (mm/s)": ".1f",
+                "foot p95 (mm/s)": ".1f", "s/window": ".2f"}  # fmt: skip
+GROUP_COLUMNS = ["method", "metric", *REPORT_GROUPS]
+BASELINES = {"Mean pose": "mean", "Other take (GT)": "other_take", "Ground truth": "ground_truth"}
+
+
+def _row(name: str, res: dict) -> tuple[dict, list[dict]]:
+    row = {"method": name, **{col: res.get(f"test/{k}") for col, k in KEYS.items()}}
+    groups = [{"method": name, "metric": kind.upper() if kind != "jerk" else "Jerk",
+               **{g: res.get(f"test/{kind}" if g == "all" else f"test/{kind}_{g}") for g in REPORT_GROUPS}}
+              for kind in ("l1", "dtw", "jerk")]  # fmt: skip
+    return row, groups
+
+
+def _test(trainer, module, loader) -> dict:
+    return {k: float(v) for k, v in trainer.test(module, dataloaders=loader, verbose=False)[0].items()}
+
+
+def evaluate(cfg: DictConfig) -> dict:
+    """Score every arm of ``cfg.ckpt`` and the baselines on the test split and write the table."""
+    import lightning as L
+
+    from violin_lightning.metrics.table import format_table
+    from violin_lightning.models.baselines import PoseBaseline
+
+    L.seed_everything(int(cfg.seed), workers=True)
+    device = checkpoints.resolve_device(str(cfg.device))
+    seeds = [int(s) for s in (cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds])]
+    arms = resolve_arms(cfg.ckpt)
+    loaded, a, judge, judge_path, t = _load_models(cfg, arms, device)
+    first = next(iter(loaded.values()))
+    dm, split, ds, n_win, loader = _test_data(cfg, loaded)
+    trainer = hydra.utils.instantiate(cfg.trainer, logger=False, callbacks=[], enable_checkpointing=False,
+                                      limit_test_batches=None, enable_model_summary=False)  # fmt: skip
+    sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
+    base_kw = dict(mean_pose=dm.stats["motion_mean"], dataset=ds, n_windows=n_win, a=a, judge=judge)
+    skeletons = {name: str(spec.get("skeleton") or cfg.get("skeleton", "raw")) for name, spec in arms.items()}
+    rows, group_rows, seed_rows = [], [], []
+    for name, spec in arms.items():
+        guidance = guidance_for(spec["guide"], dm.fps, dm.pitch_min, t, cfg.get("guide_context", "take"), dm)
+        if spec["ckpt"] == "mean":  # the mean pose, snapped onto the guide: what the snap alone buys
+            if guidance is None or guidance.mode != "snap":
+                raise InputError(f"ckpt: row {name!r}: 'mean' is the mean pose snapped onto a guide (guide.mode: snap)")
+            row, groups = _row(name, _test(trainer, PoseBaseline("mean", dm.fps, dm.pitch_min, guidance=guidance, **base_kw).to(device), loader))
+            rows.append(row)
+            group_rows += groups
+            continue
+        m = loaded[spec["ckpt"]]
+        validate.check_guide_mode(guidance.mode if guidance else "", m, f"M checkpoint {m.checkpoint_path} ({name})")
+        m.set_audio_generator(a)
+        m.set_judge(judge)
+        m.guidance = guidance
+        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, sampling, skeletons[name], n_win)
+        rows.append(row)
+        group_rows += groups
+        seed_rows += per_seed_rows
+    for name, kind in BASELINES.items():
+        row, groups = _row(name, _test(trainer, PoseBaseline(kind, dm.fps, dm.pitch_min, **base_kw).to(device), loader))
+        rows.append(row)
+        group_rows += groups
+    rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
+    protocol = _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t)
+    md, csv = _write_tables(Path(str(cfg.out)), rows, group_rows, seed_rows, protocol, split, len(seeds) > 1)
+    print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
+    print(f"table: {md} ({csv})")
+    return {"rows": rows, "table": str(md)}
+
+
+def _load_models(cfg: DictConfig, arms: dict, device) -> tuple[dict, object, object, Path, object]:
+    """``(loaded, A, judge, judge_path, T)``: every arm's M (by checkpoint, checked against the data
+    config and the sampler), the A of the ARD column (from the first M, or ``a_ckpt``), the judge A
+    when its checkpoint exists (else None) and T when a guide transcribes."""
+    loaded: dict[str, object] = {}
+    for spec in arms.values():
+        if spec["ckpt"] != "mean" and spec["ckpt"] not in loaded:
+            loaded[spec["ckpt"]] = checkpoints.load_m(spec["ckpt"], device)
+    for m in loaded.values():
+        validate.check_compatible(m, cfg.data, f"M checkpoint {m.checkpoint_path}")
+    first = next(iter(loaded.values()))
+    a, how = checkpoints.find_a(first, cfg.get("a_ckpt"))
+    if a is None:
+        raise InputError(f"the ARD column needs A: {how}")
+    judge_path = cfg.get("judge_a_ckpt") or (Path(cfg.paths.runs_dir) / "a" / "judge.ckpt")
+    judge = checkpoints.load_a(judge_path, device, layout=first.layout()) if Path(judge_path).is_file() else None
+    needs_t = any((s["guide"] or {}).get("source", "t") == "t" for s in arms.values() if s["guide"])
+    t = checkpoints.load_t(cfg.t_ckpt, device) if needs_t else None
+    for m in loaded.values():
+        validate.check_steps(str(cfg.sampler), int(cfg.steps), m, f"M checkpoint {m.checkpoint_path}")
+    return loaded, a, judge, judge_path, t
+
+
+def _test_data(cfg: DictConfig, loaded: dict):
+    """``(datamodule, split, dataset, n_windows, loader)``: the split's first ``n_windows`` windows
+    (all by default) in order; every M must match the data module."""
+    from torch.utils.data import DataLoader, Subset
+
+    dm = hydra.utils.instantiate(cfg.data)
+    dm.prepare_data()
+    dm.setup("test")
+    for m in loaded.values():
+        validate.check_compatible(m, dm, f"M checkpoint {m.checkpoint_path}")
+    split = str(cfg.get("split", "test"))
+    ds = dm.dataset(split)
+    n_win = len(ds) if cfg.get("n_windows") is None else min(int(cfg.n_windows), len(ds))
+    loader = DataLoader(Subset(ds, range(n_win)), batch_size=dm.eval_batch_size, shuffle=False)
+    return dm, split, ds, n_win, loader
+
+
+def _score_over_seeds(
+    trainer, m, loader, name: str, seeds: list[int], sampling: dict, skeleton: str, n_win: int
+) -> tuple[dict, list[dict], list[dict]]:
+    """One M row: ``(row, group rows, seed rows)``, the mean over ``seeds`` of M's test run with
+    ``sampling`` and ``skeleton`` (each seed's row, and the spread over several, in the seed rows)."""
+    per_seed, seed_rows = [], []
+    for seed in seeds:
+        m.test_sampling = sampling | {"seed": seed, "skeleton": skeleton}
+        res = _test(trainer, m, loader)
+        per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_win})
+        seed_rows.append(_row(f"{name} (seed {seed})", per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
+    mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
+    row, groups = _row(name, mean)
+    if len(seeds) > 1:
+        std = {k: float(np.std([r[k] for r in per_seed])) for k in per_seed[0]}
+        seed_rows.append(_row(f"{name} (std over {len(seeds)} seeds)", std)[0])
+    return row | {"s/window": mean["test/s_per_window"]}, groups, seed_rows
+
+
+def _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t) -> dict:
+    """The table's protocol: sampler, seeds, windows, test takes, models, units, arms and guides."""
+    from violin_lightning.metrics.table import sampler_protocol
+
+    return {
+        **sampler_protocol(sampling["sampler"], sampling["steps"], sampling["eta"], int(first.hparams.timesteps)),
+        "seeds": seeds, "split": split, "n_windows": n_win, "window_frames": int(dm.window), "fps": float(dm.fps),
+        "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by (seed, window index)",
+        "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}), "ard_model": str(a.checkpoint_path),
+        "judge_ard_model": str(judge_path) if judge is not None else "none",
+        "units": "L1, DTW: metres (mean over coordinates, violin-local frame); Jerk: m/frame^3; ARD: L2 over 3P; "
+        "bone std: mm (per bone within a window, mean and max over bones); foot speed: mm/s in the pelvis frame",
+        "checkpoints": {k: v["ckpt"] for k, v in arms.items()},
+        "guides": {k: v["guide"] for k, v in arms.items() if v["guide"]} or "none",
+        "skeletons": {k: v for k, v in skeletons.items() if v != "raw" and arms[k]["ckpt"] != "mean"}
+        or "raw (M's joints as predicted) in every row",
+        "transcriber": str(cfg.t_ckpt) if t is not None else "none",
+        "guide_context": "each window's guide is its slice of its take's guide (the whole take transcribed)"
+        if cfg.get("guide_context", "take") == "take" else "each window transcribed and planned alone",
+    }  # fmt: skip
+
+
+def _write_tables(
+    out: Path, rows: list[dict], group_rows: list[dict], seed_rows: list[dict], protocol: dict, split: str, several_seeds: bool
+) -> tuple[Path, Path]:
+    """Table 1 at ``out`` (Markdown and CSV, returned), the per-group table at ``<out>_groups`` and,
+    with several seeds, every seed at ``<out>_seeds``."""
+    from violin_lightning.metrics.table import write_table
+
+    md, csv = write_table(rows, out, COLUMNS, protocol, title=f"Table 1 ({split} split)", float_format=FLOAT_FORMAT,
+                          notes=["DTW is (1/F)·the warping path's sum of per-frame mean-abs costs (docs/paper.md).",
+                                 "Baselines: the training mean pose; the ground truth of another test take."])  # fmt: skip
+    write_table(group_rows, out.with_name(out.name + "_groups"), GROUP_COLUMNS, protocol,
+                title="Per-group L1, DTW and Jerk", float_format=".5f")  # fmt: skip
+    if several_seeds:
+        write_table(seed_rows, out.with_name(out.name + "_seeds"), COLUMNS, protocol, title="Every seed",
+                    float_format=FLOAT_FORMAT)  # fmt: skip
+    return md, csv
