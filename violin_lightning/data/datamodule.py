@@ -21,13 +21,23 @@ take; the last partial window is padded. Training windows start anywhere a full 
 take shorter than the window gives one padded window at 0). A window whose unfilled-gap frames
 exceed ``max_masked_fraction`` of its real (non-padding) frames is dropped.
 
+**The global batch.** ``batch_size`` is the global batch: the samples of one optimizer step over
+all ranks and gradient-accumulation micro-batches. Each rank's loader yields micro-batches of
+``batch_size / (world_size * accumulate_grad_batches)`` samples (``local_batch_size``); a batch size
+that does not divide is an :class:`~violin_lightning.errors.InputError` naming the numbers. The
+paper's 260 is 260 on any number of devices. With one process and no accumulation the loader
+yields whole batches, as before.
+
 **Deterministic training samples.** The training set is a map-style dataset indexed by a global
-sample number ``g = b * batch_size + j`` (global training batch ``b``, position ``j`` in the batch).
-Item ``g`` is ``(take, offset)`` drawn by a counter-based hash (splitmix64) of
-``(seed, rank, b, j)`` -- never by worker RNG state -- so it does not depend on workers, epochs
-or restarts. The sampler (:class:`TrainSampler`) yields the ``g`` of the batches from the current
-global batch to the end of the current virtual epoch (``train_windows_per_epoch // batch_size``
-batches). The current global batch is
+sample number ``g = b * batch_size + j`` (global training batch ``b``, position ``j`` in the global
+batch). Item ``g`` is ``(take, offset)`` drawn by a counter-based hash (splitmix64) of
+``(seed, 0, b, j)`` -- never by worker RNG state or the rank -- so it does not depend on workers,
+epochs, restarts, the number of ranks or the accumulation. Micro-batch ``k`` of global batch ``b`` on
+rank ``r`` holds the positions ``j = k * world_size * local + r * local + i`` (``i < local``): the ranks
+and micro-batches share out one global batch, and together they see exactly the samples one process
+sees at the same global batch. The sampler (:class:`TrainSampler`) yields the ``g`` of this rank's
+micro-batches from the current position to the end of the current virtual epoch
+(``train_windows_per_epoch // batch_size`` global batches). The current position, in micro-batches, is
 
 * under a Trainer: ``trainer.global_step * trainer.accumulate_grad_batches``, read when the
   loader is iterated, so a run resumed from a mid-epoch checkpoint (Lightning restores
@@ -35,14 +45,20 @@ batches). The current global batch is
 * without a Trainer: the counter advanced as batches are yielded, or set by :meth:`set_step`.
 
 :meth:`ViolinDataModule.state_dict` (saved by Lightning in every checkpoint) holds the seed, the
-batch size, the virtual epoch length and the current global batch; :meth:`load_state_dict`
-restores the counter and refuses a checkpoint whose seed/batch size/epoch length differ, since
-the same step would then draw other windows.
+batch size, the virtual epoch length and the current position (``global_batch``, in micro-batches);
+:meth:`load_state_dict` restores the counter and refuses a checkpoint whose seed/batch size/epoch
+length differ, since the same step would then draw other windows.
 
 **DDP.** ``prepare_data`` (one process per node) synthesises the dataset if configured and none
 exists, then builds the cache. ``setup`` (every rank) only reads the manifest and memory-maps
 arrays. The training sampler subclasses ``DistributedSampler`` so Lightning leaves it alone; each
-rank draws its own windows (the rank is in the hash).
+rank takes its share of every global batch (above). Validation and test are sharded by whole
+batches: the split's windows are batched as one process batches them (``eval_batch_size``, in order)
+and rank ``r`` takes the batches ``r, r + world_size, ...`` (:class:`EvalShardSampler`, also a
+``DistributedSampler``), so every window is evaluated exactly once, in the same batch as in one
+process; the metrics' sum states reduce over the ranks. Lightning's ``limit_val_batches`` and
+``limit_test_batches`` count each rank's batches. :meth:`ViolinDataModule.whole_batch_dataloader`
+yields whole global batches on every rank (statistics estimated at fit start).
 """
 
 from __future__ import annotations
@@ -58,6 +74,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 from violin_lightning import skeleton as sk
 from violin_lightning.data import cache as cache_mod
 from violin_lightning.data.features import SILENCE_LOG_MEL
+from violin_lightning.errors import InputError
 from violin_lightning.seeding import counter_hash
 
 
@@ -164,9 +181,10 @@ def allowed_starts(valid: np.ndarray, window: int, max_masked_fraction: float, h
 
 class TrainWindows(Dataset):
     """Map-style training windows; item ``g`` (a global sample number) is a pure function of
-    ``(seed, rank, g // batch_size, g % batch_size)``. ``len`` is the virtual epoch length."""
+    ``(seed, g // batch_size, g % batch_size)`` (``batch_size`` the global batch), the same on every
+    rank. ``len`` is the virtual epoch length."""
 
-    def __init__(self, store, takes, perf_idx, take_idx, intervals, window, n_prev, batch_size, length, seed, rank):
+    def __init__(self, store, takes, perf_idx, take_idx, intervals, window, n_prev, batch_size, length, seed):
         self.store, self.window, self.n_prev = store, window, n_prev
         self.n_frames = np.asarray([t.n_frames for t in takes], np.int64)
         self.perf_idx, self.take_idx = perf_idx, take_idx
@@ -175,7 +193,7 @@ class TrainWindows(Dataset):
         if cnt.sum() == 0:
             raise cache_mod.PrepareError("no training window survives the masked-fraction filter")
         self.cum = np.concatenate([[0], np.cumsum(cnt)])
-        self.batch_size, self.length, self.seed, self.rank = batch_size, length, seed, rank
+        self.batch_size, self.length, self.seed = batch_size, length, seed
 
     @property
     def n_windows(self) -> int:
@@ -192,7 +210,8 @@ class TrainWindows(Dataset):
 
     def _locate(self, g: int) -> tuple[int, int]:
         b, j = divmod(int(g), self.batch_size)
-        u = counter_hash(self.seed, self.rank, b, j) % int(self.cum[-1])
+        # The 0 is where the rank used to be: rank 0's stream is the one every rank now shares out.
+        u = counter_hash(self.seed, 0, b, j) % int(self.cum[-1])
         i = int(np.searchsorted(self.cum, u, side="right")) - 1
         return int(self.iv_take[i]), int(self.iv_start[i] + (u - self.cum[i]))
 
@@ -224,26 +243,78 @@ class EvalWindows(Dataset):
         return _to_item(w, int(self.perf_idx[t]), int(self.take_idx[t]), int(i), s)
 
 
-class TrainSampler(DistributedSampler):
-    """Yields global sample numbers of the batches from the current global batch to the end of the
-    current virtual epoch. A ``DistributedSampler`` so that Lightning does not wrap it (each rank
-    already draws its own windows)."""
+class Partition:
+    """How a global batch is shared out: ``world_size`` ranks (this one ``rank``) times
+    ``accumulate`` micro-batches of ``local`` samples each."""
 
-    def __init__(self, dataset: TrainWindows, batch_size: int, batches_per_epoch: int, position_fn, start: int = 0) -> None:
+    def __init__(self, batch_size: int, world_size: int = 1, rank: int = 0, accumulate: int = 1) -> None:
+        self.batch_size, self.world_size, self.rank, self.accumulate = (
+            int(batch_size), int(world_size), int(rank), int(accumulate),
+        )  # fmt: skip
+        parts = self.world_size * self.accumulate
+        if parts < 1 or self.batch_size % parts:
+            raise InputError(
+                f"data.batch_size={self.batch_size} is the global batch and must divide over the ranks and "
+                f"the gradient accumulation: world size {self.world_size} (trainer.devices x trainer.num_nodes) "
+                f"x trainer.accumulate_grad_batches={self.accumulate} = {parts} does not divide it"
+            )
+        self.local = self.batch_size // parts
+
+    def first_sample(self, micro_batch: int) -> int:
+        """The global sample number of this rank's first sample in ``micro_batch`` (micro-batches
+        count ``global_step * accumulate + k``)."""
+        b, k = divmod(int(micro_batch), self.accumulate)
+        return b * self.batch_size + (k * self.world_size + self.rank) * self.local
+
+
+class TrainSampler(DistributedSampler):
+    """Yields this rank's global sample numbers, micro-batch by micro-batch, from the current position
+    to the end of the current virtual epoch. A ``DistributedSampler`` so that Lightning does not wrap
+    it (each rank already takes its own share of every global batch)."""
+
+    def __init__(self, dataset: TrainWindows, partition: Partition, batches_per_epoch: int, position_fn, start: int = 0) -> None:
         super().__init__(dataset, num_replicas=1, rank=0, shuffle=False, drop_last=True)
-        self.batch_size, self.batches_per_epoch, self.position_fn = batch_size, batches_per_epoch, position_fn
+        self.partition, self.position_fn = partition, position_fn
+        #: micro-batches per virtual epoch (global batches x accumulation)
+        self.micro_per_epoch = int(batches_per_epoch) * partition.accumulate
         self.next_batch = int(start)
 
     def __iter__(self):
         pos = self.position_fn()
-        b0 = self.next_batch if pos is None else int(pos)
-        end = (b0 // self.batches_per_epoch + 1) * self.batches_per_epoch
-        for b in range(b0, end):
-            self.next_batch = b + 1
-            yield from range(b * self.batch_size, (b + 1) * self.batch_size)
+        m0 = self.next_batch if pos is None else int(pos)
+        end = (m0 // self.micro_per_epoch + 1) * self.micro_per_epoch
+        n = self.partition.local
+        for m in range(m0, end):
+            self.next_batch = m + 1
+            g0 = self.partition.first_sample(m)
+            yield from range(g0, g0 + n)
 
     def __len__(self) -> int:
-        return self.batches_per_epoch * self.batch_size
+        return self.micro_per_epoch * self.partition.local
+
+
+class EvalShardSampler(DistributedSampler):
+    """Rank ``rank``'s share of an evaluation split: the windows of the batches ``rank, rank + world_size,
+    ...`` of the split batched in order by ``batch_size``. A loader with the same ``batch_size`` (and
+    ``drop_last=False``) then yields exactly those batches: only the split's last batch may be short,
+    and it is the last one of its rank."""
+
+    def __init__(self, dataset: Dataset, batch_size: int, world_size: int = 1, rank: int = 0) -> None:
+        super().__init__(dataset, num_replicas=max(1, int(world_size)), rank=int(rank), shuffle=False, drop_last=False)
+        self.eval_batch_size, self.world_size, self.shard = int(batch_size), max(1, int(world_size)), int(rank)
+
+    def _indices(self) -> list[int]:
+        n, bs = len(self.dataset), self.eval_batch_size
+        out: list[int] = []
+        for start in range(self.shard * bs, n, self.world_size * bs):
+            out.extend(range(start, min(start + bs, n)))
+        return out
+
+    def __iter__(self):
+        return iter(self._indices())
+
+    def __len__(self) -> int:
+        return len(self._indices())
 
 
 class TrainLoader(DataLoader):
@@ -270,6 +341,9 @@ class ViolinDataModule(L.LightningDataModule):
     folder without takes is an error naming it.
     ``performers``: the performer list (index = one-hot position); default the sorted set in the
     data. ``split_file`` overrides the seeded split by piece.
+    ``batch_size``: the global batch (over ranks and gradient accumulation, see the module docstring);
+    ``eval_batch_size`` (default ``batch_size``): the batches validation and test are cut into, each
+    evaluated whole on one rank.
     """
 
     def __init__(
@@ -385,8 +459,6 @@ class ViolinDataModule(L.LightningDataModule):
         self.perf_idx = np.asarray([pidx[t.performer] for t in takes], np.int64)
         self.take_idx = np.arange(len(takes), dtype=np.int64)
         self.dropped_windows: dict[str, int] = {}
-        rank = self.trainer.global_rank if self.trainer is not None else 0
-
         ivs: tuple[list, list, list] = ([], [], [])
         evals: dict[str, list] = {"val": [], "test": []}
         dropped = {"train": 0, "val": 0, "test": 0}
@@ -409,31 +481,67 @@ class ViolinDataModule(L.LightningDataModule):
         if any(t.split == "train" for t in takes):
             self._datasets["train"] = TrainWindows(
                 self.store, takes, self.perf_idx, self.take_idx, ivs, self.window, self.n_prev,
-                self.batch_size, self.batches_per_epoch * self.batch_size, self.seed, rank,
+                self.batch_size, self.batches_per_epoch * self.batch_size, self.seed,
             )  # fmt: skip
         for s in ("val", "test"):
             self._datasets[s] = EvalWindows(self.store, takes, self.perf_idx, self.take_idx, evals[s], self.window, self.n_prev)
 
     def _trainer_position(self) -> int | None:
-        """The global training batch a Trainer is at (None without a Trainer)."""
+        """The micro-batch a Trainer is at: ``global_step * accumulate_grad_batches`` (None without a
+        Trainer)."""
         tr = self.trainer
         if tr is None:
             return None
         return int(tr.global_step) * int(getattr(tr, "accumulate_grad_batches", 1) or 1)
 
+    def partition(self) -> Partition:
+        """How the global batch is shared out under the current Trainer (world size, rank,
+        ``accumulate_grad_batches``); one process and no accumulation without a Trainer. Raises
+        :class:`~violin_lightning.errors.InputError` when ``batch_size`` does not divide."""
+        tr = self.trainer
+        if tr is None:
+            return Partition(self.batch_size)
+        acc = int(getattr(tr, "accumulate_grad_batches", 1) or 1)
+        return Partition(self.batch_size, int(tr.world_size), int(tr.global_rank), acc)
+
+    @property
+    def local_batch_size(self) -> int:
+        """Samples per rank and micro-batch: ``batch_size / (world_size * accumulate_grad_batches)``."""
+        return self.partition().local
+
     def train_dataloader(self) -> DataLoader:
+        """This rank's micro-batches of the global batches (see the module docstring)."""
         ds = self._dataset("train")
+        part = self.partition()
         start = self._current_batch()  # without a trainer: continue where the last loader stopped
-        self._train_sampler = TrainSampler(ds, self.batch_size, self.batches_per_epoch, self._trainer_position, start)
+        self._train_sampler = TrainSampler(ds, part, self.batches_per_epoch, self._trainer_position, start)
         return TrainLoader(
-            ds, batch_size=self.batch_size, sampler=self._train_sampler, drop_last=True, num_workers=self.num_workers,
+            ds, batch_size=part.local, sampler=self._train_sampler, drop_last=True, num_workers=self.num_workers,
             pin_memory=self.pin_memory, persistent_workers=self.persistent_workers,
         )  # fmt: skip
 
+    def whole_batch_dataloader(self) -> DataLoader:
+        """Whole global batches (``batch_size`` samples) from the current position, the same on every
+        rank: what one process trains on. For statistics estimated at fit start, so that every rank
+        estimates the same numbers as one process does. Without workers."""
+        ds = self._dataset("train")
+        sampler = TrainSampler(ds, Partition(self.batch_size), self.batches_per_epoch, self._global_position,
+                               self._current_batch())  # fmt: skip
+        return DataLoader(ds, batch_size=self.batch_size, sampler=sampler, drop_last=True)
+
+    def _global_position(self) -> int | None:
+        pos = self._trainer_position()
+        return None if pos is None else pos // int(getattr(self.trainer, "accumulate_grad_batches", 1) or 1)
+
     def _eval_loader(self, split: str) -> DataLoader:
+        """This rank's shard of the split: whole batches, dealt out round-robin (:class:`EvalShardSampler`)."""
+        ds = self._dataset(split)
+        tr = self.trainer
+        world, rank = (1, 0) if tr is None else (int(tr.world_size), int(tr.global_rank))
         return DataLoader(
-            self._dataset(split), batch_size=self.eval_batch_size, shuffle=False, drop_last=False,
-            num_workers=self.num_workers, pin_memory=self.pin_memory, persistent_workers=self.persistent_workers,
+            ds, batch_size=self.eval_batch_size, sampler=EvalShardSampler(ds, self.eval_batch_size, world, rank),
+            drop_last=False, num_workers=self.num_workers, pin_memory=self.pin_memory,
+            persistent_workers=self.persistent_workers,
         )  # fmt: skip
 
     def val_dataloader(self) -> DataLoader:
@@ -446,7 +554,8 @@ class ViolinDataModule(L.LightningDataModule):
 
     def set_step(self, global_batch: int) -> None:
         """Without a Trainer: the next training iterator starts at this global batch (under a
-        Trainer the position is always ``trainer.global_step * accumulate_grad_batches``)."""
+        Trainer the position is always ``trainer.global_step * accumulate_grad_batches``
+        micro-batches)."""
         self._next_batch = int(global_batch)
         if self._train_sampler is not None:
             self._train_sampler.next_batch = self._next_batch

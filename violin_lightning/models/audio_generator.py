@@ -110,6 +110,22 @@ def first_differences(x: Tensor, mask: Tensor | None = None) -> Tensor:
     return d
 
 
+def ddp_counts(module: L.LightningModule):
+    """Under DDP: maps a rank's count of valid entries to ``all_reduce_sum(count) / world_size``, so
+    that each rank's masked mean is ``world_size x (its masked sum) / (global count)`` and DDP's
+    average of the ranks' gradients is the global masked mean's, as one process at the same global
+    batch computes it. None with one process (the plain masked mean)."""
+    tr = module._trainer
+    if tr is None or int(tr.world_size) <= 1:
+        return None
+    world, strategy = int(tr.world_size), tr.strategy
+
+    def counts(n: Tensor) -> Tensor:
+        return strategy.reduce(n.detach().to(torch.float32).clone(), reduce_op="sum").clamp_min(1) / world
+
+    return counts
+
+
 def _in_process(loader: Iterable) -> Iterable:
     """The same batches as ``loader`` without worker processes (a few batches for statistics)."""
     if not isinstance(loader, DataLoader) or loader.num_workers == 0:
@@ -426,7 +442,9 @@ class AudioGeneratorModule(L.LightningModule):
                     "AudioGeneratorModule: velocity and string features need training batches to estimate "
                     "their scale; fit with a datamodule or call estimate_feature_stats() first"
                 )
-            self.estimate_feature_stats(_in_process(dm.train_dataloader()))
+            # Whole global batches on every rank: each rank estimates what one process does.
+            whole = getattr(dm, "whole_batch_dataloader", None)
+            self.estimate_feature_stats(_in_process(whole() if whole is not None else dm.train_dataloader()))
 
     # ------------------------------------------------------------------ network
     def normalize_input(self, x: Tensor) -> Tensor:
@@ -476,22 +494,26 @@ class AudioGeneratorModule(L.LightningModule):
         return self.probabilities(self(self.normalize_input(x), mask))
 
     # ------------------------------------------------------------------ losses
-    def compute_losses(self, logits: Tensor, midi: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
+    def compute_losses(self, logits: Tensor, midi: Tensor, mask: Tensor | None = None, counts=None) -> dict[str, Tensor]:
         """Loss terms for ``logits [B,F,3,P]`` against the rolls ``midi [B,F,3,P]``
-        (:func:`~violin_lightning.models.components.rolls.roll_losses` with A's weights)."""
+        (:func:`~violin_lightning.models.components.rolls.roll_losses` with A's weights; ``counts``
+        as there)."""
         hp = self.hparams
-        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight, hp.velocity_weight)
+        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight, hp.velocity_weight,
+                           counts=counts)  # fmt: skip
 
-    def _step(self, batch: dict) -> tuple[Tensor, dict[str, Tensor]]:
+    def _step(self, batch: dict, counts=None) -> tuple[Tensor, dict[str, Tensor]]:
         mask = batch.get("mask")
         logits = self(self.normalize_input(batch["motion"]), mask)
-        return logits, self.compute_losses(logits, batch["midi"], mask)
+        return logits, self.compute_losses(logits, batch["midi"], mask, counts)
 
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
-        _, losses = self._step(batch)
+        # Under DDP the losses are global masked means (ddp_counts), the logged values their mean.
+        counts = ddp_counts(self)
+        _, losses = self._step(batch, counts)
         bs = batch["motion"].shape[0]
-        self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs)
-        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs)
+        self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs, sync_dist=counts is not None)
+        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs, sync_dist=counts is not None)
         return losses["loss"]
 
     # ------------------------------------------------------------------ evaluation

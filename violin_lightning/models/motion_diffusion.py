@@ -130,6 +130,7 @@ from violin_lightning import skeleton
 from violin_lightning.data.guide import N_FEATURES as GUIDE_FEATURES
 from violin_lightning.metrics.functional import REPORT_GROUPS
 from violin_lightning.metrics.scorer import MotionScorer
+from violin_lightning.models.audio_generator import ddp_counts
 from violin_lightning.models.components.embeddings import TimestepEmbedding, sinusoidal_positions
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
@@ -158,10 +159,45 @@ def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def _masked_mean(values: Tensor, mask: Tensor, per_frame: int) -> Tensor:
-    """``sum(values * mask) / (sum(mask) * per_frame)``; ``values [B,F,...]``, ``mask [B,F]``."""
+#: Maps a micro-batch's count of valid elements to the count its masked sums are divided by
+#: (:meth:`MotionDiffusionModule.loss_counts`); None: the count itself.
+Counts = Callable[[Tensor], Tensor] | None
+
+
+def _masked_mean(values: Tensor, mask: Tensor, per_frame: int, counts: Counts = None) -> Tensor:
+    """``sum(values * mask) / (sum(mask) * per_frame)``; ``values [B,F,...]``, ``mask [B,F]``. With
+    ``counts``, ``sum(mask)`` is replaced by ``counts(sum(mask))`` (under DDP: the all-reduced count
+    over the world size, so that DDP's averaged gradient is that of the global masked mean)."""
     m = mask.to(values.dtype).view(*mask.shape, *([1] * (values.dim() - 2)))
-    return (values * m).sum() / (mask.sum().clamp_min(1) * per_frame)
+    n = mask.sum().clamp_min(1) if counts is None else counts(mask.sum())
+    return (values * m).sum() / (n * per_frame)
+
+
+class GlobalBatchDraws:
+    """One training step's random draws (timesteps, noise, the guide's dropout and jitter) for the
+    whole global batch of ``n_global`` samples, from one ``generator`` seeded alike on every rank;
+    each draw returns the ``rows`` of this micro-batch (its samples' positions in the global batch).
+    With one process, no accumulation and ``rows = 0 .. B-1`` every draw is what ``generator`` alone
+    gives for the batch."""
+
+    def __init__(self, generator: torch.Generator, n_global: int, rows: Tensor) -> None:
+        self.generator, self.n_global = generator, int(n_global)
+        self.rows = rows.to(generator.device, torch.long)
+
+    def _shape(self, shape: Sequence[int]) -> tuple[int, ...]:
+        return (self.n_global, *tuple(shape)[1:])
+
+    def randint(self, low: int, high: int, shape: Sequence[int], device: torch.device | str) -> Tensor:
+        g = self.generator
+        return torch.randint(low, high, self._shape(shape), generator=g, device=g.device)[self.rows].to(device)
+
+    def randn(self, shape: Sequence[int], like: Tensor) -> Tensor:
+        g = self.generator
+        return torch.randn(self._shape(shape), generator=g, device=g.device)[self.rows].to(like)
+
+    def rand(self, shape: Sequence[int], device: torch.device | str) -> Tensor:
+        g = self.generator
+        return torch.rand(self._shape(shape), generator=g, device=g.device)[self.rows].to(device)
 
 
 def _diff_mask(mask: Tensor, order: int) -> Tensor:
@@ -178,17 +214,17 @@ CONTACT_SCALE_M = 0.01
 PRESS_HEIGHT_M = 0.0045
 
 
-def bone_loss(x_hat: Tensor, x: Tensor, mask: Tensor) -> Tensor:
+def bone_loss(x_hat: Tensor, x: Tensor, mask: Tensor, counts: Counts = None) -> Tensor:
     """Squared error of every bone's length (:func:`~violin_lightning.metrics.body.bone_lengths`) in
     ``x_hat`` against ``x`` (denormalised ``[B, F, 77, 3]``, metres), in units of :data:`CONTACT_SCALE_M`
     squared, meaned over bones and valid frames."""
     from violin_lightning.metrics.body import bone_lengths
 
     d = (bone_lengths(x_hat) - bone_lengths(x)) / CONTACT_SCALE_M
-    return _masked_mean(d**2, mask, d.shape[-1])
+    return _masked_mean(d**2, mask, d.shape[-1], counts)
 
 
-def contact_losses(x: Tensor, guide: Tensor, points: Tensor, mask: Tensor) -> dict[str, Tensor]:
+def contact_losses(x: Tensor, guide: Tensor, points: Tensor, mask: Tensor, counts: Counts = None) -> dict[str, Tensor]:
     """ELGAR's contact terms on denormalised motion ``x [B, F, 77, 3]`` (violin frame, metres), with the
     guide of the batch (``guide [B, F, 18]`` features, ``points [B, F, 2, 3]``: the stop point and the bow's
     contact point): ``loss_contact``, the squared distance of the stopping fingertip (the guide's finger)
@@ -208,7 +244,8 @@ def contact_losses(x: Tensor, guide: Tensor, points: Tensor, mask: Tensor) -> di
     b = b / b.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     r = points[:, :, 1].to(x) - t
     d_bow = ((r - (r * b).sum(-1, keepdim=True) * b) ** 2).sum(-1) / CONTACT_SCALE_M**2
-    return {"loss_contact": _masked_mean(d_tip, stopped, 1), "loss_bow_contact": _masked_mean(d_bow, sounding, 1)}
+    return {"loss_contact": _masked_mean(d_tip, stopped, 1, counts),
+            "loss_bow_contact": _masked_mean(d_bow, sounding, 1, counts)}  # fmt: skip
 
 
 class MotionFusionNet(nn.Module):
@@ -393,8 +430,10 @@ class MotionDiffusionModule(L.LightningModule):
         val_sample_batches: how many validation batches (from the first) are sampled and scored.
         val_sampler_steps: DDIM steps for validation sampling (eta 0). val_seed: seed of the val noise.
         oracle_measures: score sampled windows with the oracle's note measures and bowing F1.
-        noise_seed: seeds each training step's timesteps and noise by ``(noise_seed, global_step,
-            rank)`` so that a resume continues exactly (None: the global RNG).
+        noise_seed: seeds each training step's timesteps and noise by ``(noise_seed, global_step)``,
+            drawn for the whole global batch (each rank and micro-batch takes its samples' rows), so
+            that a resume continues exactly and DDP draws what one process draws (None: the global
+            RNG).
     """
 
     def __init__(
@@ -681,21 +720,30 @@ class MotionDiffusionModule(L.LightningModule):
         batch: dict,
         t: Tensor | None = None,
         noise: Tensor | None = None,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | GlobalBatchDraws | None = None,
         lambda_ard: float | None = None,
+        counts: Counts = None,
     ) -> dict[str, Tensor]:
         """Loss terms of one batch (see the module docstring). ``t``/``noise`` default to uniform
-        timesteps and Gaussian noise (from ``generator`` when given); ``lambda_ard`` defaults to the
-        attribute. Keys: ``loss_pose``, ``loss`` and, when computed, ``loss_ard``, ``loss_velocity``,
-        ``loss_acceleration``, ``loss_bone``, ``loss_contact``, ``loss_bow_contact``; all scalar tensors."""
+        timesteps and Gaussian noise (from ``generator`` when given: a ``torch.Generator``, or a
+        :class:`GlobalBatchDraws` of the global batch); ``lambda_ard`` defaults to the attribute;
+        ``counts`` replaces each masked mean's count (:meth:`loss_counts`). Keys: ``loss_pose``, ``loss``
+        and, when computed, ``loss_ard``, ``loss_velocity``, ``loss_acceleration``, ``loss_bone``,
+        ``loss_contact``, ``loss_bow_contact``; all scalar tensors."""
         hp = self.hparams
         lam = self.lambda_ard if lambda_ard is None else float(lambda_ard)
         x0, mel, prev, prev_mask, mask = self._normalized_inputs(batch)
         B = x0.shape[0]
+        draws = generator if isinstance(generator, GlobalBatchDraws) else None
         if t is None:
-            t = self.diffusion.sample_timesteps(B, x0.device, generator=generator)
+            if draws is not None:
+                t = draws.randint(0, self.diffusion.timesteps, (B,), x0.device)
+            else:
+                t = self.diffusion.sample_timesteps(B, x0.device, generator=generator)
         if noise is None:
-            if generator is None:
+            if draws is not None:
+                noise = draws.randn(x0.shape, x0)
+            elif generator is None:
                 noise = torch.randn_like(x0)
             else:
                 noise = torch.randn(x0.shape, generator=generator, device=generator.device).to(x0)
@@ -704,20 +752,21 @@ class MotionDiffusionModule(L.LightningModule):
         x0_hat = self.net(xt, t, mel, batch["performer"], prev, prev_mask, mask, guide)
 
         out: dict[str, Tensor] = {}
-        out["loss_pose"] = _masked_mean((x0_hat - x0) ** 2, mask, N_COORDS)
+        out["loss_pose"] = _masked_mean((x0_hat - x0) ** 2, mask, N_COORDS, counts)
         loss = out["loss_pose"]
         if hp.contact_weight > 0 or hp.bow_contact_weight > 0:
-            contact = contact_losses(self.motion_normalizer.denormalize(x0_hat), batch["guide"], batch["guide_points"], mask)
+            contact = contact_losses(self.motion_normalizer.denormalize(x0_hat), batch["guide"], batch["guide_points"], mask,
+                                     counts)  # fmt: skip
             for key, w in (("loss_contact", hp.contact_weight), ("loss_bow_contact", hp.bow_contact_weight)):
                 if w > 0:
                     out[key] = contact[key]
                     loss = loss + w * out[key]
         if hp.bone_weight > 0:
             denorm = self.motion_normalizer.denormalize
-            out["loss_bone"] = bone_loss(denorm(x0_hat), denorm(x0), mask)
+            out["loss_bone"] = bone_loss(denorm(x0_hat), denorm(x0), mask, counts)
             loss = loss + hp.bone_weight * out["loss_bone"]
         if lam > 0:
-            out["loss_ard"] = self.ard_loss(x0_hat, batch["midi"], mask, t)
+            out["loss_ard"] = self.ard_loss(x0_hat, batch["midi"], mask, t, counts)
             loss = loss + lam * out["loss_ard"]
         for order, w, name in (
             (1, hp.velocity_weight, "loss_velocity"),
@@ -726,7 +775,7 @@ class MotionDiffusionModule(L.LightningModule):
             if w > 0:
                 dm = _diff_mask(mask, order)
                 d_hat, d_true = torch.diff(x0_hat, n=order, dim=1), torch.diff(x0, n=order, dim=1)
-                out[name] = _masked_mean((d_hat - d_true) ** 2, dm, N_COORDS)
+                out[name] = _masked_mean((d_hat - d_true) ** 2, dm, N_COORDS, counts)
                 loss = loss + w * out[name]
         out["loss"] = loss
         return out
@@ -743,7 +792,7 @@ class MotionDiffusionModule(L.LightningModule):
         jitter = f", jittered by up to {hp.guide_jitter:g} frames" if hp.guide_conditioning and hp.guide_jitter else ""
         return f"each take's own MIDI, planned by data.guide (the prepared cache){jitter}, " + " and ".join(uses)
 
-    def training_guide(self, batch: dict, generator: torch.Generator | None = None) -> Tensor:
+    def training_guide(self, batch: dict, generator: torch.Generator | GlobalBatchDraws | None = None) -> Tensor:
         """The guide stream of a training batch ``[B, F, GUIDE_FEATURES + 1]``: the take's own guide
         (``batch["guide"]``) with a presence flag, dropped for a ``guide_dropout`` share of the windows (so
         that one M serves with and without a guide) and shifted by up to ``guide_jitter`` frames (the
@@ -751,16 +800,22 @@ class MotionDiffusionModule(L.LightningModule):
         g = batch["guide"].to(self.net.out.weight)
         B, Fr = g.shape[:2]
         dev = g.device
-        u = torch.rand(B, generator=generator, device=generator.device if generator is not None else dev).to(dev)
+        if isinstance(generator, GlobalBatchDraws):
+            u = generator.rand((B,), dev)
+        else:
+            u = torch.rand(B, generator=generator, device=generator.device if generator is not None else dev).to(dev)
         keep = (u >= self.hparams.guide_dropout).to(g.dtype)
         j = int(round(self.hparams.guide_jitter))
         if j > 0:
-            shifts = torch.randint(-j, j + 1, (B,), generator=generator, device=generator.device if generator is not None else dev)
+            if isinstance(generator, GlobalBatchDraws):
+                shifts = generator.randint(-j, j + 1, (B,), dev)
+            else:
+                shifts = torch.randint(-j, j + 1, (B,), generator=generator, device=generator.device if generator is not None else dev)
             g = torch.stack([torch.roll(g[b], int(shifts[b]), dims=0) for b in range(B)])
         flag = torch.ones(B, Fr, 1, dtype=g.dtype, device=dev)
         return torch.cat([g, flag], -1) * keep[:, None, None]
 
-    def ard_loss(self, x0_hat: Tensor, midi: Tensor, mask: Tensor, t: Tensor) -> Tensor:
+    def ard_loss(self, x0_hat: Tensor, midi: Tensor, mask: Tensor, t: Tensor, counts: Counts = None) -> Tensor:
         """L_ARD: masked mean over frames of ``w_t · ||MIDI - A(denorm(x0_hat))||²`` (squared L2 over
         the 3·P vector). ``x0_hat`` is in M's normalised space; gradients flow through A."""
         a = self._require_a()
@@ -771,25 +826,56 @@ class MotionDiffusionModule(L.LightningModule):
         if self.hparams.ard_weighting == "alpha_bar":
             w = self.diffusion.alphas_cumprod[t].to(d2.dtype) ** self.hparams.ard_gamma
             d2 = d2 * w[:, None]
-        return _masked_mean(d2, mask, 1)
+        return _masked_mean(d2, mask, 1, counts)
 
     def step_generator(self) -> torch.Generator | None:
         """The generator of this training step's timesteps and noise: seeded by
-        ``(noise_seed, global_step, rank)``, so that a resumed run draws exactly the noise an
-        uninterrupted run would (Lightning does not checkpoint the global RNG). None: global RNG."""
+        ``(noise_seed, global_step)``, the same on every rank, so that a resumed run draws exactly the
+        noise an uninterrupted run would (Lightning does not checkpoint the global RNG) and the ranks
+        share out one stream (:meth:`step_draws`). None: global RNG."""
         seed = self.hparams.get("noise_seed")
         if seed is None:
             return None
-        rank = self.global_rank if self._trainer is not None else 0
         g = torch.Generator(device=self.device)
-        g.manual_seed((int(seed) * 1_000_003 + int(self.global_step) * 7_919 + rank * 104_729) % (2**63))
+        # (The rank's term, rank * 104_729, is gone: rank 0's stream is the one the ranks share out.)
+        g.manual_seed((int(seed) * 1_000_003 + int(self.global_step) * 7_919) % (2**63))
         return g
 
+    def step_draws(self, batch: dict) -> GlobalBatchDraws | None:
+        """This micro-batch's rows of the step's draws for the global batch (``B x world_size x
+        accumulate_grad_batches`` samples): the rows are the positions of its samples in the global
+        batch, ``batch["index"] % n_global`` (the data module's global sample numbers), or, in a batch
+        without ``index``, the rank's block. None when ``noise_seed`` is None."""
+        g = self.step_generator()
+        if g is None:
+            return None
+        B = batch["motion"].shape[0]
+        tr = self._trainer
+        world = int(tr.world_size) if tr is not None else 1
+        acc = int(getattr(tr, "accumulate_grad_batches", 1) or 1) if tr is not None else 1
+        n_global = B * world * acc
+        index = batch.get("index")
+        if index is None:
+            rows = torch.arange(B) + (self.global_rank if tr is not None else 0) * B
+        else:
+            rows = index.detach().to("cpu", torch.long) % n_global
+        return GlobalBatchDraws(g, n_global, rows)
+
+    def loss_counts(self) -> Counts:
+        """Under DDP: each masked mean's count becomes ``all_reduce_sum(count) / world_size``
+        (:func:`~violin_lightning.models.audio_generator.ddp_counts`), so that DDP's average of the
+        ranks' gradients is the gradient of the global masked mean, as one process at the same global
+        batch computes it. None with one process (the plain masked mean)."""
+        return ddp_counts(self)
+
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
-        losses = self.compute_losses(batch, generator=self.step_generator())
+        losses = self.compute_losses(batch, generator=self.step_draws(batch), counts=self.loss_counts())
         bs = batch["motion"].shape[0]
-        self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs)
-        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs)
+        # Under DDP each rank's loss is world_size x its share of the global mean: the mean over the
+        # ranks (sync_dist) is the global loss.
+        sync = self._trainer is not None and int(self._trainer.world_size) > 1
+        self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs, sync_dist=sync)
+        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs, sync_dist=sync)
         self.log("train/lambda_ard", float(self.lambda_ard), batch_size=bs)
         return losses["loss"]
 
@@ -903,9 +989,19 @@ class MotionDiffusionModule(L.LightningModule):
         """Network evaluations of one :meth:`sample` call (a progress bar's unit)."""
         return self.diffusion.evaluations(sampler, steps)
 
+    def _global_eval_batch(self, batch_idx: int) -> int:
+        """The batch's number in the whole split: the data module deals evaluation batches out to the
+        ranks round-robin (rank ``r`` gets ``r, r + world_size, ...``), so rank ``r``'s ``batch_idx``
+        is batch ``batch_idx * world_size + r``."""
+        tr = self._trainer
+        if tr is None or int(tr.world_size) <= 1:
+            return int(batch_idx)
+        return int(batch_idx) * int(tr.world_size) + int(tr.global_rank)
+
     def _eval_step(self, batch: dict, batch_idx: int, stage: str) -> None:
         hp = self.hparams
         bs = batch["motion"].shape[0]
+        batch_idx = self._global_eval_batch(batch_idx)  # the noise and the sampled batches as in one process
         g = torch.Generator().manual_seed(hp.val_seed + batch_idx)
         losses = self.compute_losses(batch, generator=g, lambda_ard=0.0)
         loss_metric = self.val_loss_pose if stage == "val" else self.test_loss_pose

@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from torchmetrics.classification import BinaryF1Score
 
 from violin_lightning.metrics.classes import TranscriptionMeasures
-from violin_lightning.models.audio_generator import first_differences
+from violin_lightning.models.audio_generator import ddp_counts, first_differences
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.rolls import roll_losses, roll_probabilities
@@ -104,15 +104,16 @@ class TranscriberModule(L.LightningModule):
         if stage == "fit" and getattr(dm, "stats", None) is not None:
             self.mel_normalizer.set_stats(dm.stats["mel_mean"], dm.stats["mel_std"])
 
-    def _losses(self, batch: dict) -> tuple[Tensor, dict[str, Tensor]]:
+    def _losses(self, batch: dict, counts=None) -> tuple[Tensor, dict[str, Tensor]]:
         logits = self(batch["mel"], batch.get("mask"))
-        return logits, roll_losses(logits, batch["midi"], batch.get("mask"), self.hparams.onset_pos_weight)
+        return logits, roll_losses(logits, batch["midi"], batch.get("mask"), self.hparams.onset_pos_weight, counts=counts)
 
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
-        _, losses = self._losses(batch)
+        counts = ddp_counts(self)  # under DDP: global masked means, as in A
+        _, losses = self._losses(batch, counts)
         bs = batch["mel"].shape[0]
-        self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs)
-        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs)
+        self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs, sync_dist=counts is not None)
+        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs, sync_dist=counts is not None)
         return losses["loss"]
 
     def _eval_step(self, batch: dict, stage: str) -> None:
