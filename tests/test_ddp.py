@@ -1,0 +1,367 @@
+"""DDP equals one process: the global batch, its stream keyed by the global sample index, the global
+masked mean, sharded evaluation.
+
+The default suite checks the pieces in-process: one process still draws the stream it drew before
+(values recorded from the code before the re-keying), the ranks and micro-batches share out one
+global batch, a batch size that does not divide is refused, evaluation shards are disjoint whole
+batches, and two half-batches with the all-reduced counts give one process's gradient (a simulated
+all-reduce). The slow tests train the smoke experiment's M and A for 20 steps with 2 gloo processes
+and with 1, at the same global batch, and compare the parameters and the validation metrics.
+Dropout is 0 in the smoke configs (``conf/task_experiment/*/smoke.yaml``): under DDP each rank would
+draw its dropout masks from its own global RNG, which is not one process's stream.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+import torch.distributed as dist
+
+from tests.test_motion_diffusion import ToyDataModule, collate, make_m, toy_batches, trainer
+from violin_lightning.data.datamodule import EvalShardSampler, Partition, ViolinDataModule
+from violin_lightning.errors import InputError
+from violin_lightning.models.components.rolls import roll_losses
+from violin_lightning.models.motion_diffusion import GlobalBatchDraws
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+# ------------------------------------------------------------------------- one process is unchanged
+
+
+def test_one_process_draws_the_noise_it_drew_before_the_rekeying():
+    """M's timesteps and noise of steps 0-3 on one process: recorded from the code that keyed them by
+    ``(noise_seed, global_step, rank)``, before they were drawn for the global batch."""
+    m = make_m(compute_ard=False)
+    seen = []
+    q_sample = m.diffusion.q_sample
+
+    def record(x0, t, noise):
+        seen.append((int(m.global_step), t.tolist(), [round(float(v), 6) for v in noise[:, 0, 0, 0]], float(noise.sum())))
+        return q_sample(x0, t, noise)
+
+    m.diffusion.q_sample = record
+    m.validation_step = lambda *a, **k: None
+    trainer(max_steps=4, limit_val_batches=0).fit(m, datamodule=ToyDataModule())
+    want = [
+        (0, [44, 39], [-0.250579, -0.559068], -58.9581),
+        (1, [19, 27], [-0.431865, 0.742161], 60.1152),
+        (2, [41, 38], [0.100494, 0.22521], -3.4933),
+        (3, [19, 5], [-0.714628, 0.927932], -32.3009),
+    ]
+    assert [s[:3] for s in seen] == [w[:3] for w in want]
+    assert [s[3] for s in seen] == pytest.approx([w[3] for w in want], abs=1e-3)
+
+
+# ------------------------------------------------------------------------- the global batch
+
+
+def _fake_trainer(world: int, rank: int, accumulate: int = 1, step: int = 0):
+    return SimpleNamespace(world_size=world, global_rank=rank, accumulate_grad_batches=accumulate, global_step=step)
+
+
+@pytest.fixture(scope="module")
+def dm(tmp_path_factory):
+    from tests._takes import make_dataset
+
+    root = tmp_path_factory.mktemp("ddp_dm")
+    make_dataset(root / "data", n_performers=2, n_pieces=4, n_frames=300)
+    d = ViolinDataModule(str(root / "data"), window=64, hop=64, batch_size=8, train_windows_per_epoch=64, eval_batch_size=3)
+    d.prepare_data()
+    d.setup("fit")
+    return d
+
+
+def _loader_indices(d, n_batches: int) -> list[list[int]]:
+    out = []
+    for i, b in enumerate(d.train_dataloader()):
+        if i == n_batches:
+            break
+        out.append(b["index"].tolist())
+    return out
+
+
+@pytest.mark.parametrize(("world", "accumulate"), [(2, 1), (4, 1), (2, 2), (1, 4)])
+def test_ranks_and_micro_batches_share_out_one_global_batch(dm, world, accumulate):
+    try:
+        dm.trainer = None
+        dm.set_step(0)  # without a trainer the loader continues where the last one stopped
+        whole = _loader_indices(dm, 6)  # one process: global batches 0..5, 8 samples each
+        assert whole == [list(range(8 * b, 8 * b + 8)) for b in range(6)]
+        for step in (0, 3):  # also from a resumed position
+            shares = {}
+            for r in range(world):
+                dm.trainer = _fake_trainer(world, r, accumulate, step)
+                assert dm.local_batch_size == 8 // (world * accumulate)
+                shares[r] = _loader_indices(dm, 2 * accumulate)  # two global batches
+            for b in range(2):
+                got = sorted(g for r in range(world) for mb in shares[r][b * accumulate : (b + 1) * accumulate] for g in mb)
+                assert got == whole[step + b]
+    finally:
+        dm.trainer = None
+
+
+def test_a_global_batch_that_does_not_divide_is_refused(dm):
+    with pytest.raises(InputError, match=r"data.batch_size=10 .*world size 4 .*accumulate_grad_batches=1 = 4"):
+        Partition(10, world_size=4)
+    with pytest.raises(InputError, match=r"data.batch_size=10 .*world size 2 .*accumulate_grad_batches=3 = 6"):
+        Partition(10, world_size=2, accumulate=3)
+    try:
+        dm.trainer = _fake_trainer(3, 0)
+        with pytest.raises(InputError, match=r"data.batch_size=8 .*world size 3"):
+            dm.train_dataloader()
+    finally:
+        dm.trainer = None
+    assert Partition(260, world_size=4, accumulate=5).local == 13  # the paper's batch on 4 devices
+
+
+def test_whole_batch_loader_is_one_process_batches_on_every_rank(dm):
+    try:
+        dm.trainer = None
+        dm.set_step(0)
+        want = [b["index"].tolist() for _, b in zip(range(3), dm.train_dataloader(), strict=False)]
+        for r in range(2):
+            dm.trainer = _fake_trainer(2, r)
+            got = [b["index"].tolist() for _, b in zip(range(3), dm.whole_batch_dataloader(), strict=False)]
+            assert got == want
+    finally:
+        dm.trainer = None
+
+
+# ------------------------------------------------------------------------- sharded evaluation
+
+
+@pytest.mark.parametrize("n", [11, 12, 2])
+def test_eval_shards_are_one_process_batches_dealt_round_robin(n):
+    ds = list(range(n))
+    bs = 4
+    one = [ds[i : i + bs] for i in range(0, n, bs)]
+    seen = []
+    for world in (2, 3):
+        shards = [list(EvalShardSampler(ds, bs, world, r)) for r in range(world)]
+        assert sorted(i for s in shards for i in s) == ds  # every window exactly once
+        for r, s in enumerate(shards):
+            batches = [s[i : i + bs] for i in range(0, len(s), bs)]
+            assert batches == one[r::world]  # the same batches as one process, numbered r, r + world, ...
+            assert len(EvalShardSampler(ds, bs, world, r)) == len(s)
+        seen.append(shards)
+    assert list(EvalShardSampler(ds, bs, 1, 0)) == ds
+
+
+def test_val_loader_shards_the_split(dm):
+    try:
+        n = len(dm.dataset("val"))
+        dm.trainer = None
+        one = [b["index"].tolist() for b in dm.val_dataloader()]
+        assert [i for b in one for i in b] == list(range(n)) and n > 3
+        shards = []
+        for r in range(2):
+            dm.trainer = _fake_trainer(2, r)
+            shards.append([b["index"].tolist() for b in dm.val_dataloader()])
+        assert shards[0] == one[0::2] and shards[1] == one[1::2]
+    finally:
+        dm.trainer = None
+
+
+# ------------------------------------------------------------------------- the global masked mean
+
+
+class _AllReduce:
+    """A simulated all-reduce over ranks run one after the other: a first pass records each rank's
+    counts in call order, then ``counts(rank)`` returns the sums over the ranks divided by the world
+    size, as :func:`violin_lightning.models.audio_generator.ddp_counts` does."""
+
+    def __init__(self, world: int) -> None:
+        self.world, self.seen = world, {r: [] for r in range(world)}
+
+    def recorder(self, rank: int):
+        def counts(n):
+            self.seen[rank].append(float(n))
+            return n.clamp_min(1)
+
+        return counts
+
+    def counts(self, rank: int):
+        totals = [sum(c) for c in zip(*self.seen.values(), strict=True)]
+        it = iter(totals)
+        return lambda n: torch.tensor(max(next(it), 1.0)) / self.world
+
+
+def _grads(module, loss) -> torch.Tensor:
+    module.zero_grad()
+    loss.backward()
+    return torch.cat([p.grad.flatten() for p in module.parameters() if p.grad is not None]).clone()
+
+
+def test_half_batches_with_the_all_reduced_count_give_one_process_gradient():
+    """M with its loss terms that carry masks (pose, contact, bone) and the guide's dropout and
+    jitter: rank r of 2 takes rows 2r, 2r+1 of the global batch's draws; with the all-reduced counts
+    the mean of the two ranks' gradients (DDP's average) is the gradient of one process on the whole."""
+    torch.manual_seed(0)
+    items = toy_batches(4)
+    for i, it in enumerate(items):  # masks and guides differ between the halves
+        it["mask"][: 2 + 3 * i] = False
+        it["guide"] = torch.rand(it["mask"].shape[0], 18)
+        it["guide"][:, 4] = (torch.arange(it["mask"].shape[0]) % (i + 2) == 0).float()
+        it["guide"][:, 8] = 0.25 * (i % 4)
+        it["guide_points"] = 0.01 * torch.randn(it["mask"].shape[0], 2, 3)
+        it["index"] = torch.tensor(40 + i)  # global batch 10 of 4 samples
+    m = make_m(compute_ard=False, contact_weight=1.0, bow_contact_weight=0.5, bone_weight=0.1, guide_conditioning=True,
+               guide_jitter=2.0, guide_dropout=0.3, d_model=16)  # fmt: skip
+    with torch.no_grad():  # a non-zero output layer, so that every term has a gradient
+        m.net.out.weight.normal_(0, 0.02)
+    whole = collate(items)
+
+    def draws(rows):
+        return GlobalBatchDraws(torch.Generator().manual_seed(7), 4, rows)
+
+    ref_loss = m.compute_losses(whole, generator=draws(whole["index"] % 4))["loss"]
+    ref = _grads(m, ref_loss)
+    halves = [collate(items[:2]), collate(items[2:])]
+    red = _AllReduce(2)
+    for r, h in enumerate(halves):
+        m.compute_losses(h, generator=draws(h["index"] % 4), counts=red.recorder(r))
+    assert red.seen[0] != red.seen[1]  # the halves' counts differ: a mean of per-rank means would be wrong
+    grads, losses = [], []
+    for r, h in enumerate(halves):
+        out = m.compute_losses(h, generator=draws(h["index"] % 4), counts=red.counts(r))
+        losses.append(out["loss"])
+        grads.append(_grads(m, out["loss"]))
+    avg = (grads[0] + grads[1]) / 2
+    # float32 rounding of gradients up to ~500: relative to the whole gradient's scale
+    assert float((avg - ref).norm() / ref.norm()) < 1e-6
+    torch.testing.assert_close(avg, ref, rtol=1e-5, atol=1e-6 * float(ref.abs().max()))
+    torch.testing.assert_close((losses[0] + losses[1]).detach() / 2, ref_loss.detach(), rtol=1e-5, atol=0)
+    plain = [_grads(m, m.compute_losses(h, generator=draws(h["index"] % 4))["loss"]) for h in halves]
+    assert not torch.allclose((plain[0] + plain[1]) / 2, ref, rtol=1e-3, atol=1e-6)
+
+
+def test_roll_losses_with_the_all_reduced_counts_are_the_global_means():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(4, 10, 3, 6, generator=g)
+    midi = (torch.rand(4, 10, 3, 6, generator=g) > 0.7).float()
+    mask = torch.ones(4, 10, dtype=torch.bool)
+    mask[1, 6:] = False
+    mask[3, 2:] = False
+    whole = roll_losses(logits, midi, mask)
+    red = _AllReduce(2)
+    parts = [slice(0, 1), slice(1, 4)]  # unequal halves
+    for r, p in enumerate(parts):
+        roll_losses(logits[p], midi[p], mask[p], counts=red.recorder(r))
+    outs = [roll_losses(logits[p], midi[p], mask[p], counts=red.counts(r)) for r, p in enumerate(parts)]
+    for k in whole:
+        assert float(outs[0][k] + outs[1][k]) / 2 == pytest.approx(float(whole[k]), rel=1e-6), k
+    plain = [roll_losses(logits[p], midi[p], mask[p]) for p in parts]
+    assert abs(float(plain[0]["loss"] + plain[1]["loss"]) / 2 - float(whole["loss"])) > 1e-3
+
+
+def test_global_batch_draws_are_the_generator_alone_for_one_process():
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    d = GlobalBatchDraws(g1, 5, torch.arange(5))
+    assert torch.equal(d.randint(0, 50, (5,), "cpu"), torch.randint(0, 50, (5,), generator=g2))
+    assert torch.equal(d.randn((5, 2, 3), torch.zeros(())), torch.randn(5, 2, 3, generator=g2))
+    assert torch.equal(d.rand((5,), "cpu"), torch.rand(5, generator=g2))
+    # a rank's rows are those rows of the whole batch's draws
+    full = torch.randn(6, 4, generator=torch.Generator().manual_seed(1))
+    part = GlobalBatchDraws(torch.Generator().manual_seed(1), 6, torch.tensor([4, 5])).randn((2, 4), torch.zeros(()))
+    assert torch.equal(part, full[4:])
+
+
+# ------------------------------------------------------------------------- 2 gloo processes (slow)
+
+
+def _train(task: str, devices: int, root: Path, out: Path, overrides: list[str]) -> None:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    env.pop("MASTER_PORT", None)
+    cmd = [sys.executable, str(ROOT / "tests" / "ddp_worker.py"), "--task", task, "--devices", str(devices),
+           "--steps", "20", "--root", str(root), "--out", str(out), *overrides]  # fmt: skip
+    res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-4000:]
+
+
+def _key_bias_slices(params: dict) -> dict:
+    """The attention key biases: softmax is invariant to them, so their true gradient is 0 and Adam
+    turns float rounding (which differs with the summation order of the all-reduce) into lr-sized
+    steps; they are compared apart, to an absolute bound of 20 steps at the learning rate."""
+    out = {}
+    for k, v in params.items():
+        if k.endswith(("in_proj_bias", "qkv.bias")):
+            n = v.shape[0] // 3
+            out[k] = slice(n, 2 * n)
+    return out
+
+
+def _compare(one: Path, two: Path, lr: float, steps: int = 20) -> None:
+    a, b = torch.load(one / "params.pt"), torch.load(two / "params.pt")
+    init = torch.load(one / "params0.pt")
+    assert a.keys() == b.keys()
+    keys = _key_bias_slices(a)
+    moved = 0.0
+    for k in a:
+        if not a[k].is_floating_point():
+            assert torch.equal(a[k], b[k]), k
+            continue
+        x, y = a[k].clone(), b[k].clone()
+        if k in keys:
+            s = keys[k]
+            assert float((x[s] - y[s]).abs().max()) <= 2 * lr * steps, k
+            x[s], y[s] = 0.0, 0.0
+        scale = float(x.abs().max())
+        assert float((x - y).abs().max()) <= 1e-5 * max(scale, 1e-12), (k, float((x - y).abs().max()), scale)
+        moved = max(moved, float((a[k] - init[k]).abs().max()) / max(scale, 1e-12))
+    assert moved > 1e-2  # training moved the parameters: the comparison is not of two initial states
+    # the two ranks' training samples are, step by step, the one process's
+    whole = json.loads((one / "train_index_rank0.json").read_text())
+    ranks = [json.loads((two / f"train_index_rank{r}.json").read_text()) for r in range(2)]
+    assert len(whole) == steps and [sorted(r0 + r1) for r0, r1 in zip(*ranks, strict=True)] == whole
+    # sharded validation: every window exactly once, the same metrics
+    val = [json.loads((two / f"val_index_rank{r}.json").read_text()) for r in range(2)]
+    assert not set(val[0]) & set(val[1]) and sorted(val[0] + val[1]) == json.loads((one / "val_index_rank0.json").read_text())
+    m1, m2 = json.loads((one / "metrics.json").read_text()), json.loads((two / "metrics.json").read_text())
+    assert m1.keys() == m2.keys() and len(m1) >= 5
+    for k in m1:
+        assert m2[k] == pytest.approx(m1[k], rel=1e-5, abs=1e-7), k
+
+
+def _gloo() -> None:
+    if not dist.is_available() or not dist.is_gloo_available():
+        pytest.skip("torch.distributed with gloo is not available")
+
+
+@pytest.mark.slow  # four training runs of the smoke M in subprocesses: ~1-2 min on 2 shared cores
+def test_ddp_m_equals_one_process(tmp_path):
+    """M at the smoke experiment's global batch of 4 (2 per rank), with the masked terms whose counts
+    differ between ranks (the contact losses on the guide's sounding and stopped frames) and the
+    guide's dropout and jitter drawn for the global batch; every validation batch sampled."""
+    _gloo()
+    over = ["model.compute_ard=false", "+model.contact_weight=1.0", "+model.bow_contact_weight=1.0",
+            "+model.guide_conditioning=true", "+model.guide_jitter=2", "model.val_sample_batches=100"]  # fmt: skip
+    _train("m", 1, tmp_path, tmp_path / "one", over)
+    _train("m", 2, tmp_path, tmp_path / "two", over)
+    _compare(tmp_path / "one", tmp_path / "two", lr=1e-4)
+
+
+@pytest.mark.slow  # ~1 min on 2 shared cores
+def test_ddp_a_equals_one_process(tmp_path):
+    """A at the smoke experiment's global batch of 4, with its string-feature statistics estimated at fit
+    start (on whole global batches on every rank) and the velocity loss's active-note counts, which
+    differ between ranks."""
+    _gloo()
+    _train("a", 1, tmp_path, tmp_path / "one", [])
+    _train("a", 2, tmp_path, tmp_path / "two", [])
+    _compare(tmp_path / "one", tmp_path / "two", lr=1e-4)
