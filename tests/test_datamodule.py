@@ -127,7 +127,7 @@ def test_gap_windows_masked_or_dropped(tmp_path):
     assert dm.dropped_windows["train"] == 481 - len(ref)
 
 
-def test_training_samples_are_a_pure_function_of_seed_step_rank(data):
+def test_training_samples_are_a_pure_function_of_seed_and_global_sample(data):
     dm = _dm(data)
     ds = dm.dataset("train")
     a = [ds.locate(g) for g in range(64)]
@@ -136,8 +136,17 @@ def test_training_samples_are_a_pure_function_of_seed_step_rank(data):
     b = [_dm(data).dataset("train").locate(g) for g in range(64)]
     assert a == b
     assert a != [_dm(data, seed=1).dataset("train").locate(g) for g in range(64)]
-    ds.rank = 1
-    assert a != [ds.locate(g) for g in range(64)]
+    assert a != [_dm(data, batch_size=8).dataset("train").locate(g) for g in range(64)]  # g = b * batch_size + j
+
+
+def test_one_process_draws_the_windows_it_drew_before_the_global_batch(data):
+    """Recorded from the code that keyed windows by ``(seed, rank, b, j)`` with a per-rank batch: one
+    process (rank 0) draws the same windows from the global batch's stream."""
+    ds = _dm(data).dataset("train")
+    want = [(2, 42), (4, 170), (1, 58), (1, 110), (8, 162), (8, 57), (6, 69)]
+    assert [ds.locate(g) for g in (0, 1, 2, 3, 5, 13, 50)] == want
+    b = next(iter(_dm(data).train_dataloader()))
+    assert (b["take"].tolist(), b["start"].tolist(), b["index"].tolist()) == ([2, 4, 1, 1], [42, 170, 58, 110], [0, 1, 2, 3])
 
 
 def _takes_of(loader, n):

@@ -10,6 +10,10 @@ pitch_max: 102
 window: 480
 hop: 480
 n_prev: 4
+# The global batch: samples per optimizer step over all ranks and gradient-accumulation micro-batches.
+# Each rank loads batch_size / (world size x trainer.accumulate_grad_batches) per micro-batch; it must
+# divide (an error names the numbers). Validation/test batches: eval_batch_size (default batch_size),
+# each evaluated whole on one rank, the batches dealt out round-robin.
 batch_size: 16
 train_windows_per_epoch: 4096
 num_workers: 0

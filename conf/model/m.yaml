@@ -22,7 +22,8 @@ acceleration_weight: 0.0
 bone_weight: 0.0
 a_checkpoint: ${paths.runs_dir}/a/latest.ckpt
 compute_ard: true
-# Each training step's timesteps and noise are seeded by (noise_seed, global_step, rank): resumes are exact.
+# Each training step's timesteps and noise are seeded by (noise_seed, global_step), drawn for the whole global
+# batch (each rank takes its rows): resumes are exact, and DDP draws what one process draws.
 noise_seed: ${seed}
 lr: 1.0e-4
 weight_decay: 0.01

@@ -439,7 +439,10 @@ class ViolinDataModule(L.LightningDataModule):
         )  # fmt: skip
 
     def setup(self, stage: str | None = None) -> None:
-        """Every rank: read the manifest, map performers, build windows (no feature computation)."""
+        """Every rank: read the manifest, map performers, build windows (no feature computation). Under a
+        Trainer, first checks that the global batch divides over its ranks and accumulation."""
+        if self.trainer is not None and stage in ("fit", None):
+            self.partition()
         if self.manifest is not None:
             return
         man = cache_mod.load_manifest(self.data_dir, self.cache_dir, self.feature_cfg, self.split_cfg)

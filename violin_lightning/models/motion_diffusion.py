@@ -61,6 +61,12 @@ zero-initialised ``Linear(d -> 77·3)`` gives x0_hat (so x0_hat starts at the me
 * ``loss`` = ``loss_pose + lambda_ard · loss_ard + velocity_weight · loss_velocity +
   acceleration_weight · loss_acceleration`` (+ the contact and bone terms).
 
+Under DDP every masked mean divides by the all-reduced count of valid elements over the world size
+(:meth:`MotionDiffusionModule.loss_counts`), so that DDP's averaged gradient is the global masked
+mean's, and the step's timesteps, noise and guide draws are drawn for the whole global batch
+(:meth:`MotionDiffusionModule.step_draws`): the ranks train what one process trains at the same
+global batch (``docs/design.md``, "The global batch and DDP").
+
 **The guide as a condition** (``guide_conditioning``, beyond the paper; default off): the guide's
 per-frame features and a presence flag (:func:`violin_lightning.data.guide.stream`) are projected by a
 zero-initialised linear layer and added to the mel tokens; in training the take's own guide (from the
