@@ -365,3 +365,47 @@ def test_ddp_a_equals_one_process(tmp_path):
     _train("a", 1, tmp_path, tmp_path / "one", [])
     _train("a", 2, tmp_path, tmp_path / "two", [])
     _compare(tmp_path / "one", tmp_path / "two", lr=1e-4)
+
+
+# ------------------------------------------------------------------------- accumulation, one process
+
+
+class _IndexedToy(ToyDataModule):
+    """The toy windows with global sample numbers, in micro-batches of ``micro``."""
+
+    def __init__(self, micro: int) -> None:
+        super().__init__(n=4)
+        for i, it in enumerate(self.items):
+            it["index"] = torch.tensor(i)
+        self.micro = micro
+
+    def train_dataloader(self):
+        from torch.utils.data import DataLoader
+
+        return DataLoader(self.items, batch_size=self.micro, shuffle=False, collate_fn=collate)
+
+
+def _recorded_draws(accumulate: int) -> list[tuple[int, list[int], list[float]]]:
+    m = make_m(compute_ard=False)
+    seen = []
+    q_sample = m.diffusion.q_sample
+
+    def record(x0, t, noise):
+        seen.append((int(m.global_step), t.tolist(), noise[:, 0, 0, 0].tolist()))
+        return q_sample(x0, t, noise)
+
+    m.diffusion.q_sample = record
+    m.validation_step = lambda *a, **k: None
+    trainer(max_steps=1, limit_val_batches=0, accumulate_grad_batches=accumulate).fit(m, datamodule=_IndexedToy(4 // accumulate))
+    return seen
+
+
+def test_accumulated_micro_batches_take_their_rows_of_the_global_batch_draws():
+    """Under a real Trainer with accumulate_grad_batches=2, the two micro-batches of step 0 draw the
+    timesteps and noise that one whole batch of 4 draws (before the global batch, each micro-batch
+    drew its own from the same seed)."""
+    whole = _recorded_draws(1)
+    parts = _recorded_draws(2)
+    assert [s for s, _, _ in parts] == [0, 0] and len(whole) == 1
+    assert parts[0][1] + parts[1][1] == whole[0][1]
+    assert parts[0][2] + parts[1][2] == pytest.approx(whole[0][2], abs=0)
