@@ -21,8 +21,10 @@ Public API (stable)::
         .forward(xt [B,F,77,3] normalised, t [B], mel [B,F,n_mels] normalised, performer [B] long,
                  prev [B,n_prev,77,3] normalised | None, prev_mask [B,n_prev] | None,
                  mask [B,F] | None) -> x0_hat [B,F,77,3] normalised
-        .compute_losses(batch, t=None, noise=None, generator=None, lambda_ard=None) -> dict of scalars
-        .ard_loss(x0_hat [B,F,77,3] normalised, midi [B,F,3,P], mask [B,F], t [B]) -> scalar
+        .compute_losses(batch, t=None, noise=None, generator=None, lambda_ard=None, counts=None) -> dict of scalars
+        .ard_loss(x0_hat [B,F,77,3] normalised, midi [B,F,3,P], mask [B,F], t [B], counts=None) -> scalar
+        .step_draws(batch) -> GlobalBatchDraws | None   # the step's draws for the global batch, this batch's rows
+        .loss_counts() -> counts | None         # under DDP: all-reduced count / world size
         .sample(mel [B,F,n_mels] log-mel, performer [B], prev=None [B,n_prev,77,3] metres,
                 prev_mask=None, steps=50, sampler="ddim", eta=0.0, generator=None, constraint=None,
                 mask=None, progress=False, *, chain=0, on_step=None, return_free=False)
