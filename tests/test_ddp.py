@@ -178,6 +178,18 @@ def test_val_loader_shards_the_split(dm):
         dm.trainer = None
 
 
+def test_an_eval_split_with_fewer_batches_than_ranks_is_refused(dm):
+    try:
+        dm.trainer = _fake_trainer(5, 0)  # 10 validation windows in 4 batches of 3
+        with pytest.raises(InputError, match=r"val split has 10 windows, 4 batch\(es\) of data.eval_batch_size=3, fewer "
+                                             r"than the 5 ranks .* at most 2"):
+            dm.val_dataloader()
+        dm.trainer = _fake_trainer(4, 3)
+        assert [b["index"].tolist() for b in dm.val_dataloader()] == [[9]]
+    finally:
+        dm.trainer = None
+
+
 # ------------------------------------------------------------------------- the global masked mean
 
 
@@ -347,10 +359,12 @@ def _gloo() -> None:
 def test_ddp_m_equals_one_process(tmp_path):
     """M at the smoke experiment's global batch of 4 (2 per rank), with the masked terms whose counts
     differ between ranks (the contact losses on the guide's sounding and stopped frames) and the
-    guide's dropout and jitter drawn for the global batch; every validation batch sampled."""
+    guide's dropout and jitter drawn for the global batch. Validation in batches of 5: 3 batches, two on
+    rank 0 and one on rank 1, and only the first sampled (``val_sample_batches: 1``), so rank 1 scores
+    no window and must still take part in the metrics' syncs."""
     _gloo()
     over = ["model.compute_ard=false", "+model.contact_weight=1.0", "+model.bow_contact_weight=1.0",
-            "+model.guide_conditioning=true", "+model.guide_jitter=2", "model.val_sample_batches=100"]  # fmt: skip
+            "+model.guide_conditioning=true", "+model.guide_jitter=2", "+data.eval_batch_size=5"]  # fmt: skip
     _train("m", 1, tmp_path, tmp_path / "one", over)
     _train("m", 2, tmp_path, tmp_path / "two", over)
     _compare(tmp_path / "one", tmp_path / "two", lr=1e-4)
@@ -362,8 +376,8 @@ def test_ddp_a_equals_one_process(tmp_path):
     start (on whole global batches on every rank) and the velocity loss's active-note counts, which
     differ between ranks."""
     _gloo()
-    _train("a", 1, tmp_path, tmp_path / "one", [])
-    _train("a", 2, tmp_path, tmp_path / "two", [])
+    _train("a", 1, tmp_path, tmp_path / "one", ["+data.eval_batch_size=5"])
+    _train("a", 2, tmp_path, tmp_path / "two", ["+data.eval_batch_size=5"])  # uneven: 2 batches and 1
     _compare(tmp_path / "one", tmp_path / "two", lr=1e-4)
 
 

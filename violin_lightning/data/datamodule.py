@@ -541,6 +541,13 @@ class ViolinDataModule(L.LightningDataModule):
         ds = self._dataset(split)
         tr = self.trainer
         world, rank = (1, 0) if tr is None else (int(tr.world_size), int(tr.global_rank))
+        n_batches = -(-len(ds) // self.eval_batch_size)
+        if 0 < n_batches < world:  # a rank without a batch would skip the epoch's end and its syncs
+            raise InputError(
+                f"the {split} split has {len(ds)} windows, {n_batches} batch(es) of data.eval_batch_size="
+                f"{self.eval_batch_size}, fewer than the {world} ranks that share them out; set data.eval_batch_size "
+                f"to at most {max(1, len(ds) // world)}"
+            )
         return DataLoader(
             ds, batch_size=self.eval_batch_size, sampler=EvalShardSampler(ds, self.eval_batch_size, world, rank),
             drop_last=False, num_workers=self.num_workers, pin_memory=self.pin_memory,

@@ -37,6 +37,19 @@ from violin_lightning.metrics.classes import (
 )
 
 
+def updated(metric) -> bool:
+    """Whether ``metric`` was updated on any rank: its ``update_count``, summed over the ranks under
+    torch.distributed (every rank must call ``compute`` alike, or the ranks that did wait for the
+    others in its sync)."""
+    n = int(metric.update_count)
+    dist = torch.distributed
+    if not (dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1):
+        return n > 0
+    t = torch.tensor([n], dtype=torch.long, device=metric.device)
+    dist.all_reduce(t)
+    return int(t.item()) > 0
+
+
 class MotionScorer(nn.Module):
     """Every measure of predicted motion ``[B, F, 77, 3]`` (violin-local, metres) against a batch
     (``motion``, ``midi``, ``mask``). ``groups``: the row groups of L1/DTW/Jerk (``("all",)`` for the
@@ -82,27 +95,29 @@ class MotionScorer(nn.Module):
             self.guide_notes.update(list(guide_notes), midi, mask)
 
     def compute(self) -> dict[str, float]:
-        """The measures of every window scored since the last :meth:`reset` (see the module docstring)."""
+        """The measures of every window scored since the last :meth:`reset` (see the module docstring).
+        Under DDP a measure is computed when any rank scored a window (:func:`updated`), so that every
+        rank takes part in the same syncs, also a rank that sampled none of its batches."""
         out: dict[str, float] = {}
         for coll in (self.l1, self.dtw, self.jerk):
-            if coll[next(iter(coll.keys()))].update_count:
+            if updated(coll[next(iter(coll.keys()))]):
                 out.update({k: float(v) for k, v in coll.compute().items()})
-        if self.jerk_gt["jerk"].update_count:
+        if updated(self.jerk_gt["jerk"]):
             out.update({k.replace("jerk", "jerk_ratio", 1): out[k] / float(v) if float(v) > 0 else float("nan")
                         for k, v in self.jerk_gt.compute().items() if k in out})  # fmt: skip
-        if self.bones.update_count:
+        if updated(self.bones):
             std = self.bones.compute()
             out["bone_std_mm"], out["bone_std_max_mm"] = float(std.mean()), float(std.max())
             feet = self.feet.compute()
             out["foot_speed_mm_s"], out["foot_speed_p95_mm_s"] = float(feet["mean"]), float(feet["p95"])
         for key, metric in (("ard", self.ard), ("ard_judge", self.ard_judge)):
-            if metric.update_count:
+            if updated(metric):
                 out[key] = float(metric.compute())
-        if self.oracle is not None and self.oracle.update_count:
+        if self.oracle is not None and updated(self.oracle):
             out.update({f"oracle_{k}": float(v) for k, v in self.oracle.compute().items()})
             out["bowing_f1"] = float(self.bowing.compute())
         for key, metric in (("judge_note_f1", self.judge_notes), ("guide_note_f1", self.guide_notes)):
-            if metric.update_count:
+            if updated(metric):
                 out[key] = float(metric.compute()["note_f1"])
         return out
 

@@ -54,6 +54,7 @@ from torchmetrics.classification import BinaryF1Score
 
 from violin_lightning import skeleton
 from violin_lightning.metrics.classes import TranscriptionMeasures
+from violin_lightning.metrics.scorer import updated
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.rolls import roll_losses, roll_probabilities
@@ -544,8 +545,8 @@ class AudioGeneratorModule(L.LightningModule):
         ard = self.val_ard_gt if prefix == "val" else self.test_ard_gt
         notes = self.val_notes if prefix == "val" else self.test_notes
         values = {"frame_f1": frame_f1, "ard_gt": ard}
-        values = {k: m.compute() for k, m in values.items() if m.update_count > 0}
-        if notes.update_count > 0:
+        values = {k: m.compute() for k, m in values.items() if updated(m)}  # any rank's updates (DDP)
+        if updated(notes):
             values.update(notes.compute())
         for name, v in values.items():
             self.log(f"{prefix}/{name}", v, prog_bar=name == "note_f1")

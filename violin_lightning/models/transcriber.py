@@ -23,6 +23,7 @@ from torch import Tensor, nn
 from torchmetrics.classification import BinaryF1Score
 
 from violin_lightning.metrics.classes import TranscriptionMeasures
+from violin_lightning.metrics.scorer import updated
 from violin_lightning.models.audio_generator import ddp_counts, first_differences
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
@@ -127,7 +128,7 @@ class TranscriberModule(L.LightningModule):
 
     def _log_epoch(self, stage: str) -> None:
         notes, frame = getattr(self, f"{stage}_notes"), getattr(self, f"{stage}_frame_f1")
-        if notes.update_count:
+        if updated(notes):  # any rank's updates (DDP)
             for k, v in notes.compute().items():
                 self.log(f"{stage}/{k}", v, prog_bar=k == "note_f1")
             self.log(f"{stage}/frame_f1", frame.compute())
