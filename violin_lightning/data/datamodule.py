@@ -56,7 +56,9 @@ rank takes its share of every global batch (above). Validation and test are shar
 batches: the split's windows are batched as one process batches them (``eval_batch_size``, in order)
 and rank ``r`` takes the batches ``r, r + world_size, ...`` (:class:`EvalShardSampler`, also a
 ``DistributedSampler``), so every window is evaluated exactly once, in the same batch as in one
-process; the metrics' sum states reduce over the ranks. Lightning's ``limit_val_batches`` and
+process; the metrics' sum states reduce over the ranks. A split with fewer batches than ranks is an
+:class:`~violin_lightning.errors.InputError` (a rank without a batch would skip the epoch's end and
+the syncs the others wait in). Lightning's ``limit_val_batches`` and
 ``limit_test_batches`` count each rank's batches. :meth:`ViolinDataModule.whole_batch_dataloader`
 yields whole global batches on every rank (statistics estimated at fit start).
 """
