@@ -92,26 +92,33 @@ def test_autoregressive_windows_prev_and_padding(n_frames):
     assert (s.calls[-1]["mel"][0, last.sum() :, 1] == features.SILENCE_LOG_MEL).all()
 
 
+def cross_faded_reference(n: int, starts: list[int], shared: int) -> np.ndarray:
+    """The stand-in's output by hand: frame f holds window k's free prediction ``g(f) + c_k``, where k is
+    the window whose pure part, or cross-fade head, holds f; in the first ``shared`` frames of a later
+    window it is the raised-cosine blend from window k−1's ``c`` to window k's."""
+    H = WINDOW - shared
+    w = longform.raised_cosine(shared)
+    ref = np.zeros(n)
+    for f in range(n):
+        k = min(f // H, len(starts) - 1)
+        i, c_k = f - starts[k], 0.001 * starts[k]
+        if k > 0 and i < shared:
+            c_prev = 0.001 * starts[k - 1]
+            ref[f] = g(np.float64(f)) + c_prev + w[i] * (c_k - c_prev)
+        else:
+            ref[f] = g(np.float64(f)) + c_k
+    return ref
+
+
 @pytest.mark.parametrize("batch_windows", [1, 2, 16])
 def test_inpaint_cross_fade_matches_analytic_reference(batch_windows):
     n, ov = 75, 12
     s = StandIn()
     lf = longform.generate_inpaint(s, frame_mel(n), 0, WINDOW, ov, SETTINGS, batch_windows=batch_windows)
-    H = WINDOW - ov
     starts = longform.inpaint_starts(n, WINDOW, ov)
     assert lf.starts == starts and starts[-1] + WINDOW >= n and starts[-1] < n
     assert lf.rounds == -(-len(starts) // batch_windows)
-    w = longform.raised_cosine(ov)
-    ref = np.zeros(n)
-    for f in range(n):
-        k = min(f // H, len(starts) - 1)  # window whose pure part, or blend head, holds f
-        c_k = 0.001 * starts[k]
-        i = f - starts[k]
-        if k > 0 and i < ov:
-            c_prev = 0.001 * starts[k - 1]
-            ref[f] = g(np.float64(f)) + c_prev + w[i] * (c_k - c_prev)
-        else:
-            ref[f] = g(np.float64(f)) + c_k
+    ref = cross_faded_reference(n, starts, ov)
     np.testing.assert_allclose(lf.x[:, 0, 0], ref, atol=1e-6)
     assert lf.blends == [(st, min(st + ov, n)) for st in starts[1:]]
     # A later round's first window is constrained to, and prefixed by, the finished output.
@@ -135,17 +142,7 @@ def test_autoregressive_blend_matches_analytic_reference(n_frames, blend):
     starts = list(range(0, max(n_frames - blend, 1), H))
     assert lf.starts == starts and lf.overlap == blend and lf.x.shape == (n_frames, sk.N_ROWS, 3)
     assert starts[-1] + WINDOW >= n_frames
-    w = longform.raised_cosine(blend)
-    ref = np.zeros(n_frames)
-    for f in range(n_frames):
-        k = min(f // H, len(starts) - 1)
-        i = f - starts[k]
-        c_k = 0.001 * starts[k]
-        if k > 0 and i < blend:
-            c_prev = 0.001 * starts[k - 1]
-            ref[f] = g(np.float64(f)) + c_prev + w[i] * (c_k - c_prev)
-        else:
-            ref[f] = g(np.float64(f)) + c_k
+    ref = cross_faded_reference(n_frames, starts, blend)
     np.testing.assert_allclose(lf.x[:, 3, 2], ref, atol=1e-6)
     for k, st in enumerate(starts[1:], 1):
         assert int(s.calls[k]["mel"][0, 0, 0]) == st
