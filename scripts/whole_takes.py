@@ -35,6 +35,7 @@ from violin_lightning.metrics import functional as fn
 from violin_lightning.metrics.notes import note_f1, onset_f1, oracle_measures
 from violin_lightning.metrics.seams import seam_jerk
 from violin_lightning.metrics.table import write_table
+from violin_lightning.models.longform import cross_fade_seams
 from violin_lightning.train import CONFIG_PATH
 
 COLUMNS = ["method", "note F1", "onset F1", "string acc", "semitone err", "transcription note F1", "Jerk", "seam ratio",
@@ -100,9 +101,8 @@ def main(argv: list[str] | None = None) -> int:
 def _seams_at(x: np.ndarray, d) -> dict:
     """The seam measure of motion ``x`` at the window junctions and cross-fades of a generated
     ``motion.npz`` ``d``: how large the ratio is for motion that has no seams there."""
-    ov = int(d["overlap_frames"])
-    blends = [(int(s), min(int(s) + ov, len(x))) for s in d["window_starts"][1:]] if ov else []
-    return seam_jerk(x, d["junctions"].tolist(), blends)
+    junctions, blends = cross_fade_seams(d["window_starts"].tolist(), int(d["overlap_frames"]), len(x))
+    return seam_jerk(x, junctions, blends)
 
 
 def _summary(column: str, values: list[float]) -> float:

@@ -138,6 +138,15 @@ def _check_targets(targets, F: int) -> None:
         raise InputError(f"the guide has {len(targets[0])} frames but the audio has {F}")
 
 
+def cross_fade_seams(starts: list[int], shared: int, n_frames: int) -> tuple[list[int], list[tuple[int, int]]]:
+    """``(junctions, blends)`` of windows at ``starts`` whose first ``shared`` frames cross-fade from the
+    previous window's: the frames where the output's source changes, and the cross-faded spans (none
+    when ``shared`` is 0: the windows abut)."""
+    junctions = sorted({j for s in starts[1:] for j in (s, s + shared) if j < n_frames})
+    blends = [(s, min(s + shared, n_frames)) for s in starts[1:] if s < n_frames] if shared else []
+    return junctions, blends
+
+
 def autoregressive_starts(n_frames: int, window: int, blend: int) -> list[int]:
     """Window starts ``0, H, 2H, ...`` (``H = window − blend``) until the windows cover ``n_frames``."""
     H = window - blend
@@ -180,15 +189,12 @@ def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, set
                 cons = (torch.from_numpy(cm)[None], torch.from_numpy(cv)[None])
             x0, _ = _sample(m, settings, mw[None], performer, [k], bar, prev=prev, prev_mask=pmask,
                             mask=torch.from_numpy(valid)[None], constraint=cons, guide=_stream_windows(stream, [s], W))  # fmt: skip
-            if k > 0 and bl > 0:
+            if k == 0:
+                out[s : s + W] = x0[0]
+            else:
                 out[s : s + bl] = (1.0 - w) * out[s : s + bl] + w * x0[0, :bl]
                 out[s + bl : s + W] = x0[0, bl:]
-            else:
-                out[s : s + W] = x0[0]
-    if bl == 0:
-        return LongForm(out[:F], "autoregressive", W, 0, starts, junctions=starts[1:], rounds=len(starts))
-    junctions = sorted({j for s in starts[1:] for j in (s, s + bl) if j < F})
-    blends = [(s, min(s + bl, F)) for s in starts[1:] if s < F]
+    junctions, blends = cross_fade_seams(starts, bl, F)
     return LongForm(out[:F], "autoregressive", W, bl, starts, junctions=junctions, blends=blends, rounds=len(starts))
 
 
@@ -246,8 +252,7 @@ def generate_inpaint(
                         inc = np.where(gm[0], gm[1], inc)
                     out[s : s + ov] = (1.0 - w) * out[s : s + ov] + w * inc
                     out[s + ov : s + W] = x0[b, ov:]
-    junctions = sorted({j for s in starts[1:] for j in (s, s + ov) if j < F})
-    blends = [(s, min(s + ov, F)) for s in starts[1:] if s < F]
+    junctions, blends = cross_fade_seams(starts, ov, F)
     return LongForm(out[:F], "inpaint", W, ov, starts, junctions=junctions, blends=blends, rounds=len(rounds))
 
 
