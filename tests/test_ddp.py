@@ -233,8 +233,8 @@ def test_half_batches_with_the_all_reduced_count_give_one_process_gradient():
         it["guide"][:, 8] = 0.25 * (i % 4)
         it["guide_points"] = 0.01 * torch.randn(it["mask"].shape[0], 2, 3)
         it["index"] = torch.tensor(40 + i)  # global batch 10 of 4 samples
-    m = make_m(compute_ard=False, contact_weight=1.0, bow_contact_weight=0.5, bone_weight=0.1, guide_conditioning=True,
-               guide_jitter=2.0, guide_dropout=0.3, d_model=16)  # fmt: skip
+    m = make_m(compute_ard=False, contact_weight=1.0, bow_contact_weight=0.5, bone_weight=0.1, foot_weight=0.1,
+               guide_conditioning=True, guide_jitter=2.0, guide_dropout=0.3, d_model=16)  # fmt: skip
     with torch.no_grad():  # a non-zero output layer, so that every term has a gradient
         m.net.out.weight.normal_(0, 0.02)
     whole = collate(items)

@@ -173,6 +173,35 @@ def test_bone_loss_is_the_squared_bone_length_error_in_centimetres():
     torch.testing.assert_close(out["loss"], out["loss_pose"] + 2.0 * out["loss_bone"])
 
 
+def test_foot_loss_is_the_squared_pelvis_frame_foot_velocity_error():
+    """``loss_foot``: the feet's velocity in the pelvis frame (read with NumPy's
+    ``geometry.pelvis_frame``), M's mean-pose x0 against the take's, in cm/frame, squared and meaned over
+    the valid frame pairs and the 18 foot coordinates."""
+    from violin_lightning import geometry
+    from violin_lightning.metrics.body import FOOT_JOINTS
+
+    torch.manual_seed(0)
+    m = make_m(compute_ard=False, foot_weight=3.0)
+    batch = collate(toy_batches(2))
+    out = m.compute_losses(batch, t=torch.tensor([3, 40]))
+    mean = stats_of(toy_batches(4))["motion_mean"].reshape(skeleton.N_ROWS, 3).astype(np.float64)
+    x, mk = batch["motion"].numpy().astype(np.float64), batch["mask"].numpy()
+
+    def feet(y):
+        pose = geometry.pelvis_frame(y[..., : skeleton.J, :])
+        R, o = pose[..., :3, :], pose[..., 3, :]
+        return np.einsum("...ij,...ki->...kj", R, y[..., list(FOOT_JOINTS), :] - o[..., None, :])
+
+    v_hat = np.diff(np.broadcast_to(feet(mean), (*x.shape[:2], 6, 3)), axis=1)
+    v = np.diff(feet(x), axis=1)
+    pairs = mk[:, 1:] & mk[:, :-1]
+    ref = (((v_hat - v) / 0.01) ** 2)[pairs].mean()
+    assert ref > 0
+    assert math.isclose(out["loss_foot"].item(), ref, rel_tol=1e-4)
+    torch.testing.assert_close(out["loss"], out["loss_pose"] + 3.0 * out["loss_foot"])
+    assert "loss_foot" not in make_m(compute_ard=False).compute_losses(batch, t=torch.tensor([3, 40]))
+
+
 def test_ard_loss_formula_and_timestep_weighting(a_ckpt):
     m = make_m(a_ckpt, lambda_ard=2.0)
     a = m.load_audio_generator()

@@ -16,10 +16,11 @@ timesteps: 1000
 schedule: cosine
 lambda_ard: 0.0
 # Beyond the paper (0 = off): smoothness losses on x0's first and second differences, and the bone-length
-# loss (models.motion_diffusion.bone_loss).
+# loss (models.motion_diffusion.bone_loss) and the foot-velocity loss (foot_velocity_loss, in the pelvis frame).
 motion_velocity_weight: 0.0
 acceleration_weight: 0.0
 bone_weight: 0.0
+foot_weight: 0.0
 a_checkpoint: ${paths.runs_dir}/a/latest.ckpt
 compute_ard: true
 # Each training step's timesteps and noise are seeded by (noise_seed, global_step), drawn for the whole global

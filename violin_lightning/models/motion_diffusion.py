@@ -60,6 +60,8 @@ zero-initialised ``Linear(d -> 77·3)`` gives x0_hat (so x0_hat starts at the me
   ``bow_contact_weight`` (default 0, off).
 * ``loss_bone`` (beyond the paper; default off): :func:`bone_loss`, each bone's length in M's x0
   estimate against its length in the take, weighted by ``bone_weight``.
+* ``loss_foot`` (beyond the paper; default off): :func:`foot_velocity_loss`, the feet's velocity in the
+  performer's pelvis frame in M's x0 estimate against the take's, weighted by ``foot_weight``.
 * ``loss`` = ``loss_pose + lambda_ard · loss_ard + motion_velocity_weight · loss_motion_velocity +
   acceleration_weight · loss_acceleration`` (+ the contact and bone terms).
 
@@ -165,7 +167,7 @@ _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
     max_len=int, n_performers=int, n_prev=int, n_mels=int, fps=float, pitch_min=int,
     pitch_max=int, timesteps=int, schedule=str, linear_start=float, linear_end=float, lambda_ard=float,
-    ard_weighting=str, ard_gamma=float, motion_velocity_weight=float, acceleration_weight=float, bone_weight=float,
+    ard_weighting=str, ard_gamma=float, motion_velocity_weight=float, acceleration_weight=float, bone_weight=float, foot_weight=float,
     a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
     warmup_steps=int, adam_betas=float_list, val_sample_batches=int, val_sampler_steps=int, val_seed=int,
     oracle_measures=bool, noise_seed=optional(int), guide_conditioning=bool, guide_dropout=float,
@@ -245,6 +247,32 @@ def bone_loss(x_hat: Tensor, x: Tensor, mask: Tensor, counts: Counts = None) -> 
 
     d = (bone_lengths(x_hat) - bone_lengths(x)) / CONTACT_SCALE_M
     return _masked_mean(d**2, mask, d.shape[-1], counts)
+
+
+def pelvis_frame_feet(x: Tensor) -> Tensor:
+    """The foot joints (:data:`~violin_lightning.metrics.body.FOOT_JOINTS`) of ``x [B, F, 77, 3]`` (metres)
+    in each frame's pelvis frame (:func:`violin_lightning.geometry.pelvis_frame`, here in torch so that
+    the gradient flows): ``[B, F, 6, 3]``."""
+    from violin_lightning.metrics.body import FOOT_JOINTS
+
+    J = skeleton.JOINT_INDEX
+    pelvis, lhip, rhip, spine = (x[:, :, J[n]] for n in ("pelvis", "l_hip", "r_hip", "spine1"))
+    e1 = F.normalize(rhip - lhip, dim=-1)
+    up = spine - pelvis
+    e3 = F.normalize(up - (up * e1).sum(-1, keepdim=True) * e1, dim=-1)
+    e2 = torch.cross(e3, e1, dim=-1)
+    R = torch.stack([e1, e2, e3], dim=-1)  # axes as columns
+    return torch.einsum("bfij,bfki->bfkj", R, x[:, :, list(FOOT_JOINTS)] - pelvis[:, :, None])
+
+
+def foot_velocity_loss(x_hat: Tensor, x: Tensor, mask: Tensor, counts: Counts = None) -> Tensor:
+    """Squared error of the feet's velocity (m/frame, :func:`pelvis_frame_feet`) in ``x_hat`` against
+    ``x`` (denormalised ``[B, F, 77, 3]``), in units of :data:`CONTACT_SCALE_M` per frame squared, meaned
+    over the 6 foot joints' 18 coordinates and the frame pairs that are both valid. A standing violinist's
+    feet are planted in the world; in the pelvis frame they move only with the hips' sway."""
+    v_hat = torch.diff(pelvis_frame_feet(x_hat), dim=1).flatten(2) / CONTACT_SCALE_M
+    v = torch.diff(pelvis_frame_feet(x), dim=1).flatten(2) / CONTACT_SCALE_M
+    return _masked_mean((v_hat - v) ** 2, _diff_mask(mask, 1), v.shape[-1], counts)
 
 
 def contact_losses(x: Tensor, guide: Tensor, points: Tensor, mask: Tensor, counts: Counts = None) -> dict[str, Tensor]:
@@ -444,6 +472,8 @@ class MotionDiffusionModule(L.LightningModule):
         motion_velocity_weight, acceleration_weight: optional smoothness losses on x0's first and second
             differences along time (0 = off).
         bone_weight: optional bone-length loss (0 = off): :func:`bone_loss` of x0's bones against the take's.
+        foot_weight: optional foot-velocity loss (0 = off): :func:`foot_velocity_loss`, the feet's velocity
+            in the pelvis frame against the take's.
         a_checkpoint: path of A's checkpoint (``make train-a``); None when A is never needed.
         a_sha256: expected sha256 of that file (filled in when A is loaded; checked on later loads).
         compute_ard: compute ARD in validation/test (needs A for every λ).
@@ -485,6 +515,7 @@ class MotionDiffusionModule(L.LightningModule):
         motion_velocity_weight: float = 0.0,
         acceleration_weight: float = 0.0,
         bone_weight: float = 0.0,
+        foot_weight: float = 0.0,
         a_checkpoint: str | None = None,
         a_sha256: str | None = None,
         compute_ard: bool = True,
@@ -747,7 +778,7 @@ class MotionDiffusionModule(L.LightningModule):
         timesteps and Gaussian noise (from ``generator`` when given: a ``torch.Generator``, or a
         :class:`GlobalBatchDraws` of the global batch); ``lambda_ard`` defaults to the attribute;
         ``counts`` replaces each masked mean's count (:meth:`loss_counts`). Keys: ``loss_pose``, ``loss``
-        and, when computed, ``loss_ard``, ``loss_motion_velocity``, ``loss_acceleration``, ``loss_bone``,
+        and, when computed, ``loss_ard``, ``loss_motion_velocity``, ``loss_acceleration``, ``loss_bone``, ``loss_foot``,
         ``loss_contact``, ``loss_bow_contact``; all scalar tensors."""
         hp = self.hparams
         lam = self.lambda_ard if lambda_ard is None else float(lambda_ard)
@@ -780,10 +811,11 @@ class MotionDiffusionModule(L.LightningModule):
                 if w > 0:
                     out[key] = contact[key]
                     loss = loss + w * out[key]
-        if hp.bone_weight > 0:
-            denorm = self.motion_normalizer.denormalize
-            out["loss_bone"] = bone_loss(denorm(x0_hat), denorm(x0), mask, counts)
-            loss = loss + hp.bone_weight * out["loss_bone"]
+        for key, w, fn in (("loss_bone", hp.bone_weight, bone_loss), ("loss_foot", hp.foot_weight, foot_velocity_loss)):
+            if w > 0:
+                denorm = self.motion_normalizer.denormalize
+                out[key] = fn(denorm(x0_hat), denorm(x0), mask, counts)
+                loss = loss + w * out[key]
         if lam > 0:
             out["loss_ard"] = self.ard_loss(x0_hat, batch["midi"], mask, t, counts)
             loss = loss + lam * out["loss_ard"]
