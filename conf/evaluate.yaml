@@ -22,6 +22,9 @@ guide_context: take
 # M's joints as predicted (raw), with rigid bones (rigid), or rigid with the feet planted (planted); a
 # row of ckpt may set its own skeleton.
 skeleton: raw
+# A smoothing post-filter (beyond the paper): a Gaussian of this many frames along time, before the skeleton
+# pass, the guide's rows kept (models/smoothing.py); 0 = off, the raw samples. A row of ckpt may set its own smooth.
+smooth: 0.0
 # The A that scores ARD; null = the A stored in M's checkpoint. judge_a: a second A (another seed).
 a_ckpt: null
 judge_a_ckpt: null

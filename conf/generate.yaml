@@ -35,3 +35,4 @@ t_ckpt: ${paths.runs_dir}/t/latest.ckpt
 guide_mode: constrain  # constrain (while sampling) or snap (afterwards)
 guide_rows: hands      # hands (both hands and the bow) or contact (the left fingertips and the bow)
 skeleton: planted      # planted (one length per bone, feet still), rigid (bones only) or raw (M's joints as predicted)
+smooth: 0.0            # post-filter: a Gaussian of this many frames along time before the skeleton pass, the guide's rows kept; 0 = off

@@ -18,16 +18,17 @@ from violin_lightning.errors import InputError
 def resolve_arms(ckpt) -> dict[str, dict]:
     """``ckpt`` as ``{row name: {"ckpt": path, "guide": {...} or None}}``: a checkpoint path (one row, "M"), a
     mapping, or a ``.yaml``/``.json`` file holding that mapping (names may hold any characters there). A
-    mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}, skeleton: ...}`` for a
+    mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}, skeleton: ..., smooth: ...}`` for a
     guided row (:mod:`violin_lightning.models.guidance`; ``skeleton``: raw, rigid or planted,
-    :mod:`violin_lightning.models.rigid`, default ``violin-evaluate``'s ``skeleton``); ``ckpt: mean`` with a
+    :mod:`violin_lightning.models.rigid`, default ``violin-evaluate``'s ``skeleton``; ``smooth``: the post-filter's
+    sigma in frames, :mod:`violin_lightning.models.smoothing`, default ``violin-evaluate``'s); ``ckpt: mean`` with a
     guide in ``snap`` mode is the mean pose snapped onto the guide."""
     if isinstance(ckpt, DictConfig):
         ckpt = OmegaConf.to_container(ckpt, resolve=True)
     if not isinstance(ckpt, Mapping):
         path = Path(str(ckpt))
         if path.suffix not in (".yaml", ".yml", ".json"):
-            return {"M": {"ckpt": str(path), "guide": None}}
+            return {"M": {"ckpt": str(path), "guide": None, "skeleton": None, "smooth": None}}
         if not path.is_file():
             raise InputError(f"{path}: the list of checkpoints to evaluate does not exist")
         ckpt = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
@@ -35,8 +36,9 @@ def resolve_arms(ckpt) -> dict[str, dict]:
             raise InputError(f"{path}: expected a mapping {{row name: checkpoint path}}")
     arms = {}
     for k, v in ckpt.items():
-        spec = ({"ckpt": str(v), "guide": None, "skeleton": None} if not isinstance(v, Mapping)
-                else {"ckpt": str(v.get("ckpt")), "guide": v.get("guide"), "skeleton": v.get("skeleton")})  # fmt: skip
+        spec = ({"ckpt": str(v), "guide": None, "skeleton": None, "smooth": None} if not isinstance(v, Mapping)
+                else {"ckpt": str(v.get("ckpt")), "guide": v.get("guide"), "skeleton": v.get("skeleton"),
+                      "smooth": v.get("smooth")})  # fmt: skip
         if spec["guide"] is not None and not isinstance(spec["guide"], Mapping):
             raise InputError(f"ckpt: row {k!r}: guide must be a mapping {{source, mode, rows}}, got {spec['guide']!r}")
         arms[str(k)] = spec

@@ -66,6 +66,7 @@ def evaluate(cfg: DictConfig) -> dict:
     sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
     base_kw = dict(mean_pose=dm.stats["motion_mean"], dataset=ds, n_windows=n_win, a=a, judge=judge)
     skeletons = {name: str(spec.get("skeleton") or cfg.get("skeleton", "raw")) for name, spec in arms.items()}
+    smooths = {name: float(cfg.get("smooth", 0.0) if spec.get("smooth") is None else spec["smooth"]) for name, spec in arms.items()}
     rows, group_rows, seed_rows = [], [], []
     for name, spec in arms.items():
         guidance = guidance_for(spec["guide"], dm.fps, dm.pitch_min, t, cfg.get("guide_context", "take"), dm)
@@ -81,7 +82,8 @@ def evaluate(cfg: DictConfig) -> dict:
         m.set_audio_generator(a)
         m.set_judge(judge)
         m.guidance = guidance
-        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, sampling, skeletons[name], n_win)
+        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, sampling | {"smooth": smooths[name]},
+                                                         skeletons[name], n_win)  # fmt: skip
         rows.append(row)
         group_rows += groups
         seed_rows += per_seed_rows
@@ -90,7 +92,7 @@ def evaluate(cfg: DictConfig) -> dict:
         rows.append(row)
         group_rows += groups
     rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
-    protocol = _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t)
+    protocol = _protocol(cfg, arms, skeletons, smooths, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t)
     md, csv = _write_tables(Path(str(cfg.out)), rows, group_rows, seed_rows, protocol, split, len(seeds) > 1)
     print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
     print(f"table: {md} ({csv})")
@@ -156,7 +158,7 @@ def _score_over_seeds(
     return row | {"s/window": mean["test/s_per_window"]}, groups, seed_rows
 
 
-def _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t) -> dict:
+def _protocol(cfg, arms, skeletons, smooths, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t) -> dict:
     """The table's protocol: sampler, seeds, windows, test takes, models, units, arms and guides."""
     from violin_lightning.metrics.table import sampler_protocol
 
@@ -172,6 +174,8 @@ def _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win
         "guides": {k: v["guide"] for k, v in arms.items() if v["guide"]} or "none",
         "skeletons": {k: v for k, v in skeletons.items() if v != "raw" and arms[k]["ckpt"] != "mean"}
         or "raw (M's joints as predicted) in every row",
+        "post_filter": {k: f"Gaussian, sigma {v:g} frames, before the skeleton pass" for k, v in smooths.items()
+                        if v > 0 and arms[k]["ckpt"] != "mean"} or "none (raw samples) in every row",
         "transcriber": str(cfg.t_ckpt) if t is not None else "none",
         "guide_context": "each window's guide is its slice of its take's guide (the whole take transcribed)"
         if cfg.get("guide_context", "take") == "take" else "each window transcribed and planned alone",

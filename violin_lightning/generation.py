@@ -21,6 +21,7 @@ from violin_lightning.metrics.seams import seam_jerk, smooth_seams
 from violin_lightning.models.guidance import guide_for_audio, snap_to_guide
 from violin_lightning.models.longform import SamplerSettings, generate_long, notes_from_motion_long
 from violin_lightning.models.rigid import fit_skeleton
+from violin_lightning.models.smoothing import smooth_motion
 from violin_lightning.utils import atomic_output_dir
 
 #: Peak amplitude below which the input counts as silent.
@@ -46,6 +47,7 @@ def generate(
     video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16, blend: float = 0.0,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
     t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None, skeleton: str = "planted",
+    smooth: float = 0.0,
 ) -> dict:
     """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
     (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,
@@ -63,7 +65,7 @@ def generate(
         _say(msg)
 
     validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed,
-                                    guide, guide_mode, guide_rows, skeleton, blend)  # fmt: skip
+                                    guide, guide_mode, guide_rows, skeleton, blend, smooth)  # fmt: skip
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     t0 = time.perf_counter()
     audio, sr, m, spec, (a, how), t = _load_inputs(audio_path, ckpt, device, window, guide_mode, a_ckpt, guide, t_ckpt, performer)
@@ -84,7 +86,8 @@ def generate(
     with atomic_output_dir(out_dir, overwrite) as tmp:
         t0 = time.perf_counter()
         lf = _sample_motion(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
-                            mode, overlap, int(batch_windows), plan, guide_mode, guide_rows, skeleton, float(blend))  # fmt: skip
+                            mode, overlap, int(batch_windows), plan, guide_mode, guide_rows, skeleton, float(blend),
+                            float(smooth))  # fmt: skip
         timings["sample"] = time.perf_counter() - t0
         x = lf.x
         if not np.isfinite(x).all():
@@ -94,7 +97,7 @@ def generate(
         t0 = time.perf_counter()
         meta = dict(performer=int(performer), sampler=sampler, steps=int(steps), eta=float(eta), mode=mode, window=W,
                     guide=guide, guide_mode=guide_mode, guide_rows=guide_rows, guided=plan is not None, skeleton=skeleton,
-                    overlap_frames=lf.overlap, seed=int(seed), window_starts=np.asarray(lf.starts, np.int64),
+                    smooth=float(smooth), overlap_frames=lf.overlap, seed=int(seed), window_starts=np.asarray(lf.starts, np.int64),
                     junctions=np.asarray(lf.junctions, np.int64), checkpoint=str(ckpt), audio=str(audio_path),
                     audio_sample_rate=int(sr))  # fmt: skip
         if smoothed is not None:
@@ -139,19 +142,22 @@ def _load_inputs(audio_path: Path, ckpt: Path, device: str, window, guide_mode: 
 
 def _sample_motion(
     m, mel: np.ndarray, performer: int, W: int, settings: SamplerSettings, mode: str, overlap: float, batch_windows: int,
-    plan, guide_mode: str, guide_rows: str, skeleton: str, blend: float = 0.0,
+    plan, guide_mode: str, guide_rows: str, skeleton: str, blend: float = 0.0, smooth: float = 0.0,
 ):
     """M's long-form motion for the whole mel (:func:`~violin_lightning.models.longform.generate_long`),
     constrained to or snapped onto the guide ``plan`` when there is one, then fitted to one skeleton
-    (``skeleton``; the rows the guide set stay)."""
+    (``skeleton``; the rows the guide set stay), after the optional post-filter (``smooth``, a Gaussian of that
+    many frames, :func:`~violin_lightning.models.smoothing.smooth_motion`)."""
     targets = plan.targets(guide_rows) if plan is not None and guide_mode == "constrain" else None
     stream = guide_stream(plan, len(mel)) if plan is not None and m.hparams.get("guide_conditioning") else None
     lf = generate_long(m, mel, performer, W, settings, mode=mode, overlap=overlap, batch_windows=batch_windows,
                        targets=targets, stream=stream, blend=blend)  # fmt: skip
     if plan is not None and guide_mode == "snap":
         lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
+    pinned = None if plan is None else torch.from_numpy((targets or plan.targets("hands"))[0])[None]
+    if smooth > 0:  # the guide's rows stay
+        lf.x = smooth_motion(torch.from_numpy(lf.x)[None], smooth, pinned)[0].numpy()
     if skeleton != "raw":  # one length per bone over the whole piece; the rows the guide set stay
-        pinned = None if plan is None else torch.from_numpy((targets or plan.targets("hands"))[0])[None]
         lf.x = fit_skeleton(torch.from_numpy(lf.x)[None], skeleton, pinned)[0].numpy()
     if m.device.type == "cuda":
         torch.cuda.synchronize()

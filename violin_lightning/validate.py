@@ -188,6 +188,7 @@ def check_evaluate(cfg: DictConfig) -> None:
     from violin_lightning.models.rigid import SKELETONS
 
     _choice("skeleton", cfg.get("skeleton", "raw"), SKELETONS)
+    _number("smooth", cfg.get("smooth", 0.0), low=0)
     check_data(cfg.data)
     arms = resolve_arms(cfg.ckpt)
     for name, spec in arms.items():
@@ -196,6 +197,8 @@ def check_evaluate(cfg: DictConfig) -> None:
         _guide(f"ckpt ({name}): guide", spec["guide"])
         if spec.get("skeleton") is not None:
             _choice(f"ckpt ({name}): skeleton", spec["skeleton"], SKELETONS)
+        if spec.get("smooth") is not None:
+            _number(f"ckpt ({name}): smooth", spec["smooth"], low=0)
     if any((s["guide"] or {}).get("source", "t") == "t" for s in arms.values() if s["guide"]):
         _checkpoint("t_ckpt", cfg.t_ckpt, "T")
     for key in ("a_ckpt", "judge_a_ckpt"):
@@ -254,7 +257,7 @@ def _device(name: str, device: Any) -> None:
 def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overlap: Any, performer: Any, window: Any,
                            batch_windows: Any, camera: str, seed: Any = 0, guide: str = "none",
                            guide_mode: str = "constrain", guide_rows: str = "hands", skeleton: str = "planted",
-                           blend: Any = 0) -> None:  # fmt: skip
+                           blend: Any = 0, smooth: Any = 0) -> None:  # fmt: skip
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
     :func:`violin_lightning.generation.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS
@@ -276,6 +279,7 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
     from violin_lightning.models.rigid import SKELETONS
 
     _choice("skeleton", skeleton, SKELETONS)
+    _number("smooth", smooth, low=0)
 
 
 def check_generate(cfg: DictConfig) -> None:

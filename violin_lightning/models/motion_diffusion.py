@@ -31,7 +31,7 @@ Public API (stable)::
                 -> motion [B,F,77,3] denormalised (violin-local, metres)    # the one sampler
         .sampling_evaluations(sampler, steps) -> int
         .set_judge(a) -> None                   # borrow a judge A for ard_judge in val/test
-        .test_sampling: dict                    # sampler, steps, eta, seed, skeleton of ``test``
+        .test_sampling: dict                    # sampler, steps, eta, seed, skeleton, smooth of ``test``
         .guidance: Guidance | None              # how ``test`` follows a guide (models/guidance.py)
         .layout() -> dict                       # skeleton.layout() + pitch range + fps
 
@@ -110,7 +110,8 @@ buffers (statistics, schedule) are copied, not averaged.
 **Validation and test.** Every batch: ``val/loss_pose`` at seeded timesteps and noise (``val_seed``).
 The first ``val_sample_batches`` validation batches, and every test batch, are sampled with
 :meth:`MotionDiffusionModule.sample` (validation: DDIM-``val_sampler_steps``, eta 0; test: the
-settings in ``test_sampling``, which ``violin-evaluate`` sets; its ``skeleton``, default ``raw``, may make
+settings in ``test_sampling``, which ``violin-evaluate`` sets; its ``smooth`` (default 0, off) may smooth the
+samples along time (:mod:`violin_lightning.models.smoothing`), and its ``skeleton``, default ``raw``, may make
 the bones rigid and plant the feet, :mod:`violin_lightning.models.rigid`), each window's noise seeded by
 ``(seed, window index)`` (``batch["index"]``), so a window's sample does not depend on the batch size
 or order. The samples are scored by one :class:`~violin_lightning.metrics.scorer.MotionScorer` per
@@ -149,6 +150,7 @@ from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.skip_transformer import SkipTransformer
 from violin_lightning.models.diffusion import GaussianDiffusion
 from violin_lightning.models.rigid import fit_skeleton
+from violin_lightning.models.smoothing import smooth_motion
 from violin_lightning.seeding import window_generators
 
 log = logging.getLogger(__name__)
@@ -1108,13 +1110,25 @@ class MotionDiffusionModule(L.LightningModule):
         )  # fmt: skip
         if guidance is not None and guidance.mode == "snap":
             pred = guidance.snap(pred, guides)
-        if cfg.get("skeleton", "raw") != "raw":  # the rows the guide set stay where it set them
-            pinned = cons if cons is not None or guidance is None else guidance.constraint(guides, pred, rows="hands")
-            pred = fit_skeleton(pred, cfg["skeleton"], None if pinned is None else pinned[0])
+        pred = self._post_process(pred, cfg, mask, cons, guidance, guides)
         self._sample_seconds += time.perf_counter() - t0
         scorer = self.val_scorer if stage == "val" else self.test_scorer
         a = self._audio_generator if self._audio_generator is not None or not hp.compute_ard else self._require_a()
         scorer.update(pred, batch, a=a, judge=self._judge, guide_notes=notes if guidance and guidance.source != "midi" else None)
+
+    @staticmethod
+    def _post_process(pred: Tensor, cfg: dict, mask: Tensor, cons, guidance, guides) -> Tensor:
+        """The sampled windows after the optional post-filter (``cfg["smooth"]``, a Gaussian of that many
+        frames, :func:`~violin_lightning.models.smoothing.smooth_motion`) and skeleton pass
+        (``cfg["skeleton"]``); the rows the guide set stay where it set them."""
+        sigma, skel = float(cfg.get("smooth", 0.0) or 0.0), cfg.get("skeleton", "raw")
+        if sigma <= 0 and skel == "raw":
+            return pred
+        pinned = cons if cons is not None or guidance is None else guidance.constraint(guides, pred, rows="hands")
+        pinned = None if pinned is None else pinned[0]
+        if sigma > 0:
+            pred = smooth_motion(pred, sigma, pinned, mask)
+        return pred if skel == "raw" else fit_skeleton(pred, skel, pinned)
 
     def _log_scores(self, stage: str) -> None:
         scorer = self.val_scorer if stage == "val" else self.test_scorer
