@@ -56,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--overlap", type=float, default=None, help="inpaint overlap, a fraction of the window (default: conf/generate.yaml's)")
     p.add_argument("--blend", type=float, default=None, help="autoregressive cross-fade, a fraction of the window (default: conf/generate.yaml's)")
+    p.add_argument("--join", default=None, choices=["impose", "fuse"], help="inpaint: how overlaps join (default: conf/generate.yaml's)")
     p.add_argument("overrides", nargs="*", default=["experiment=demo"])
     a = p.parse_args(argv)
     with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
@@ -63,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         gen = compose("generate", overrides=["audio=unused"])
     blend = float(a.blend) if a.blend is not None else float(gen.blend)
     overlap = float(a.overlap) if a.overlap is not None else float(gen.overlap)
+    a.join = a.join or str(gen.inpaint_join)
     dm = hydra.utils.instantiate(cfg.data)
     dm.prepare_data()
     dm.setup("test")
@@ -79,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
                 out = Path(tmp) / f"{name}-{g}"
                 midi = Path(cfg.data.data_dir) / name / "score.mid"
                 r = generate(Path(cfg.data.data_dir) / name / "audio.wav", a.ckpt, out, steps=a.steps, mode=a.mode, blend=blend, overlap=overlap,
+                             inpaint_join=a.join,
                              performer=int(dm.performers.index(take.performer)), video=False, bvh=False, progress=False,
                              guide=g, t_ckpt=a.t_ckpt, guide_midi=midi)  # fmt: skip
                 d = np.load(out / "motion.npz")
@@ -91,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = [{"method": k, **{c: _summary(c, [v[c.removesuffix(" max")] for v in vals]) for c in COLUMNS[1:]}}
             for k, vals in acc.items()]  # fmt: skip
     protocol = {"sampler": f"DDIM-{a.steps} (eta 0)", "steps": a.steps, "seeds": [0], "n_windows": "whole takes",
-                "takes": len(dm.split_take_names("test")), "mode": a.mode, **({"blend": blend} if a.mode == "autoregressive" else {"overlap": overlap}), "ard_model": "n/a", "checkpoint": a.ckpt,
+                "takes": len(dm.split_take_names("test")), "mode": a.mode, **({"blend": blend} if a.mode == "autoregressive" else {"overlap": overlap, "join": a.join}), "ard_model": "n/a", "checkpoint": a.ckpt,
                 "transcriber": a.t_ckpt, "elapsed_s": round(time.time() - t0)}  # fmt: skip
     md, _ = write_table(rows, Path(a.out), COLUMNS, protocol, title="Whole test takes, long-form", float_format=FORMAT)
     print(Path(md).read_text())

@@ -100,6 +100,7 @@ CASES: list[Case] = [
     Case("violin-generate", (*GEN, "overlap=0.7"), "an overlap over half a window", "overlap must be <= 0.5, got 0.7"),
     Case("violin-generate", (*GEN, "blend=0.7"), "a cross-fade over half a window", "blend must be <= 0.5, got 0.7"),
     Case("violin-generate", (*GEN, "smooth=-2"), "a negative post-filter width", "smooth must be >= 0, got -2"),
+    Case("violin-generate", (*GEN, "mode=inpaint", "inpaint_join=average"), "an unknown way to join overlaps", "inpaint_join must be one of fuse, impose"),
     Case("violin-generate", (*GEN, "window=0"), "an empty window", "window must be >= 1, got 0"),
     Case("violin-generate", (*GEN, "window=2"), "a window shorter than the previous frames", "window=2 is too short"),
     Case("violin-generate", (*GEN, "batch_windows=0"), "no windows per round", "batch_windows must be >= 1, got 0"),

@@ -47,16 +47,24 @@ class StandIn:
         return 1
 
     def sample(self, mel, performer, prev=None, prev_mask=None, steps=50, sampler="ddim", eta=0.0, generator=None,
-               constraint=None, mask=None, progress=False, *, chain=0, on_step=None, return_free=False, guide=None):  # fmt: skip
+               constraint=None, mask=None, progress=False, *, chain=0, on_step=None, return_free=False, guide=None,
+               chain_join="impose", chain_lead=None):  # fmt: skip
         self.calls.append({"mel": mel.clone(), "prev": None if prev is None else prev.clone(), "generator": generator,
-                           "prev_mask": prev_mask, "mask": mask.clone(), "constraint": constraint, "chain": chain})  # fmt: skip
+                           "prev_mask": prev_mask, "mask": mask.clone(), "constraint": constraint, "chain": chain,
+                           "join": chain_join, "lead": chain_lead})  # fmt: skip
         f = mel[..., 0].double()
         c = 0.001 * f[:, :1]
         free = (g(f) + c)[..., None, None].expand(*f.shape, sk.N_ROWS, 3).float().clone()
         x0 = free.clone()
         if constraint is not None:
             x0 = torch.where(constraint[0], constraint[1], x0)
-        if chain:
+        if chain and chain_join == "fuse":  # both windows' frames cross-faded into one, by hand
+            W, w = mel.shape[1], torch.from_numpy(longform.raised_cosine(chain)).float().view(-1, 1, 1)
+            fused = (1 - w) * x0[:-1, W - chain :] + w * x0[1:, :chain]
+            x0[1:, :chain], x0[:-1, W - chain :] = fused, fused
+            if chain_lead is not None:
+                x0[0, :chain] = (1 - w) * chain_lead + w * x0[0, :chain]
+        elif chain:
             W = mel.shape[1]
             x0[1:, :chain] = x0[:-1, W - chain :]
         if on_step:
@@ -110,25 +118,33 @@ def cross_faded_reference(n: int, starts: list[int], shared: int) -> np.ndarray:
     return ref
 
 
+@pytest.mark.parametrize("join", ["impose", "fuse"])
 @pytest.mark.parametrize("batch_windows", [1, 2, 16])
-def test_inpaint_cross_fade_matches_analytic_reference(batch_windows):
+def test_inpaint_cross_fade_matches_analytic_reference(batch_windows, join):
+    """Imposed and cross-faded afterwards, or fused at every step: the output is the same cross-fade of
+    the windows' own predictions (the stand-in's are exact, so both joins agree)."""
     n, ov = 75, 12
     s = StandIn()
-    lf = longform.generate_inpaint(s, frame_mel(n), 0, WINDOW, ov, SETTINGS, batch_windows=batch_windows)
+    lf = longform.generate_inpaint(s, frame_mel(n), 0, WINDOW, ov, SETTINGS, batch_windows=batch_windows, join=join)
     starts = longform.inpaint_starts(n, WINDOW, ov)
     assert lf.starts == starts and starts[-1] + WINDOW >= n and starts[-1] < n
     assert lf.rounds == -(-len(starts) // batch_windows)
     ref = cross_faded_reference(n, starts, ov)
     np.testing.assert_allclose(lf.x[:, 0, 0], ref, atol=1e-6)
     assert lf.blends == [(st, min(st + ov, n)) for st in starts[1:]]
-    # A later round's first window is constrained to, and prefixed by, the finished output.
+    # A later round's first window is constrained (or fused) to, and prefixed by, the finished output.
     for call in s.calls[1:]:
         s0 = int(call["mel"][0, 0, 0])
-        cm, cv = call["constraint"]
-        assert cm[0, :ov].all() and not cm[0, ov:].any() and not cm[1:].any()
         k = starts.index(s0)
         tail = g(np.arange(s0, s0 + ov, dtype=np.float64)) + 0.001 * starts[k - 1]  # window k-1's own frames
-        np.testing.assert_allclose(cv[0, :ov, 0, 0].numpy(), tail, atol=1e-6)
+        assert call["join"] == join
+        if join == "impose":
+            cm, cv = call["constraint"]
+            assert cm[0, :ov].all() and not cm[0, ov:].any() and not cm[1:].any() and call["lead"] is None
+            np.testing.assert_allclose(cv[0, :ov, 0, 0].numpy(), tail, atol=1e-6)
+        else:
+            assert call["constraint"] is None
+            np.testing.assert_allclose(call["lead"][:, 0, 0].numpy(), tail, atol=1e-6)
         np.testing.assert_allclose(call["prev"][0, :, 0, 0].numpy(), ref[s0 - N_PREV : s0], atol=1e-6)
 
 
@@ -302,6 +318,28 @@ def test_chained_sampler_ties_windows_and_constraint_holds(m_ckpt):
     torch.testing.assert_close(x0[0, :ov], cv[0, :ov], rtol=0, atol=1e-6)
     torch.testing.assert_close(x0[:, ov:], free[:, ov:], rtol=0, atol=1e-6)  # free where nothing is imposed
     assert (free[:, :ov] - x0[:, :ov]).abs().max() > 1e-4
+
+
+def test_fused_chain_cross_fades_both_windows_estimates_of_each_overlap(m_ckpt):
+    """``chain_join="fuse"``: after the last step the windows agree on each overlap, which is the
+    raised-cosine blend of the two windows' own last predictions; ``chain_lead`` is fused into window 0."""
+    model = checkpoints.load_m(m_ckpt)
+    B, ov = 3, 8
+    mel = torch.randn(B, WINDOW, N_MELS) - 6
+    lead = torch.full((ov, sk.N_ROWS, 3), 0.05)
+    x0, free = model.sample(mel, torch.zeros(B, dtype=torch.long), steps=5, mask=torch.ones(B, WINDOW, dtype=torch.bool),
+                            chain=ov, chain_join="fuse", chain_lead=lead, generator=torch.Generator().manual_seed(0),
+                            return_free=True)  # fmt: skip
+    w = torch.from_numpy(longform.raised_cosine(ov)).float().view(-1, 1, 1)
+    torch.testing.assert_close(x0[1:, :ov], x0[:-1, WINDOW - ov :], rtol=0, atol=1e-6)
+    torch.testing.assert_close(x0[1:, :ov], (1 - w) * free[:-1, WINDOW - ov :] + w * free[1:, :ov], rtol=0, atol=1e-5)
+    torch.testing.assert_close(x0[0, :ov], (1 - w) * lead + w * free[0, :ov], rtol=0, atol=1e-5)
+    torch.testing.assert_close(x0[:, ov : WINDOW - ov], free[:, ov : WINDOW - ov], rtol=0, atol=1e-6)
+    imposed = model.sample(mel, torch.zeros(B, dtype=torch.long), steps=5, mask=torch.ones(B, WINDOW, dtype=torch.bool),
+                           chain=ov, generator=torch.Generator().manual_seed(0))  # fmt: skip
+    assert (imposed - x0).abs().max() > 1e-4  # the join changes the sample
+    with pytest.raises(ValueError, match="chain_join must be one of"):
+        model.sample(mel, torch.zeros(B, dtype=torch.long), steps=2, chain=ov, chain_join="average")
 
 
 def test_per_window_generators_make_a_window_independent_of_its_batch(m_ckpt):

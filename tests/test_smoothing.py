@@ -58,11 +58,10 @@ def test_pinned_rows_keep_their_values_and_sigma_zero_is_the_identity():
 
 
 def test_m_test_step_post_process_smooths_before_the_skeleton_and_keeps_the_guides_rows():
+    from tests.test_motion_diffusion import toy_batches
     from violin_lightning import skeleton as sk
     from violin_lightning.models.motion_diffusion import MotionDiffusionModule
     from violin_lightning.models.rigid import fit_skeleton
-
-    from tests.test_motion_diffusion import toy_batches
 
     x = toy_batches(1)[0]["motion"][None].double()
     x = x + 0.002 * torch.randn_like(x)

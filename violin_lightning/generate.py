@@ -36,7 +36,8 @@ def _run(cfg) -> dict:
                     batch_windows=int(cfg.batch_windows), camera=str(cfg.camera), postfilter=bool(cfg.postfilter),
                     overwrite=bool(cfg.overwrite), guide=str(cfg.guide), t_ckpt=cfg.get("t_ckpt"),
                     guide_mode=str(cfg.guide_mode), guide_rows=str(cfg.guide_rows), guide_midi=cfg.get("guide_midi"),
-                    skeleton=str(cfg.get("skeleton", "planted")), smooth=float(cfg.get("smooth", 0.0)))  # fmt: skip
+                    skeleton=str(cfg.get("skeleton", "planted")), smooth=float(cfg.get("smooth", 0.0)),
+                    inpaint_join=str(cfg.get("inpaint_join", "impose")))  # fmt: skip
 
 
 def main() -> None:

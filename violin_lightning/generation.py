@@ -47,7 +47,7 @@ def generate(
     video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16, blend: float = 0.0,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
     t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None, skeleton: str = "planted",
-    smooth: float = 0.0,
+    smooth: float = 0.0, inpaint_join: str = "impose",
 ) -> dict:
     """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
     (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,
@@ -65,7 +65,7 @@ def generate(
         _say(msg)
 
     validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed,
-                                    guide, guide_mode, guide_rows, skeleton, blend, smooth)  # fmt: skip
+                                    guide, guide_mode, guide_rows, skeleton, blend, smooth, inpaint_join)  # fmt: skip
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     t0 = time.perf_counter()
     audio, sr, m, spec, (a, how), t = _load_inputs(audio_path, ckpt, device, window, guide_mode, a_ckpt, guide, t_ckpt, performer)
@@ -87,7 +87,7 @@ def generate(
         t0 = time.perf_counter()
         lf = _sample_motion(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
                             mode, overlap, int(batch_windows), plan, guide_mode, guide_rows, skeleton, float(blend),
-                            float(smooth))  # fmt: skip
+                            float(smooth), str(inpaint_join))  # fmt: skip
         timings["sample"] = time.perf_counter() - t0
         x = lf.x
         if not np.isfinite(x).all():
@@ -97,7 +97,7 @@ def generate(
         t0 = time.perf_counter()
         meta = dict(performer=int(performer), sampler=sampler, steps=int(steps), eta=float(eta), mode=mode, window=W,
                     guide=guide, guide_mode=guide_mode, guide_rows=guide_rows, guided=plan is not None, skeleton=skeleton,
-                    smooth=float(smooth), overlap_frames=lf.overlap, seed=int(seed), window_starts=np.asarray(lf.starts, np.int64),
+                    smooth=float(smooth), inpaint_join=str(inpaint_join), overlap_frames=lf.overlap, seed=int(seed), window_starts=np.asarray(lf.starts, np.int64),
                     junctions=np.asarray(lf.junctions, np.int64), checkpoint=str(ckpt), audio=str(audio_path),
                     audio_sample_rate=int(sr))  # fmt: skip
         if smoothed is not None:
@@ -143,6 +143,7 @@ def _load_inputs(audio_path: Path, ckpt: Path, device: str, window, guide_mode: 
 def _sample_motion(
     m, mel: np.ndarray, performer: int, W: int, settings: SamplerSettings, mode: str, overlap: float, batch_windows: int,
     plan, guide_mode: str, guide_rows: str, skeleton: str, blend: float = 0.0, smooth: float = 0.0,
+    inpaint_join: str = "impose",
 ):
     """M's long-form motion for the whole mel (:func:`~violin_lightning.models.longform.generate_long`),
     constrained to or snapped onto the guide ``plan`` when there is one, then fitted to one skeleton
@@ -151,7 +152,7 @@ def _sample_motion(
     targets = plan.targets(guide_rows) if plan is not None and guide_mode == "constrain" else None
     stream = guide_stream(plan, len(mel)) if plan is not None and m.hparams.get("guide_conditioning") else None
     lf = generate_long(m, mel, performer, W, settings, mode=mode, overlap=overlap, batch_windows=batch_windows,
-                       targets=targets, stream=stream, blend=blend)  # fmt: skip
+                       targets=targets, stream=stream, blend=blend, join=inpaint_join)  # fmt: skip
     if plan is not None and guide_mode == "snap":
         lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
     pinned = None if plan is None else torch.from_numpy((targets or plan.targets("hands"))[0])[None]

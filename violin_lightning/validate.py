@@ -257,7 +257,7 @@ def _device(name: str, device: Any) -> None:
 def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overlap: Any, performer: Any, window: Any,
                            batch_windows: Any, camera: str, seed: Any = 0, guide: str = "none",
                            guide_mode: str = "constrain", guide_rows: str = "hands", skeleton: str = "planted",
-                           blend: Any = 0, smooth: Any = 0) -> None:  # fmt: skip
+                           blend: Any = 0, smooth: Any = 0, inpaint_join: str = "impose") -> None:  # fmt: skip
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
     :func:`violin_lightning.generation.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS
@@ -280,6 +280,9 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
 
     _choice("skeleton", skeleton, SKELETONS)
     _number("smooth", smooth, low=0)
+    from violin_lightning.models.motion_diffusion import CHAIN_JOINS
+
+    _choice("inpaint_join", inpaint_join, CHAIN_JOINS)
 
 
 def check_generate(cfg: DictConfig) -> None:

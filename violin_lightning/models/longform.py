@@ -12,6 +12,9 @@ cut into windows of M's training length ``W``.
   previous round (``constraint=(mask, value)``). The output cross-fades over each overlap with a
   raised cosine from window ``k−1``'s frames to window ``k``'s own (unconstrained) prediction, so
   both ends of the blend join the adjacent frames continuously.
+  With ``join="fuse"``, instead, both windows' estimates of each overlap are cross-faded into one at
+  every denoising step (the round's first window with the finished output's frames), so each window
+  continues into its neighbour's frames; the output is then each window's final estimate.
 * A piece shorter than a window (or the end of a piece) is padded with silent mel frames that are
   masked out (``mask`` False) and trimmed afterwards.
 
@@ -200,11 +203,15 @@ def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, set
 
 def generate_inpaint(
     m, mel: np.ndarray, performer: int, window: int, overlap: int, settings: SamplerSettings, batch_windows: int = 16,
-    targets=None, stream: np.ndarray | None = None,
+    targets=None, stream: np.ndarray | None = None, join: str = "impose",
 ) -> LongForm:
     """Overlapping windows (``overlap`` frames, ``1 <= overlap <= window // 2``) sampled jointly in rounds of
     up to ``batch_windows`` (see the module docstring), cross-faded with :func:`raised_cosine`.
-    ``targets``: a guide's ``(mask [F, 77], value [F, 77, 3])`` imposed at every denoising step."""
+    ``targets``: a guide's ``(mask [F, 77], value [F, 77, 3])`` imposed at every denoising step.
+    ``join``: "impose" (each window's overlap replaced by the previous window's estimate at every step,
+    then cross-faded to the window's own prediction afterwards) or "fuse" (both windows' estimates of
+    the overlap cross-faded into one at every step, the round's first window fused with the finished
+    output; the output is then each window's final estimate)."""
     F, W, ov, npv = mel.shape[0], int(window), int(overlap), int(m.hparams.n_prev)
     _check_targets(targets, F)
     if not 1 <= ov <= W // 2:
@@ -229,21 +236,25 @@ def generate_inpaint(
                 for b, k in enumerate(ks):
                     cm, cv = _targets_window(targets, starts[k], W)
                     cmask[b], cval[b] = torch.from_numpy(cm), torch.from_numpy(cv)
+            kw["chain_join"] = join
             if r > 0:  # the round's first window continues the finished output
                 s0 = starts[ks[0]]
                 prev = torch.zeros(B, npv, sk.N_ROWS, 3)
                 prev[0] = torch.from_numpy(out[max(s0 - npv, 0) : s0])
                 pmask = torch.zeros(B, npv, dtype=torch.bool)
                 pmask[0] = True
-                cmask[0, :ov] = True
-                cval[0, :ov] = torch.from_numpy(out[s0 : s0 + ov])
+                if join == "fuse":
+                    kw["chain_lead"] = torch.from_numpy(out[s0 : s0 + ov].copy())
+                else:
+                    cmask[0, :ov] = True
+                    cval[0, :ov] = torch.from_numpy(out[s0 : s0 + ov])
                 kw.update(prev=prev, prev_mask=pmask)
-            if r > 0 or targets is not None:
+            if bool(cmask.any()):
                 kw["constraint"] = (cmask, cval)
             x0, free = _sample(m, settings, np.stack(mels), performer, ks, bar, **kw)
             for b, k in enumerate(ks):
                 s = starts[k]
-                if k == 0:
+                if k == 0 or join == "fuse":  # fused: the overlaps are already one cross-fade of both windows
                     out[s : s + W] = x0[b]
                 else:  # the guide's rows are the guide's in both windows, so they stay on it through the blend
                     inc = free[b, :ov]
@@ -259,17 +270,18 @@ def generate_inpaint(
 def generate_long(
     m, mel: np.ndarray, performer: int, window: int, settings: SamplerSettings, mode: str = "autoregressive",
     overlap: float = 0.5, batch_windows: int = 16, targets=None, stream: np.ndarray | None = None, blend: float = 0.0,
+    join: str = "impose",
 ) -> LongForm:
     """Long-form motion for ``mel [F, n_mels]`` in ``mode`` ("autoregressive" or "inpaint"; ``overlap``
     is a fraction of the window in (0, 0.5]); ``targets``: a guide's rows, imposed while sampling;
     ``blend``: the autoregressive windows' cross-fade (:func:`generate_autoregressive`), a fraction of the
-    window in [0, 0.5]."""
+    window in [0, 0.5]; ``join``: how inpainting joins its overlaps (:func:`generate_inpaint`)."""
     if mode == "autoregressive":
         bl = min(int(round(float(blend) * window)), window // 2)
         return generate_autoregressive(m, mel, performer, window, settings, targets, stream, bl)
     if mode == "inpaint":
         ov = max(1, min(int(round(float(overlap) * window)), window // 2))
-        return generate_inpaint(m, mel, performer, window, ov, settings, batch_windows, targets, stream)
+        return generate_inpaint(m, mel, performer, window, ov, settings, batch_windows, targets, stream, join)
     raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
 
 

@@ -423,17 +423,43 @@ class MotionFusionNet(nn.Module):
         return self.denoise(xt, t, self.condition(t, performer), ctx)
 
 
+#: How :meth:`MotionDiffusionModule.sample`'s window chain joins overlapping windows (``chain_join``).
+CHAIN_JOINS = ("fuse", "impose")
+
+
+def _rising_weights(n: int) -> Tensor:
+    """Cross-fade weights ``[n]`` of the later window, ``0.5 − 0.5 cos(π (i + 0.5) / n)`` (float64)."""
+    i = torch.arange(n, dtype=torch.float64)
+    return 0.5 - 0.5 * torch.cos(torch.pi * (i + 0.5) / max(n, 1))
+
+
 class _WindowChain:
     """The chain of :meth:`MotionDiffusionModule.sample` (``chain = O`` frames, windows of ``W``):
-    window ``b``'s first ``O`` frames are window ``b−1``'s last ``O`` (``impose``), and its clean prefix
-    is window ``b−1``'s current estimate of the ``n_prev`` frames before them (``context``). ``O = 0``
-    or a single window: the context as encoded, nothing imposed."""
+    window ``b``'s clean prefix is window ``b−1``'s current estimate of the ``n_prev`` frames before
+    their overlap (``context``), and the overlap is joined at every step (``impose``):
 
-    def __init__(self, overlap: int, B: int, W: int, net: MotionFusionNet, ctx: dict, prev_n, prev_mask) -> None:
+    * ``join="impose"`` (EDGE's replacement): window ``b``'s first ``O`` frames are window ``b−1``'s
+      last ``O``. Window ``b−1`` never sees window ``b``, and window ``b`` changes course where the
+      imposed frames end.
+    * ``join="fuse"``: both windows' estimates of the overlap become one cross-fade of them
+      (:func:`_rising_weights`, from window ``b−1``'s to window ``b``'s), so each window continues into
+      the other's frames and the change of source is spread over the overlap. ``lead [O, 77, 3]``
+      (normalised): finished frames that window 0's first ``O`` are fused with in the same way.
+
+    ``O = 0``, or a single window without ``lead``: the context as encoded, nothing joined."""
+
+    def __init__(self, overlap: int, B: int, W: int, net: MotionFusionNet, ctx: dict, prev_n, prev_mask,
+                 join: str = "impose", lead: Tensor | None = None) -> None:  # fmt: skip
         if overlap and not 0 < overlap <= W // 2:
             raise ValueError(f"chain overlap must be in 1..{W // 2} frames for windows of {W}, got {overlap}")
-        self.on = bool(overlap) and B > 1
+        if join not in CHAIN_JOINS:
+            raise ValueError(f"chain_join must be one of {CHAIN_JOINS}, got {join!r}")
+        if lead is not None and (join != "fuse" or tuple(lead.shape) != (int(overlap), skeleton.N_ROWS, 3)):
+            raise ValueError(f"chain_lead must be [{overlap}, {skeleton.N_ROWS}, 3] with chain_join='fuse'")
+        self.on = bool(overlap) and (B > 1 or lead is not None)
         self.ov, self.H, self.net, self.ctx = int(overlap), W - int(overlap), net, ctx
+        self.join, self.lead = join, lead
+        self.w = _rising_weights(self.ov).view(-1, 1, 1).to(ctx["frame_valid"].device) if overlap else None
         npv = net.n_prev
         dev = ctx["frame_valid"].device
         self.prev_n = prev_n if prev_n is not None else net.prev_in.weight.new_zeros(B, npv, skeleton.N_ROWS, 3)
@@ -453,9 +479,18 @@ class _WindowChain:
     def impose(self, x0: Tensor) -> Tensor:
         if not self.on:
             return x0
-        x0 = x0.clone()
-        x0[1:, : self.ov] = x0[:-1, self.H :]
-        return x0
+        out = x0.clone()
+        if self.join == "impose":
+            out[1:, : self.ov] = x0[:-1, self.H :]
+            return out
+        w = self.w.to(x0.dtype)
+        if x0.shape[0] > 1:
+            fused = (1 - w) * x0[:-1, self.H :] + w * x0[1:, : self.ov]
+            out[1:, : self.ov] = fused
+            out[:-1, self.H :] = fused
+        if self.lead is not None:
+            out[0, : self.ov] = (1 - w) * self.lead.to(x0) + w * x0[0, : self.ov]
+        return out
 
 
 class MotionDiffusionModule(L.LightningModule):
@@ -950,6 +985,8 @@ class MotionDiffusionModule(L.LightningModule):
         progress: bool = False,
         *,
         chain: int = 0,
+        chain_join: str = "impose",
+        chain_lead: Tensor | None = None,
         on_step: Callable[[], None] | None = None,
         return_free: bool = False,
         guide: Tensor | None = None,
@@ -968,7 +1005,10 @@ class MotionDiffusionModule(L.LightningModule):
         (inpainting). ``chain = O > 0`` ties consecutive windows of the batch (EDGE): at every step
         window ``b``'s first ``O`` frames take window ``b−1``'s estimate of its last ``O`` frames, and
         its clean prefix is window ``b−1``'s estimate of the ``n_prev`` frames before those (``prev``
-        and ``prev_mask`` then apply to window 0 only). ``on_step`` is called once per network
+        and ``prev_mask`` then apply to window 0 only); ``chain_join="fuse"`` instead cross-fades both
+        windows' estimates of the overlap into one at every step, and fuses window 0's first ``O`` frames
+        with ``chain_lead [O, 77, 3]`` (metres; finished frames before the batch) when given
+        (:class:`_WindowChain`). ``on_step`` is called once per network
         evaluation (progress). ``return_free``: also return the network's last prediction before
         anything was imposed. ``guide [B, F, 19]``: the guide stream (features and a presence flag; an M
         trained with ``guide_conditioning``), with classifier-free ``guidance_weight`` (1: the conditional
@@ -980,6 +1020,8 @@ class MotionDiffusionModule(L.LightningModule):
         self.eval()
         try:
             cond = self._sampling_conditions(mel, performer, prev, prev_mask, mask, guide, constraint)
+            cond["chain_join"] = str(chain_join)
+            cond["chain_lead"] = None if chain_lead is None else self.motion_normalizer.normalize(chain_lead.to(cond["mel"]))
             state: dict[str, Tensor] = {}
             model_fn = self._sampling_network(cond, int(chain), float(guidance_weight), on_step, state)
             x0 = self.diffusion.sample(
@@ -1033,11 +1075,12 @@ class MotionDiffusionModule(L.LightningModule):
         ``state["free"]``."""
         net, performer, cons, w = self.net, c["performer"], c["constraint"], guidance_weight
         B, Fr = c["mel"].shape[:2]
-        tie = _WindowChain(chain, B, Fr, net, c["ctx"], c["prev"], c["prev_mask"])
+        join = {"join": c.get("chain_join", "impose"), "lead": c.get("chain_lead")}
+        tie = _WindowChain(chain, B, Fr, net, c["ctx"], c["prev"], c["prev_mask"], **join)
         tie_u = None
         if c["guide"] is not None and w != 1.0:
             ctx_u = net.encode_context(c["mel"], c["prev"], c["prev_mask"], c["mask"])
-            tie_u = _WindowChain(chain, B, Fr, net, ctx_u, c["prev"], c["prev_mask"])
+            tie_u = _WindowChain(chain, B, Fr, net, ctx_u, c["prev"], c["prev_mask"], **join)
 
         def model_fn(xt: Tensor, t: Tensor) -> Tensor:
             cond = net.condition(t, performer)
