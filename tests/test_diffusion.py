@@ -236,3 +236,50 @@ def test_schedule_moves_with_module_and_generator_on_cpu():
     d = GaussianDiffusion(50)
     x = d.ddim_sample(lambda xt, t: xt * 0, (2, 3), steps=5, generator=torch.Generator().manual_seed(0))
     assert x.shape == (2, 3) and torch.isfinite(x).all()
+
+
+# ---------------------------------------------------------------------------------- DDPM over all T steps
+
+
+def _full_chain_ddpm(d: GaussianDiffusion, fn, shape, seed: int, constraint=None) -> torch.Tensor:
+    """Ancestral sampling over all T steps, written out from the buffers and q_posterior (the sampler as
+    it was before respacing): x_T and every step's noise from one CPU generator, in that order, no
+    noise at t = 0, the constraint imposed on every prediction."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(shape, generator=g)
+    for i in range(d.timesteps - 1, -1, -1):
+        t = torch.full((shape[0],), i, dtype=torch.long)
+        x0 = fn(x, t)
+        if constraint is not None:
+            x0 = torch.where(constraint[0], constraint[1], x0)
+        mean, _, log_var = d.q_posterior(x0, x, t)
+        x = mean + torch.exp(0.5 * log_var) * torch.randn(shape, generator=g) if i > 0 else mean
+    return x
+
+
+def _tanh_x0(xt: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    return 0.8 * torch.tanh(xt) + 1e-3 * t.view(-1, 1, 1).to(xt.dtype) - 0.5
+
+
+def test_ddpm_over_all_T_steps_is_the_full_chain_bit_for_bit():
+    """DDPM with every timestep is the ancestral sampler over the whole chain, bit for bit, with and
+    without a constraint; the pinned numbers are that sampler's output on this seed before DDPM
+    could be respaced (a change to the chain or to its order of draws moves them)."""
+    d = GaussianDiffusion(1000, "cosine")
+    fn = _mixture_x0_predictor(d, [-2.0, 1.5], [0.3, 0.5], [0.3, 0.7])
+    out = d.ddpm_sample(fn, (64, 1), generator=torch.Generator().manual_seed(11))
+    assert torch.equal(out, _full_chain_ddpm(d, fn, (64, 1), 11))
+    assert torch.equal(out, d.sample(fn, (64, 1), "ddpm", 1000, generator=torch.Generator().manual_seed(11)))
+    assert out.double().sum().item() == pytest.approx(26.48038911819458, rel=1e-6)
+    assert out.double().abs().sum().item() == pytest.approx(107.51697635650635, rel=1e-6)
+    np.testing.assert_allclose(out[:6, 0].numpy(), [2.1048081, -1.9831415, 1.5456960, 2.2244496, 1.1758676, 1.3513339],
+                               rtol=1e-6)  # fmt: skip
+    shape = (3, 5, 2)
+    mask = torch.zeros(1, 5, 1, dtype=torch.bool)
+    mask[:, :2] = True
+    value = torch.full(shape, 1.25)
+    out = d.ddpm_sample(_tanh_x0, shape, generator=torch.Generator().manual_seed(11), constraint=(mask, value))
+    assert torch.equal(out, _full_chain_ddpm(d, _tanh_x0, shape, 11, (mask, value)))
+    assert torch.equal(out[:, :2], value[:, :2])
+    assert out.double().sum().item() == pytest.approx(-5.721627593040466, rel=1e-6)
+    assert out[2, 3, 0].item() == pytest.approx(-1.1521692276000977, rel=1e-6)
