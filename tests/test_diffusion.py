@@ -283,3 +283,129 @@ def test_ddpm_over_all_T_steps_is_the_full_chain_bit_for_bit():
     assert torch.equal(out[:, :2], value[:, :2])
     assert out.double().sum().item() == pytest.approx(-5.721627593040466, rel=1e-6)
     assert out[2, 3, 0].item() == pytest.approx(-1.1521692276000977, rel=1e-6)
+
+
+# ---------------------------------------------------------------------------------- DDPM respaced
+
+
+def _np_respaced(ab: np.ndarray, S: np.ndarray) -> dict[str, np.ndarray]:
+    """The process seen at the timesteps ``S`` (ascending), in float64 from alpha_bar alone: betas by
+    ``beta'_i = 1 - abar_{S_i} / abar_{S_{i-1}}`` (abar_{S_{-1}} = 1), and the posterior
+    ``q(x_{S_{i-1}} | x_{S_i}, x0)`` by conditioning the Gaussians ``x_s = sqrt(abar_s) x0 + ...`` and
+    ``x_t | x_s ~ N(sqrt(abar_t / abar_s) x_s, 1 - abar_t / abar_s)``."""
+    a_t = ab[S]
+    a_s = np.append(1.0, a_t[:-1])
+    r = a_t / a_s  # the one-jump alpha
+    var = (1 - a_s) * (1 - r) / (1 - a_t)
+    return {
+        "betas": 1 - r,
+        "alphas_cumprod": a_t,
+        "alphas_cumprod_prev": a_s,
+        "posterior_mean_coef1": np.sqrt(a_s) * (1 - r) / (1 - a_t),
+        "posterior_mean_coef2": np.sqrt(r) * (1 - a_s) / (1 - a_t),
+        "posterior_variance": var,
+        "posterior_log_variance_clipped": np.log(np.append(var[1], var[1:])) if len(S) > 1 else None,
+    }
+
+
+@pytest.mark.parametrize("schedule", ["cosine", "linear"])
+@pytest.mark.parametrize("steps", [1, 2, 7, 50, 250, 999, 1000])
+def test_respaced_process_against_its_definition(schedule, steps):
+    T = 1000
+    d = GaussianDiffusion(T, schedule)
+    ab = np.cumprod(1 - make_betas(T, schedule))
+    S = np.array([T - 1]) if steps == 1 else np.round(np.linspace(0, T - 1, steps)).astype(int)
+    sp = d.respace(steps)
+    assert sp["timesteps"].tolist() == S.tolist() and sp["timesteps"].dtype == torch.long
+    assert len(S) == steps == d.evaluations("ddpm", steps)
+    ref = _np_respaced(ab, S)
+    for k, v in ref.items():
+        if v is not None:
+            assert sp[k].shape == (steps,) and sp[k].dtype == torch.float32, k
+            np.testing.assert_allclose(sp[k].double().numpy(), v, rtol=2e-5, atol=1e-12, err_msg=k)
+    # The respaced chain keeps the forward marginals: prod (1 - beta') = abar at S; the last step is exact.
+    np.testing.assert_allclose(np.cumprod(1 - sp["betas"].double().numpy()), ab[S], rtol=1e-5, atol=1e-8)
+    assert sp["posterior_mean_coef1"][0] == pytest.approx(1.0) and abs(sp["posterior_mean_coef2"][0]) < 1e-7
+    if steps == T:  # the full chain is the buffers themselves
+        assert all(torch.equal(sp[k], getattr(d, k)) for k in ref)
+    # A step that jumps over timesteps adds more noise than the one at its end; one step apart, the same.
+    jump = np.append(S[0] > 0, np.diff(S) > 1)
+    assert (sp["betas"][jump] > d.betas[S[jump]]).all()
+    torch.testing.assert_close(sp["betas"][~jump], d.betas[S[~jump]], rtol=1e-4, atol=0)
+
+
+def test_respaced_ddpm_with_an_exact_model_returns_x0_and_calls_the_original_timesteps():
+    """A model that knows x0 gets it back at any step count, constrained or not (no clipping); the
+    network sees the original timesteps of the subsequence, descending, once each."""
+    T = 200
+    d = GaussianDiffusion(T, "cosine")
+    x0 = torch.randn(3, 7, 4, generator=torch.Generator().manual_seed(2)) * 3.0 + 2.0
+    seen: list[int] = []
+
+    def fn(xt, t):
+        assert (t == t[0]).all() and torch.isfinite(xt).all()
+        seen.append(int(t[0]))
+        return x0
+
+    for steps in (1, 2, 10, 50, 199, 200):
+        seen.clear()
+        out = d.sample(fn, x0.shape, "ddpm", steps, generator=torch.Generator().manual_seed(1))
+        torch.testing.assert_close(out, x0)
+        assert seen == d.ddim_timesteps(steps) and len(seen) == d.evaluations("ddpm", steps) == steps
+    mask = torch.zeros(1, 7, 1, dtype=torch.bool)
+    mask[:, 4:] = True
+    value = torch.full(x0.shape, -5.0)
+    out = d.ddpm_sample(fn, x0.shape, steps=10, generator=torch.Generator().manual_seed(1), constraint=(mask, value))
+    assert torch.equal(out[:, 4:], value[:, 4:])
+    torch.testing.assert_close(out[:, :4], x0[:, :4])
+
+
+def test_respaced_ddpm_constrained_entries_follow_the_forward_marginals_at_every_step():
+    """Constrained everywhere to a value v, a respaced DDPM step draws x at S_{i-1} from the forward
+    process's posterior given x0 = v: every x the network sees at S_i is then distributed as
+    q(x_{S_i} | x0 = v) = N(sqrt(abar_{S_i}) v, 1 - abar_{S_i}) (x_T ~ N(0, 1), abar_{T-1} ~ 0). The old
+    betas at the respaced timesteps would under-noise every step."""
+    d = GaussianDiffusion(1000, "cosine")
+    n, v = 20_000, 1.5
+    ab = np.cumprod(1 - make_betas(1000, "cosine"))
+    for steps in (5, 50):
+        seen: dict[int, torch.Tensor] = {}
+
+        def fn(xt, t, seen=seen):
+            seen[int(t[0])] = xt.double()
+            return torch.zeros_like(xt)
+
+        out = d.sample(fn, (n, 1), "ddpm", steps, generator=torch.Generator().manual_seed(0),
+                       constraint=(torch.ones(1, 1, dtype=torch.bool), torch.full((n, 1), v)))  # fmt: skip
+        assert torch.equal(out, torch.full((n, 1), v)) and list(seen) == d.ddim_timesteps(steps)
+        for t, x in seen.items():
+            mean, var = math.sqrt(ab[t]) * v, 1 - ab[t]
+            assert abs(x.mean().item() - mean) < 5 * math.sqrt(var / n), (steps, t)
+            assert abs(x.var().item() / var - 1) < 5 * math.sqrt(2 / n), (steps, t)
+
+
+def test_respaced_ddpm_samples_the_data_distribution():
+    """DDPM-50 of 1000 with the exact x0-predictor of a 1-D Gaussian mixture draws that mixture (its
+    mean, spread and mode weights); fewer steps drift away from it."""
+    d = GaussianDiffusion(1000, "cosine")
+    n = 20_000
+    mus, sds, pis = [-2.0, 1.5], [0.3, 0.5], [0.3, 0.7]
+    fn = _mixture_x0_predictor(d, mus, sds, pis)
+    true_mean = sum(p * m for p, m in zip(pis, mus))
+    true_sd = math.sqrt(sum(p * (s**2 + m**2) for p, m, s in zip(pis, mus, sds)) - true_mean**2)
+    a = d.sample(fn, (n, 1), "ddpm", 50, generator=torch.Generator().manual_seed(0))[:, 0].double()
+    assert abs(a.mean().item() - true_mean) < 5 * true_sd / math.sqrt(n)
+    assert abs(a.std().item() - true_sd) < 0.05 and abs((a > 0).double().mean().item() - pis[1]) < 0.02
+    # The two modes keep their own spread (sd 0.3 and 0.5), not blurred by too little noise per step.
+    assert abs(a[a < 0].std().item() - 0.3) < 0.05 and abs(a[a > 0].std().item() - 0.5) < 0.05
+
+
+def test_evaluations_count_the_respaced_steps():
+    d = GaussianDiffusion(1000)
+    for steps in (1, 7, 50, 250, 1000):
+        assert d.evaluations("ddpm", steps) == d.evaluations("ddim", steps) == steps
+    for bad in (0, 1001):
+        with pytest.raises(ValueError, match="steps must be in 1..1000"):
+            d.evaluations("ddpm", bad)
+    with pytest.raises(ValueError, match="sampler must be one of"):
+        d.evaluations("plms", 50)

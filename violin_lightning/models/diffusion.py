@@ -10,27 +10,38 @@ with the model. Public API (stable)::
         .q_sample(x0, t, noise=None) -> xt
         .q_posterior(x0, xt, t) -> (mean, var, log_var)          # each shaped like xt
         .sample_timesteps(batch, device, generator=None) -> LongTensor [batch], uniform in [0, T)
-        .ddim_timesteps(steps) -> list[int]                       # descending, T-1 ... 0
+        .ddim_timesteps(steps) -> list[int]                       # descending, T-1 ... 0 (both samplers')
+        .respace(steps) -> dict[str, Tensor]                      # the process over those timesteps
         .evaluations(sampler, steps) -> int                       # network calls of one sample()
-        .ddpm_sample(model_fn, shape, generator=None, progress=False, constraint=None, x_T=None) -> x0
+        .ddpm_sample(model_fn, shape, steps=None, generator=None, progress=False, constraint=None,
+                     x_T=None) -> x0                               # steps None: all T
         .ddim_sample(model_fn, shape, steps=50, eta=0.0, generator=None, progress=False,
                      constraint=None, x_T=None) -> x0
         .sample(model_fn, shape, sampler="ddim", steps=50, eta=0.0, ...) -> x0   # dispatches
 
     model_fn(xt: Tensor [*shape], t: LongTensor [shape[0]]) -> x0_hat [*shape]
 
-``t`` is always an index into the *original* T-step schedule (0 = least noise), also for DDIM
-with fewer steps, so one network serves every sampler. Conventions: ``alpha_bar_t = prod_{s<=t}
+``t`` is always an index into the *original* T-step schedule (0 = least noise), also for DDIM and
+DDPM with fewer steps, so one network serves every sampler. Conventions: ``alpha_bar_t = prod_{s<=t}
 (1 - beta_s)``; ``x_t = sqrt(alpha_bar_t) x0 + sqrt(1 - alpha_bar_t) eps``.
+
+**Steps.** Both samplers take ``steps`` in ``1..T``: the same subsequence ``S`` of the T timesteps
+(:meth:`GaussianDiffusion.ddim_timesteps`) and one network evaluation per element. DDIM jumps between
+them; DDPM runs ancestral sampling over the *respaced* process (improved DDPM, Nichol & Dhariwal
+2021): the forward process seen only at ``S``, which is again a Markov chain, with
+``alpha_bar'_i = alpha_bar_{S_i}`` and ``beta'_i = 1 - alpha_bar_{S_i} / alpha_bar_{S_{i-1}}``
+(``alpha_bar_{S_{-1}} = 1``), its posterior coefficients and clipped log-variances computed from
+those betas as for the full chain (:meth:`GaussianDiffusion.respace`). ``steps = T`` is the full chain.
 
 **No clipping.** x0_hat is never clipped to [-1, 1] (an image default that damages motion).
 
 **Constraints (inpainting).** ``constraint=(mask, value)`` with ``mask`` a bool tensor
 broadcastable to ``shape`` and ``value`` broadcastable to ``shape``: at every step the network's
 prediction is replaced by ``value`` where ``mask`` is True before the update, ``x0_hat <-
-where(mask, value, x0_hat)``. The constrained entries of ``x_{t-1}`` are then drawn from
-``q(x_{t-1} | x_t, x0 = value)`` (the forward process's own posterior), so they follow the noised
-value the network saw in training, the free entries are denoised in context, and the returned
+where(mask, value, x0_hat)``. With DDPM the constrained entries of ``x_s`` (``s`` the next timestep
+of the respaced subsequence, ``t - 1`` over the full chain) are then drawn from ``q(x_s | x_t, x0 =
+value)`` (the forward process's own posterior), so they follow the noised value the network saw in
+training, the free entries are denoised in context, and the returned
 sample equals ``value`` exactly on the mask. This is how long-form generation stitches overlapping
 windows (EDGE): the overlap of the next window is constrained to the previous window's output.
 
@@ -103,6 +114,31 @@ def _randn(shape: tuple[int, ...], generator: Generators, device: torch.device, 
     )
 
 
+def process_table(betas: np.ndarray) -> dict[str, np.ndarray]:
+    """The quantities of the process with these ``betas [K]`` (float64, each ``[K]``): ``betas``,
+    ``alphas_cumprod``, ``alphas_cumprod_prev`` (1 first), ``sqrt_alphas_cumprod``,
+    ``sqrt_one_minus_alphas_cumprod``, ``posterior_variance``, ``posterior_log_variance_clipped`` (the
+    first takes the second's value, as improved-diffusion; with ``K = 1`` it is ``log 0 = -inf``, never
+    used: the last step adds no noise), ``posterior_mean_coef1`` (on x0), ``posterior_mean_coef2`` (on x_t)."""
+    alphas = 1.0 - betas
+    ab = np.cumprod(alphas)
+    ab_prev = np.append(1.0, ab[:-1])
+    post_var = betas * (1.0 - ab_prev) / (1.0 - ab)
+    with np.errstate(divide="ignore"):
+        post_logvar = np.log(np.append(post_var[1], post_var[1:])) if len(betas) > 1 else np.log(post_var)
+    return {
+        "betas": betas,
+        "alphas_cumprod": ab,
+        "alphas_cumprod_prev": ab_prev,
+        "sqrt_alphas_cumprod": np.sqrt(ab),
+        "sqrt_one_minus_alphas_cumprod": np.sqrt(1.0 - ab),
+        "posterior_variance": post_var,
+        "posterior_log_variance_clipped": post_logvar,
+        "posterior_mean_coef1": betas * np.sqrt(ab_prev) / (1.0 - ab),
+        "posterior_mean_coef2": (1.0 - ab_prev) * np.sqrt(alphas) / (1.0 - ab),
+    }
+
+
 def _apply(constraint: Constraint | None, x0_hat: Tensor) -> Tensor:
     if constraint is None:
         return x0_hat
@@ -130,23 +166,9 @@ class GaussianDiffusion(nn.Module):
         super().__init__()
         self.timesteps = int(timesteps)
         self.schedule = schedule
-        betas = make_betas(timesteps, schedule, linear_start, linear_end, cosine_s)
-        alphas = 1.0 - betas
-        ab = np.cumprod(alphas)
-        ab_prev = np.append(1.0, ab[:-1])
-        post_var = betas * (1.0 - ab_prev) / (1.0 - ab)
-        post_logvar = np.log(np.append(post_var[1], post_var[1:])) if timesteps > 1 else np.log(post_var)
-        bufs = {
-            "betas": betas,
-            "alphas_cumprod": ab,
-            "alphas_cumprod_prev": ab_prev,
-            "sqrt_alphas_cumprod": np.sqrt(ab),
-            "sqrt_one_minus_alphas_cumprod": np.sqrt(1.0 - ab),
-            "posterior_variance": post_var,
-            "posterior_log_variance_clipped": post_logvar,
-            "posterior_mean_coef1": betas * np.sqrt(ab_prev) / (1.0 - ab),
-            "posterior_mean_coef2": (1.0 - ab_prev) * np.sqrt(alphas) / (1.0 - ab),
-        }
+        bufs = process_table(make_betas(timesteps, schedule, linear_start, linear_end, cosine_s))
+        #: alpha_bar in float64, for :meth:`respace` (a plain array: not a buffer, not in the state dict).
+        self._alphas_cumprod64 = bufs["alphas_cumprod"]
         for k, v in bufs.items():
             self.register_buffer(k, torch.tensor(v, dtype=torch.float32))
 
@@ -177,12 +199,20 @@ class GaussianDiffusion(nn.Module):
         ``mean = coef1_t x0 + coef2_t x_t``, ``coef1 = beta_t sqrt(abar_{t-1}) / (1 - abar_t)``,
         ``coef2 = (1 - abar_{t-1}) sqrt(alpha_t) / (1 - abar_t)``, ``var = beta_t (1 - abar_{t-1}) / (1 - abar_t)``.
         """
+        return self._posterior(dict(self.named_buffers()), x0, xt, t)
+
+    @classmethod
+    def _posterior(
+        cls, table: dict[str, Tensor], x0: Tensor, xt: Tensor, k: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`q_posterior` in the process ``table`` (the buffers, or :meth:`respace`'s) at its steps
+        ``k [B]``."""
         mean = (
-            self._extract(self.posterior_mean_coef1, t, xt) * x0
-            + self._extract(self.posterior_mean_coef2, t, xt) * xt
+            cls._extract(table["posterior_mean_coef1"], k, xt) * x0
+            + cls._extract(table["posterior_mean_coef2"], k, xt) * xt
         )
-        var = self._extract(self.posterior_variance, t, xt).expand_as(xt)
-        log_var = self._extract(self.posterior_log_variance_clipped, t, xt).expand_as(xt)
+        var = cls._extract(table["posterior_variance"], k, xt).expand_as(xt)
+        log_var = cls._extract(table["posterior_log_variance_clipped"], k, xt).expand_as(xt)
         return mean, var, log_var
 
     def sample_timesteps(
@@ -197,7 +227,11 @@ class GaussianDiffusion(nn.Module):
         )
 
     def ddim_timesteps(self, steps: int) -> list[int]:
-        """``steps`` timesteps evenly spread over ``[0, T-1]``, descending, always including ``T-1`` and 0."""
+        """``steps`` timesteps evenly spread over ``[0, T-1]``, descending, always including ``T-1`` and 0
+        (one step: ``T-1`` alone); ``steps = T`` is every timestep. Both samplers use it (DDPM through
+        :meth:`respace`). improved-diffusion's evenly spaced respacing (one section) picks the same
+        timesteps for most counts and is at most one timestep away for the rest (rounding ties), except
+        at one step, where it keeps t = 0, a single step from pure noise treated as nearly clean."""
         if not 1 <= steps <= self.timesteps:
             raise ValueError(f"steps must be in 1..{self.timesteps}, got {steps}")
         if steps == 1:
@@ -205,11 +239,26 @@ class GaussianDiffusion(nn.Module):
         ts = np.unique(np.round(np.linspace(0, self.timesteps - 1, steps)).astype(np.int64))
         return [int(t) for t in ts[::-1]]
 
+    def respace(self, steps: int) -> dict[str, Tensor]:
+        """The process over the ``K = steps`` timesteps ``S`` of :meth:`ddim_timesteps`, ascending: the
+        buffers' quantities (:func:`process_table`) from ``beta'_i = 1 - abar_{S_i} / abar_{S_{i-1}}``
+        (``abar_{S_{-1}} = 1``, float64), each ``[K]`` in the buffers' dtype and device, and
+        ``"timesteps"``: ``S`` (long ``[K]``), the original timestep the network sees at step ``i``. With
+        ``steps = T`` it is the buffers themselves (the full chain, bit for bit)."""
+        ts = self.ddim_timesteps(steps)[::-1]
+        if len(ts) == self.timesteps:
+            table = dict(self.named_buffers())
+        else:
+            ab = self._alphas_cumprod64[ts]
+            betas = 1.0 - ab / np.append(1.0, ab[:-1])
+            like = {"dtype": self.betas.dtype, "device": self.device}
+            table = {k: torch.tensor(v, **like) for k, v in process_table(betas).items()}
+        return table | {"timesteps": torch.tensor(ts, dtype=torch.long, device=self.device)}
+
     def evaluations(self, sampler: str, steps: int) -> int:
-        """Network evaluations of one call of :meth:`sample` (a progress bar's unit)."""
-        if sampler == "ddpm":
-            return self.timesteps
-        if sampler == "ddim":
+        """Network evaluations of one call of :meth:`sample` (a progress bar's unit): ``steps`` respaced
+        timesteps for either sampler."""
+        if sampler in SAMPLERS:
             return len(self.ddim_timesteps(steps))
         raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
 
@@ -226,23 +275,29 @@ class GaussianDiffusion(nn.Module):
         self,
         model_fn: ModelFn,
         shape: tuple[int, ...],
+        steps: int | None = None,
         generator: Generators = None,
         progress: bool = False,
         constraint: Constraint | None = None,
         x_T: Tensor | None = None,
         dtype: torch.dtype = torch.float32,
     ) -> Tensor:
-        """Ancestral sampling over all T steps: ``x_{t-1} ~ q(x_{t-1} | x_t, x0_hat)``; returns x0 at t=0.
+        """Ancestral sampling over the process respaced to ``steps`` timesteps (:meth:`respace`; None or
+        T: the full chain): ``x_{S_{i-1}} ~ q(x_{S_{i-1}} | x_{S_i}, x0_hat)``, the network called at the
+        original timestep ``S_i``; returns x0.
 
-        At ``t = 0`` the posterior mean is ``x0_hat`` itself (coef1 = 1, coef2 = 0) and no noise is
+        At the last step the posterior mean is ``x0_hat`` itself (coef1 = 1, coef2 = 0) and no noise is
         added, so the result is the network's last prediction (with the constraint imposed).
         """
+        table = self.respace(self.timesteps if steps is None else int(steps))
+        ts = table["timesteps"].tolist()
         x = self._init(shape, generator, x_T, dtype)
         B = shape[0]
-        for i in tqdm(range(self.timesteps - 1, -1, -1), desc="DDPM", disable=not progress, leave=False):
-            t = torch.full((B,), i, device=self.device, dtype=torch.long)
+        for i in tqdm(range(len(ts) - 1, -1, -1), desc=f"DDPM-{len(ts)}", disable=not progress, leave=False):
+            t = torch.full((B,), ts[i], device=self.device, dtype=torch.long)
             x0_hat = _apply(constraint, model_fn(x, t))
-            mean, _, log_var = self.q_posterior(x0_hat, x, t)
+            k = torch.full((B,), i, device=self.device, dtype=torch.long)  # the step in the respaced process
+            mean, _, log_var = self._posterior(table, x0_hat, x, k)
             if i > 0:
                 x = mean + torch.exp(0.5 * log_var) * _randn(tuple(shape), generator, self.device, dtype)
             else:
@@ -293,12 +348,13 @@ class GaussianDiffusion(nn.Module):
 
     def sample(self, model_fn: ModelFn, shape: tuple[int, ...], sampler: str = "ddim", steps: int = 50,
                eta: float = 0.0, **kwargs) -> Tensor:  # fmt: skip
-        """Dispatch to :meth:`ddim_sample` (``steps``, ``eta``) or :meth:`ddpm_sample` (all T steps);
-        ``kwargs``: their common arguments (generator, progress, constraint, x_T, dtype)."""
+        """Dispatch to :meth:`ddim_sample` (``steps``, ``eta``) or :meth:`ddpm_sample` (``steps``
+        respaced timesteps, ``steps = T`` the full chain; ``eta`` unused); ``kwargs``: their common
+        arguments (generator, progress, constraint, x_T, dtype)."""
         if sampler == "ddim":
             return self.ddim_sample(model_fn, shape, steps, eta, **kwargs)
         if sampler == "ddpm":
-            return self.ddpm_sample(model_fn, shape, **kwargs)
+            return self.ddpm_sample(model_fn, shape, steps, **kwargs)
         raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
 
     def extra_repr(self) -> str:
