@@ -12,8 +12,8 @@ a_ckpt: null          # A for replay.wav; null: the A recorded in M's checkpoint
 out: ${paths.output_dir}/generated  # written to a temporary sibling folder, renamed when complete
 overwrite: false      # replace an existing, non-empty out folder
 performer: 0
-sampler: ddim         # or: ddpm (all timesteps; steps and eta are ignored)
-steps: 50
+sampler: ddim         # or: ddpm (ancestral, M's timesteps respaced to steps; eta unused)
+steps: 50             # network evaluations per window, 1..M's timesteps; ddpm: steps=1000 is the full chain
 eta: 0.0
 mode: autoregressive  # or: inpaint (overlapping windows constrained during sampling, cross-faded)
 overlap: 0.5          # inpaint: fraction of the window shared with the previous one, in (0, 0.5]

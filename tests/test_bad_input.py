@@ -71,6 +71,8 @@ CASES: list[Case] = [
     Case("violin-evaluate", (*EVAL, "n_windows=-1"), "a negative window count", "n_windows must be >= 1, got -1"),
     Case("violin-evaluate", (*EVAL, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),
     Case("violin-evaluate", (*EVAL, "steps=5000"), "more DDIM steps than M's timesteps", "steps=5000 is outside 1..40, the diffusion timesteps M checkpoint"),
+    Case("violin-evaluate", (*EVAL, "sampler=ddpm", "steps=0"), "no DDPM steps", "steps must be >= 1, got 0"),
+    Case("violin-evaluate", (*EVAL, "sampler=ddpm", "steps=5000"), "more DDPM steps than M's timesteps", "was trained with; sampler=ddpm respaces them to steps (steps=40: the full chain)"),
     Case("violin-evaluate", (*EVAL, "sampler=foo"), "an unknown sampler", "sampler must be one of ddim, ddpm; got 'foo'"),
     Case("violin-evaluate", (*EVAL, "eta=-1"), "a negative eta", "eta must be >= 0, got -1"),
     Case("violin-evaluate", (*EVAL, "smooth=-1"), "a negative post-filter width", "smooth must be >= 0, got -1"),
@@ -94,6 +96,7 @@ CASES: list[Case] = [
     Case("violin-generate", (*GEN, "guide_mode=foo"), "an unknown guide mode", "guide.mode must be one of constrain, snap"),
     Case("violin-generate", (*GEN, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),
     Case("violin-generate", (*GEN, "steps=5000"), "more DDIM steps than M's timesteps", "steps=5000 is outside 1..40, the diffusion timesteps M checkpoint"),
+    Case("violin-generate", (*GEN, "sampler=ddpm", "steps=41"), "more DDPM steps than M's timesteps", "was trained with; sampler=ddpm respaces them to steps (steps=40: the full chain)"),
     Case("violin-generate", (*GEN, "eta=-3"), "a negative eta", "eta must be >= 0, got -3"),
     Case("violin-generate", (*GEN, "camera=foo"), "an unknown camera", "camera must be one of"),
     Case("violin-generate", (*GEN, "mode=foo"), "an unknown long-form mode", "mode must be one of autoregressive, inpaint"),
@@ -213,6 +216,23 @@ def test_check_compatible_names_both_performer_counts(m_ckpt):  # noqa: F811
 
     with pytest.raises(InputError, match="knows 2 performers but the data has 6"):
         validate.check_compatible(checkpoints.load_m(m_ckpt), Data(), "M")
+
+
+def test_check_steps_holds_both_samplers_to_the_timesteps_m_was_trained_with():
+    """DDPM's steps (the timesteps its chain is respaced to) lie in 1..T like DDIM's: one line each,
+    naming the option, the range and the checkpoint; 1 and T pass."""
+    from types import SimpleNamespace
+
+    m = SimpleNamespace(hparams=SimpleNamespace(timesteps=40))
+    for sampler in ("ddim", "ddpm"):
+        for ok in (1, 17, 40):
+            validate.check_steps(sampler, ok, m, "M checkpoint m.ckpt")
+        for bad in (0, 41, -3):
+            with pytest.raises(InputError) as info:
+                validate.check_steps(sampler, bad, m, "M checkpoint m.ckpt")
+            msg = str(info.value)
+            assert msg.startswith(f"steps={bad} is outside 1..40, the diffusion timesteps M checkpoint m.ckpt was trained with")
+            assert "\n" not in msg and (("sampler=ddpm respaces them" in msg) == (sampler == "ddpm"))
 
 
 def _script(command: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:

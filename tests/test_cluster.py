@@ -98,6 +98,7 @@ def test_the_paper_evaluates_with_ddpm_over_all_1000_steps_and_its_protocol_says
     from hydra.core.global_hydra import GlobalHydra
 
     from violin_lightning.metrics.table import format_table, sampler_protocol
+    from violin_lightning.models.diffusion import GaussianDiffusion
 
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
@@ -106,12 +107,16 @@ def test_the_paper_evaluates_with_ddpm_over_all_1000_steps_and_its_protocol_says
         demo = compose("evaluate", overrides=["experiment=demo", "paths.output_dir=."])
     assert (ev.sampler, ev.steps, int(m.model.timesteps)) == ("ddpm", 1000, 1000)
     assert (demo.sampler, demo.steps) == ("ddim", 50)  # DDIM stays the fast option elsewhere
+    d = GaussianDiffusion(int(m.model.timesteps), str(m.model.schedule))
+    assert d.evaluations(ev.sampler, ev.steps) == 1000  # the full chain, not a respaced one
+    assert d.respace(ev.steps)["timesteps"].tolist() == list(range(1000))
     prot = sampler_protocol(ev.sampler, ev.steps, ev.eta, m.model.timesteps)
     assert prot == {"sampler": "DDPM-1000", "steps": 1000}
     text = format_table([{"method": "M", "L1": 0.1}], ["method", "L1"], prot | {"seeds": [0], "n_windows": 1, "ard_model": "a"})
     assert "- sampler: DDPM-1000\n- steps: 1000\n" in text
-    # DDPM runs every timestep whatever steps says; DDIM states its steps and eta.
-    assert sampler_protocol("ddpm", 50, 0.0, 1000)["sampler"] == "DDPM-1000"
+    # DDPM with fewer steps than M's timesteps is respaced, and says so; DDIM states its steps and eta.
+    assert sampler_protocol("ddpm", 250, 0.0, 1000) == {"sampler": "DDPM-250 (respaced from 1000)", "steps": 250}
+    assert sampler_protocol("ddpm", 50, 1.0, 50) == {"sampler": "DDPM-50", "steps": 50}
     assert sampler_protocol("ddim", 50, 0.0, 1000) == {"sampler": "DDIM-50 (eta 0.0)", "steps": 50}
     with pytest.raises(ValueError, match="unknown sampler 'plms'"):
         sampler_protocol("plms", 50, 0.0, 1000)

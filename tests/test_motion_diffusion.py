@@ -409,6 +409,11 @@ def test_sample_at_init_is_mean_pose_and_constraint_holds():
     torch.testing.assert_close(x, mean.expand_as(x), rtol=1e-5, atol=1e-6)
     x = m.sample(batch["mel"], batch["performer"], sampler="ddpm")
     torch.testing.assert_close(x, mean.expand_as(x), rtol=1e-5, atol=1e-6)
+    # DDPM takes steps too: the chain respaced to 4 of M's 50 timesteps, one network evaluation each.
+    calls = []
+    x = m.sample(batch["mel"], batch["performer"], sampler="ddpm", steps=4, on_step=lambda: calls.append(1))
+    torch.testing.assert_close(x, mean.expand_as(x), rtol=1e-5, atol=1e-6)
+    assert len(calls) == m.sampling_evaluations("ddpm", 4) == 4
     # A constraint in metres holds exactly where its mask is set.
     cmask = torch.zeros(1, F, 1, 1, dtype=torch.bool)
     cmask[:, :3] = True

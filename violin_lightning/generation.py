@@ -77,7 +77,7 @@ def generate(
     if float(np.abs(audio).max()) < SILENCE_PEAK:
         note(f"{audio_path} is silent (peak < {SILENCE_PEAK:g}); generating motion for silence")
     _say(f"{audio_path.name}: {duration:.2f} s at {sr} Hz -> {F} frames at {spec.fps:g} fps; M windows of {W} frames "
-         f"(from {spec.source}); {mode}, {sampler}" + (f"-{steps}" if sampler == "ddim" else "") + f", device {m.device}")  # fmt: skip
+         f"(from {spec.source}); {mode}, {sampler}-{steps}, device {m.device}")  # fmt: skip
     validate.check_steps(sampler, steps, m, f"M checkpoint {ckpt}")
     t0 = time.perf_counter()
     plan, notes, msg = guide_for_audio(guide, audio, sr, mel, spec.fps, W, t, int(seed), guide_midi)

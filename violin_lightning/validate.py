@@ -327,10 +327,12 @@ def check_window(window: int, n_prev: int, what: str) -> None:
 
 
 def check_steps(sampler: str, steps: int, m: Any, what: str) -> None:
-    """DDIM's ``steps`` must lie within the timesteps M was trained with (DDPM uses all of them)."""
+    """``steps`` must lie within the timesteps M was trained with, for either sampler (DDIM's steps, or
+    the timesteps DDPM's chain is respaced to; ``steps = T`` is DDPM's full chain)."""
     T = int(m.hparams.timesteps)
-    if sampler == "ddim" and not 1 <= int(steps) <= T:
-        raise InputError(f"steps={steps} is outside 1..{T}, the diffusion timesteps {what} was trained with")
+    if not 1 <= int(steps) <= T:
+        ddpm = f"; sampler=ddpm respaces them to steps (steps={T}: the full chain)" if sampler == "ddpm" else ""
+        raise InputError(f"steps={steps} is outside 1..{T}, the diffusion timesteps {what} was trained with{ddpm}")
 
 
 # --- the argparse commands ----------------------------------------------------------------------

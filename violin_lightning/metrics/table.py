@@ -44,14 +44,16 @@ PROTOCOL_KEYS: tuple[str, ...] = ("sampler", "steps", "seeds", "n_windows", "ard
 
 def sampler_protocol(sampler: str, steps: int, eta: float, timesteps: int) -> dict[str, Any]:
     """The protocol's ``sampler`` and ``steps`` entries for a table whose motion ``M.sample`` drew with
-    ``sampler`` ("ddim": ``steps`` network evaluations at ``eta``; "ddpm": every one of M's
-    ``timesteps``, whatever ``steps`` says): ``{"sampler": "DDIM-50 (eta 0.0)", "steps": 50}`` or
-    ``{"sampler": "DDPM-1000", "steps": 1000}``."""
+    ``sampler`` ("ddim": ``steps`` network evaluations at ``eta``; "ddpm": ancestral sampling over M's
+    ``timesteps``, respaced to ``steps`` of them when fewer, eta unused):
+    ``{"sampler": "DDIM-50 (eta 0.0)", "steps": 50}``, ``{"sampler": "DDPM-1000", "steps": 1000}`` (the
+    full chain) or ``{"sampler": "DDPM-250 (respaced from 1000)", "steps": 250}``."""
     name = str(sampler).lower()
     if name == "ddim":
         return {"sampler": f"DDIM-{int(steps)} (eta {float(eta)})", "steps": int(steps)}
     if name == "ddpm":
-        return {"sampler": f"DDPM-{int(timesteps)}", "steps": int(timesteps)}
+        spaced = f" (respaced from {int(timesteps)})" if int(steps) != int(timesteps) else ""
+        return {"sampler": f"DDPM-{int(steps)}{spaced}", "steps": int(steps)}
     raise ValueError(f"results table: unknown sampler {sampler!r} (ddim or ddpm)")
 
 

@@ -58,8 +58,9 @@ class LongForm:
 
 @dataclass
 class SamplerSettings:
-    """How each window is sampled: ``sampler`` ("ddim" or "ddpm"), DDIM ``steps`` and ``eta``, the
-    noise ``seed``, and whether to show a progress bar."""
+    """How each window is sampled: ``sampler`` ("ddim" or "ddpm"), its ``steps`` (network evaluations
+    per window: DDIM's steps, or the timesteps DDPM's chain is respaced to; M's T: the full chain),
+    DDIM's ``eta``, the noise ``seed``, and whether to show a progress bar."""
 
     sampler: str = "ddim"
     steps: int = 50

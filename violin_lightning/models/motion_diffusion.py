@@ -612,7 +612,7 @@ class MotionDiffusionModule(L.LightningModule):
         # One scorer per stage (metrics.scorer): the results table is read from the test one.
         self.val_scorer = MotionScorer(self.fps, self.pitch_min, oracle=hp["oracle_measures"])
         self.test_scorer = MotionScorer(self.fps, self.pitch_min, REPORT_GROUPS, oracle=hp["oracle_measures"])
-        #: How ``test`` samples (``violin-evaluate`` sets it): sampler, DDIM steps, eta and the seed of
+        #: How ``test`` samples (``violin-evaluate`` sets it): sampler, its steps, eta and the seed of
         #: the per-window noise.
         self.test_sampling: dict = {"sampler": "ddim", "steps": hp["val_sampler_steps"], "eta": 0.0,
                                     "seed": hp["val_seed"]}  # fmt: skip
@@ -998,7 +998,8 @@ class MotionDiffusionModule(L.LightningModule):
         the media callback all call it.
 
         ``prev [B, n_prev, 77, 3]`` (metres) with ``prev_mask [B, n_prev]`` is the clean prefix
-        (None: no prefix). ``sampler``: "ddim" (``steps``, ``eta``) or "ddpm" (all T steps).
+        (None: no prefix). ``sampler``: "ddim" (``steps``, ``eta``) or "ddpm" (ancestral over M's T
+        timesteps respaced to ``steps``; ``steps = T``: the full chain; ``eta`` unused).
         ``generator``: one ``torch.Generator``, or one per window (then each window's noise is its own
         stream and does not depend on the batch). ``constraint=(mask, value)``: ``value`` in metres
         (broadcastable to ``[B,F,77,3]``) imposed where the bool ``mask`` is True at every step
