@@ -2,6 +2,17 @@
 its steps: loading the models, the test data, each M row over its seeds (a ``trainer.test`` run), the
 protocol and the tables. ``violin-evaluate`` (:mod:`violin_lightning.evaluate`) is its command line;
 the table is described there.
+
+**DDP.** With a trainer of several ranks (``trainer=ddp``; on CPUs with ``trainer.accelerator=cpu
+trainer.devices=2``) each rank loads the models on its own device and scores its shard of the windows:
+the first ``n_windows`` are cut into batches of ``data.eval_batch_size`` in order and rank ``r`` takes
+the batches ``r, r + world_size, ...``
+(:meth:`~violin_lightning.data.datamodule.ViolinDataModule.shard_loader`, the loader of validation and
+test in training too). Every measure keeps sum states that reduce over the ranks, M's noise is seeded
+by ``(seed, window index)`` and a baseline's prediction depends on the window alone, so every rank
+computes one process's rows. Global rank 0 alone writes and prints the tables; every rank returns the
+rows. ``s/window`` is rank 0's sampling seconds over the windows rank 0 sampled. ``callbacks``
+(optional, ``_target_`` nodes as in training) are added to the test trainer.
 """
 
 from __future__ import annotations
@@ -13,7 +24,7 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from violin_lightning import checkpoints, validate
+from violin_lightning import checkpoints, utils, validate
 from violin_lightning.arms import guidance_for, resolve_arms
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.functional import REPORT_GROUPS
@@ -48,21 +59,25 @@ def _test(trainer, module, loader) -> dict:
 
 
 def evaluate(cfg: DictConfig) -> dict:
-    """Score every arm of ``cfg.ckpt`` and the baselines on the test split and write the table."""
+    """Score every arm of ``cfg.ckpt`` and the baselines on the test split and write the table:
+    ``{"rows": the table's rows, "table": its Markdown file}`` (``table`` None on the ranks other than
+    global rank 0, which write nothing; see the module docstring for DDP)."""
     import lightning as L
 
     from violin_lightning.metrics.table import format_table
     from violin_lightning.models.baselines import PoseBaseline
 
     L.seed_everything(int(cfg.seed), workers=True)
-    device = checkpoints.resolve_device(str(cfg.device))
     seeds = [int(s) for s in (cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds])]
     arms = resolve_arms(cfg.ckpt)
+    # The trainer first: it knows this process's rank and the world size (also in the processes
+    # Lightning starts by running the command again), which the device and the loader depend on.
+    trainer = hydra.utils.instantiate(cfg.trainer, logger=False, enable_checkpointing=False, limit_test_batches=None,
+                                      enable_model_summary=False, callbacks=utils.instantiate_dict(cfg.get("callbacks")))  # fmt: skip
+    device = _device(cfg, trainer)
     loaded, a, judge, judge_path, t = _load_models(cfg, arms, device)
     first = next(iter(loaded.values()))
-    dm, split, ds, n_win, loader = _test_data(cfg, loaded)
-    trainer = hydra.utils.instantiate(cfg.trainer, logger=False, callbacks=[], enable_checkpointing=False,
-                                      limit_test_batches=None, enable_model_summary=False)  # fmt: skip
+    dm, split, ds, n_win, loader = _test_data(cfg, loaded, trainer)
     sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
     base_kw = dict(mean_pose=dm.stats["motion_mean"], dataset=ds, n_windows=n_win, a=a, judge=judge)
     skeletons = {name: str(spec.get("skeleton") or cfg.get("skeleton", "raw")) for name, spec in arms.items()}
@@ -81,7 +96,7 @@ def evaluate(cfg: DictConfig) -> dict:
         m.set_audio_generator(a)
         m.set_judge(judge)
         m.guidance = guidance
-        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, sampling, skeletons[name], n_win)
+        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, sampling, skeletons[name])
         rows.append(row)
         group_rows += groups
         seed_rows += per_seed_rows
@@ -90,7 +105,12 @@ def evaluate(cfg: DictConfig) -> dict:
         rows.append(row)
         group_rows += groups
     rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
+    if not trainer.is_global_zero:  # every rank holds the same rows; one writes them
+        return {"rows": rows, "table": None}
     protocol = _protocol(cfg, arms, skeletons, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t)
+    if trainer.world_size > 1:
+        protocol["ranks"] = (f"{trainer.world_size} (DDP): each scored its shard of the windows, whole batches of "
+                             f"{dm.eval_batch_size} dealt out in turn; s/window is rank 0's")  # fmt: skip
     md, csv = _write_tables(Path(str(cfg.out)), rows, group_rows, seed_rows, protocol, split, len(seeds) > 1)
     print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
     print(f"table: {md} ({csv})")
@@ -120,10 +140,20 @@ def _load_models(cfg: DictConfig, arms: dict, device) -> tuple[dict, object, obj
     return loaded, a, judge, judge_path, t
 
 
-def _test_data(cfg: DictConfig, loaded: dict):
+def _device(cfg: DictConfig, trainer):
+    """Where the models are loaded: ``device`` (auto: CUDA when available) for one process; with several
+    ranks each rank's own (``trainer.strategy.root_device``, ``cuda:<local rank>`` on GPUs), where
+    Lightning moves that rank's modules, so that the borrowed A, judge and T are beside them."""
+    device = checkpoints.resolve_device(str(cfg.device))
+    return trainer.strategy.root_device if int(trainer.world_size) > 1 else device
+
+
+def _test_data(cfg: DictConfig, loaded: dict, trainer=None):
     """``(datamodule, split, dataset, n_windows, loader)``: the split's first ``n_windows`` windows
-    (all by default) in order; every M must match the data module."""
-    from torch.utils.data import DataLoader, Subset
+    (all by default) in order, the loader this rank's shard of them under ``trainer``
+    (:meth:`~violin_lightning.data.datamodule.ViolinDataModule.shard_loader`); every M must match the
+    data module."""
+    from torch.utils.data import Subset
 
     dm = hydra.utils.instantiate(cfg.data)
     dm.prepare_data()
@@ -133,20 +163,23 @@ def _test_data(cfg: DictConfig, loaded: dict):
     split = str(cfg.get("split", "test"))
     ds = dm.dataset(split)
     n_win = len(ds) if cfg.get("n_windows") is None else min(int(cfg.n_windows), len(ds))
-    loader = DataLoader(Subset(ds, range(n_win)), batch_size=dm.eval_batch_size, shuffle=False)
+    what = f"the {split} split" if n_win == len(ds) else f"the {split} split's first n_windows={n_win}"
+    loader = dm.shard_loader(Subset(ds, range(n_win)), trainer, what)
     return dm, split, ds, n_win, loader
 
 
 def _score_over_seeds(
-    trainer, m, loader, name: str, seeds: list[int], sampling: dict, skeleton: str, n_win: int
+    trainer, m, loader, name: str, seeds: list[int], sampling: dict, skeleton: str
 ) -> tuple[dict, list[dict], list[dict]]:
     """One M row: ``(row, group rows, seed rows)``, the mean over ``seeds`` of M's test run with
-    ``sampling`` and ``skeleton`` (each seed's row, and the spread over several, in the seed rows)."""
+    ``sampling`` and ``skeleton`` (each seed's row, and the spread over several, in the seed rows).
+    ``s/window``: this rank's sampling seconds over the windows of its shard, which it samples all."""
     per_seed, seed_rows = [], []
+    n_local = len(loader.sampler)
     for seed in seeds:
         m.test_sampling = sampling | {"seed": seed, "skeleton": skeleton}
         res = _test(trainer, m, loader)
-        per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_win})
+        per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_local})
         seed_rows.append(_row(f"{name} (seed {seed})", per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
     mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
     row, groups = _row(name, mean)

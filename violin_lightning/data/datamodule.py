@@ -56,7 +56,8 @@ rank takes its share of every global batch (above). Validation and test are shar
 batches: the split's windows are batched as one process batches them (``eval_batch_size``, in order)
 and rank ``r`` takes the batches ``r, r + world_size, ...`` (:class:`EvalShardSampler`, also a
 ``DistributedSampler``), so every window is evaluated exactly once, in the same batch as in one
-process; the metrics' sum states reduce over the ranks. A split with fewer batches than ranks is an
+process; the metrics' sum states reduce over the ranks (:meth:`ViolinDataModule.shard_loader`, also
+``violin-evaluate``'s loader of its first ``n_windows``). A split with fewer batches than ranks is an
 :class:`~violin_lightning.errors.InputError` (a rank without a batch would skip the epoch's end and
 the syncs the others wait in). Lightning's ``limit_val_batches`` and
 ``limit_test_batches`` count each rank's batches. :meth:`ViolinDataModule.whole_batch_dataloader`
@@ -539,16 +540,23 @@ class ViolinDataModule(L.LightningDataModule):
         return None if pos is None else pos // int(getattr(self.trainer, "accumulate_grad_batches", 1) or 1)
 
     def _eval_loader(self, split: str) -> DataLoader:
-        """This rank's shard of the split: whole batches, dealt out round-robin (:class:`EvalShardSampler`)."""
-        ds = self._dataset(split)
-        tr = self.trainer
-        world, rank = (1, 0) if tr is None else (int(tr.world_size), int(tr.global_rank))
+        """This rank's shard of the split under the current Trainer (:meth:`shard_loader`)."""
+        return self.shard_loader(self._dataset(split), self.trainer, f"the {split} split")
+
+    def shard_loader(self, ds: Dataset, trainer=None, what: str = "the split") -> DataLoader:
+        """A rank's loader of the evaluation windows ``ds``: ``ds`` cut in order into batches of
+        ``eval_batch_size``, and rank ``trainer.global_rank`` of ``trainer.world_size`` takes the batches
+        ``rank, rank + world_size, ...`` (:class:`EvalShardSampler`); one process (``trainer`` None or of
+        world size 1) takes them all. Raises :class:`~violin_lightning.errors.InputError` when ``ds`` (named
+        ``what`` in the message) has fewer batches than there are ranks."""
+        world, rank = (1, 0) if trainer is None else (int(trainer.world_size), int(trainer.global_rank))
         n_batches = -(-len(ds) // self.eval_batch_size)
         if 0 < n_batches < world:  # a rank without a batch would skip the epoch's end and its syncs
+            fix = (f"set data.eval_batch_size to at most {len(ds) // world}" if len(ds) >= world
+                   else f"there are fewer windows than ranks: use at most {len(ds)} ranks")  # fmt: skip
             raise InputError(
-                f"the {split} split has {len(ds)} windows, {n_batches} batch(es) of data.eval_batch_size="
-                f"{self.eval_batch_size}, fewer than the {world} ranks that share them out; set data.eval_batch_size "
-                f"to at most {max(1, len(ds) // world)}"
+                f"{what} has {len(ds)} windows, {n_batches} batch(es) of data.eval_batch_size="
+                f"{self.eval_batch_size}, fewer than the {world} ranks that share them out; {fix}"
             )
         return DataLoader(
             ds, batch_size=self.eval_batch_size, sampler=EvalShardSampler(ds, self.eval_batch_size, world, rank),
