@@ -9,6 +9,9 @@ Lightning starts the second process by running this script again). The global ba
 ``--steps`` steps) and ``metrics.json`` (``trainer.validate`` on the whole validation split); every
 rank writes ``val_index_rank<r>.json`` (the windows it validated) and ``train_index_rank<r>.json``
 (the global sample numbers it trained on, per step).
+
+:class:`RecordTestWindows` is a callback for ``violin-evaluate`` (``+callbacks.record._target_=...``):
+every rank writes the windows it scored in each test run.
 """
 
 from __future__ import annotations
@@ -18,9 +21,29 @@ import json
 import sys
 from pathlib import Path
 
+import lightning as L
+
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+
+class RecordTestWindows(L.Callback):
+    """The windows (``batch["index"]``) each test run scored on this rank, written after every run to
+    ``<out>/test_index_rank<global rank>.json`` as ``[[module class, [index, ...]], ...]``."""
+
+    def __init__(self, out: str) -> None:
+        self.out, self.runs = Path(out), []
+
+    def on_test_epoch_start(self, trainer, pl_module) -> None:
+        self.runs.append([type(pl_module).__name__, []])
+
+    def on_test_batch_start(self, trainer, pl_module, batch, batch_idx, dataloader_idx=0) -> None:
+        self.runs[-1][1].extend(batch["index"].tolist())
+
+    def on_test_end(self, trainer, pl_module) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / f"test_index_rank{trainer.global_rank}.json").write_text(json.dumps(self.runs))
 
 
 def main() -> None:
@@ -34,7 +57,6 @@ def main() -> None:
     args = ap.parse_args()
 
     import hydra
-    import lightning as L
     import torch
 
     from tests.conftest import compose_config

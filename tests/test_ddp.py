@@ -24,6 +24,7 @@ import pytest
 import torch
 import torch.distributed as dist
 
+from tests.conftest import compose_config
 from tests.test_motion_diffusion import ToyDataModule, collate, make_m, toy_batches, trainer
 from violin_lightning.data.datamodule import EvalShardSampler, Partition, ViolinDataModule
 from violin_lightning.errors import InputError
@@ -188,6 +189,87 @@ def test_an_eval_split_with_fewer_batches_than_ranks_is_refused(dm):
         assert [b["index"].tolist() for b in dm.val_dataloader()] == [[9]]
     finally:
         dm.trainer = None
+
+
+def _eval_cfg(d, n_windows):
+    """An evaluate config's data and window settings over the module's dataset (validation split)."""
+    from omegaconf import OmegaConf
+
+    data = {"_target_": "violin_lightning.data.datamodule.ViolinDataModule", "data_dir": str(d.data_dir), "window": 64,
+            "hop": 64, "batch_size": 8, "train_windows_per_epoch": 64, "eval_batch_size": 3}  # fmt: skip
+    return OmegaConf.create({"data": data, "split": "val", "n_windows": n_windows})
+
+
+def _shards(loader) -> list[list[int]]:
+    return [b["index"].tolist() for b in loader]
+
+
+def test_evaluate_shards_its_first_n_windows_over_the_ranks(dm):
+    """violin-evaluate's loader (``evaluation._test_data``) under a trainer of world size 2: the first
+    7 of the 10 validation windows in batches of 3 ([0-2], [3-5], [6]), rank 0 the first and third
+    batch, rank 1 the second; every window once. All 10: [0-2], [6-8] and [3-5], [9]. One process
+    (no trainer, or a world of 1) takes every window in order."""
+    from violin_lightning.evaluation import _test_data
+
+    want = {7: ([[0, 1, 2], [6]], [[3, 4, 5]]), None: ([[0, 1, 2], [6, 7, 8]], [[3, 4, 5], [9]])}
+    for n, (rank0, rank1) in want.items():
+        got = [_shards(_test_data(_eval_cfg(dm, n), {}, _fake_trainer(2, r))[4]) for r in range(2)]
+        assert got == [rank0, rank1]
+        flat = [sorted(i for b in g for i in b) for g in got]
+        assert not set(flat[0]) & set(flat[1]) and sorted(flat[0] + flat[1]) == list(range(n or 10))
+        for tr in (None, _fake_trainer(1, 0)):
+            _, _, ds, n_win, loader = _test_data(_eval_cfg(dm, n), {}, tr)
+            assert n_win == (n or 10) == len(loader.sampler) and [i for b in _shards(loader) for i in b] == list(range(n_win))
+
+
+def test_evaluate_refuses_fewer_batches_than_ranks_naming_n_windows(dm):
+    from violin_lightning.evaluation import _test_data
+
+    with pytest.raises(InputError, match=r"^the val split's first n_windows=4 has 4 windows, 2 batch\(es\) of "
+                                         r"data.eval_batch_size=3, fewer than the 3 ranks .* at most 1$"):  # fmt: skip
+        _test_data(_eval_cfg(dm, 4), {}, _fake_trainer(3, 2))
+    with pytest.raises(InputError, match=r"^the val split has 10 windows, 4 batch\(es\)"):
+        _test_data(_eval_cfg(dm, None), {}, _fake_trainer(5, 0))
+    with pytest.raises(InputError, match=r"first n_windows=2 has 2 windows, 1 batch\(es\) .* the 3 ranks .*; there are "
+                                         r"fewer windows than ranks: use at most 2 ranks$"):  # fmt: skip
+        _test_data(_eval_cfg(dm, 2), {}, _fake_trainer(3, 0))
+
+
+def test_a_ddp_trainer_knows_its_rank_and_world_when_built(monkeypatch):
+    """What evaluate keys its loader and device on: a Lightning DDP trainer of 2 CPU processes holds its
+    world size and global rank from construction on, before any process is started; in the process
+    Lightning starts for rank 1 (``LOCAL_RANK=1`` in its environment) the rank is 1. The models go to
+    the rank's device."""
+    import lightning as L
+    from omegaconf import OmegaConf
+
+    from violin_lightning.evaluation import _device
+
+    for local_rank in (0, 1):
+        if local_rank:
+            monkeypatch.setenv("LOCAL_RANK", str(local_rank))
+        tr = L.Trainer(accelerator="cpu", devices=2, strategy="ddp", logger=False, enable_progress_bar=False)
+        assert (tr.world_size, tr.global_rank, tr.is_global_zero) == (2, local_rank, local_rank == 0)
+        assert _device(OmegaConf.create({"device": "cpu"}), tr) == tr.strategy.root_device == torch.device("cpu")
+
+
+def test_evaluate_s_per_window_is_a_ranks_seconds_over_its_windows(dm):
+    """``_score_over_seeds`` with a stand-in trainer whose test run 'samples' for 1.5 s: rank 1 of 2
+    holds 3 of the first 7 windows (0.5 s a window), rank 0 holds 4; the mean over two seeds."""
+    from violin_lightning.evaluation import _score_over_seeds, _test_data
+
+    class Trainer(SimpleNamespace):
+        def test(self, module, dataloaders, verbose):
+            module._sample_seconds = 1.5
+            return [{"test/l1": 0.25}]
+
+    for rank, per_window in ((1, 0.5), (0, 0.375)):
+        tr = Trainer(world_size=2, global_rank=rank)
+        loader = _test_data(_eval_cfg(dm, 7), {}, tr)[4]
+        m = SimpleNamespace(_sample_seconds=0.0)
+        row, _, seed_rows = _score_over_seeds(tr, m, loader, "M", [0, 1], {}, "raw")
+        assert row["s/window"] == pytest.approx(per_window) and row["L1"] == 0.25
+        assert [r["s/window"] for r in seed_rows[:2]] == pytest.approx([per_window] * 2)
 
 
 # ------------------------------------------------------------------------- the global masked mean
@@ -379,6 +461,82 @@ def test_ddp_a_equals_one_process(tmp_path):
     _train("a", 1, tmp_path, tmp_path / "one", ["+data.eval_batch_size=5"])
     _train("a", 2, tmp_path, tmp_path / "two", ["+data.eval_batch_size=5"])  # uneven: 2 batches and 1
     _compare(tmp_path / "one", tmp_path / "two", lr=1e-4)
+
+
+# ------------------------------------------------------------------------- violin-evaluate on 2 gloo processes (slow)
+
+
+def _violin_evaluate(root: Path, out: str, *more: str) -> subprocess.CompletedProcess:
+    """``violin-evaluate`` on the smoke models of ``root``: 4 M rows (unguided; guided by the true MIDI with
+    planted feet; snapped onto T's notes; the mean pose snapped onto the MIDI) over seeds 0 and 1, and the
+    baselines, on the first 11 test windows in batches of 3; A also judges. Every rank records the windows
+    of each test run (:class:`tests.ddp_worker.RecordTestWindows`)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", HYDRA_FULL_ERROR="1")
+    env.pop("MASTER_PORT", None)
+    a = root / "runs" / "a" / "latest.ckpt"
+    cmd = [str(Path(sys.executable).parent / "violin-evaluate"), "experiment=smoke", f"paths.root_dir={root}",
+           f"paths.output_dir={root}/{out}", f"hydra.run.dir={root}/{out}", f"ckpt={root}/arms.yaml", f"a_ckpt={a}",
+           f"judge_a_ckpt={a}", "seeds=[0,1]", "steps=4", "n_windows=11", "+data.eval_batch_size=3", f"out={root}/{out}/table",
+           "+callbacks.record._target_=tests.ddp_worker.RecordTestWindows", f"+callbacks.record.out={root}/{out}", *more]  # fmt: skip
+    res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr[-4000:]
+    return res
+
+
+def _same_table(one: Path, two: Path) -> None:
+    """The same rows in the same order, every numeric column but s/window within 1e-5 relative; a row
+    of spreads over seeds (float rounding where M hardly depends on the seed) within 1e-5 of the
+    scale of its mean row."""
+    from violin_lightning.metrics.table import read_table
+
+    (a, pa), (b, pb) = read_table(one), read_table(two)
+    assert [r["method"] for r in a] == [r["method"] for r in b] and len(a) >= 7
+    by_name = {r["method"]: r for r in a}
+    for x, y in zip(a, b, strict=True):
+        scale = by_name[x["method"].split(" (std over")[0] + " (seed 0)"] if "(std over" in x["method"] else x
+        for k in x:
+            if isinstance(x[k], str):  # the group table's metric column
+                assert x[k] == y[k]
+                continue
+            if k in ("method", "s/window") or x[k] is None or y[k] is None:
+                assert (x[k] is None) == (y[k] is None) or k == "s/window", (x["method"], k)
+                continue
+            tol = 1e-5 * max(abs(scale[k]) if scale.get(k) is not None else 0.0, abs(x[k]), 1e-12)
+            assert abs(x[k] - y[k]) <= tol, (x["method"], k, x[k], y[k])
+    assert pa == {k: v for k, v in pb.items() if k != "ranks"} and pb["ranks"].startswith("2 (DDP)")
+
+
+@pytest.mark.slow  # trains the smoke A, M and T (~20 s), then violin-evaluate twice: ~2 min on 2 shared cores
+def test_violin_evaluate_on_two_processes_equals_one(tmp_path):
+    """``violin-evaluate trainer=ddp`` on 2 gloo CPU processes (Lightning starts rank 1 by running the
+    command again): each rank scores its shard of the 11 windows (batches [0-2], [6-8] on rank 0 and
+    [3-5], [9-10] on rank 1) in every one of the 10 test runs, one table is printed and written, and it
+    equals one process's table (its seeds and group tables too) in every column but s/window."""
+    _gloo()
+    from violin_lightning.train import train
+
+    for task in ("a", "m", "t"):
+        train(compose_config(f"train_{task}", tmp_path, [f"paths.output_dir={tmp_path}/run_{task}"]))
+    m = tmp_path / "runs" / "m" / "latest.ckpt"
+    (tmp_path / "arms.yaml").write_text(
+        f'"M": {m}\n"M guided (MIDI), planted": {{ckpt: {m}, guide: {{source: midi, mode: constrain}}, skeleton: planted}}\n'
+        f'"M snap (T)": {{ckpt: {m}, guide: {{source: t, mode: snap}}}}\n'
+        '"Mean pose snapped (MIDI)": {ckpt: mean, guide: {source: midi, mode: snap}}\n'
+    )
+    runs = {"one": _violin_evaluate(tmp_path, "one"),
+            "two": _violin_evaluate(tmp_path, "two", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
+                                    "trainer.precision=32-true")}  # fmt: skip
+    for res in runs.values():  # global rank 0 alone prints the table
+        assert sum(line.startswith("table: ") for line in res.stdout.splitlines()) == 1, res.stdout[-2000:]
+    one = json.loads((tmp_path / "one" / "test_index_rank0.json").read_text())
+    two = [json.loads((tmp_path / "two" / f"test_index_rank{r}.json").read_text()) for r in range(2)]
+    assert not (tmp_path / "one" / "test_index_rank1.json").exists()
+    kinds = ["MotionDiffusionModule"] * 6 + ["PoseBaseline"] * 4  # 3 M rows x 2 seeds, the snapped mean, 3 baselines
+    assert [k for k, _ in one] == [k for k, _ in two[0]] == [k for k, _ in two[1]] == kinds
+    assert all(w == list(range(11)) for _, w in one)
+    assert all(w == [0, 1, 2, 6, 7, 8] for _, w in two[0]) and all(w == [3, 4, 5, 9, 10] for _, w in two[1])
+    for name in ("table", "table_groups", "table_seeds"):
+        _same_table(tmp_path / "one" / f"{name}.csv", tmp_path / "two" / f"{name}.csv")
 
 
 # ------------------------------------------------------------------------- accumulation, one process
