@@ -467,8 +467,8 @@ def test_ddp_a_equals_one_process(tmp_path):
 
 
 def _violin_evaluate(root: Path, out: str, *more: str) -> subprocess.CompletedProcess:
-    """``violin-evaluate`` on the smoke models of ``root``: 4 M rows (unguided; guided by the true MIDI with
-    planted feet; snapped onto T's notes; the mean pose snapped onto the MIDI) over seeds 0 and 1, and the
+    """``violin-evaluate`` on the smoke models of ``root``: 4 arms (M unguided; M guided by the true MIDI with
+    planted feet; M snapped onto T's notes; the mean pose snapped onto the MIDI) over seeds 0 and 1, and the
     baselines, on the first 11 test windows in batches of 3; A also judges. Every rank records the windows
     of each test run (:class:`tests.ddp_worker.RecordTestWindows`)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1", HYDRA_FULL_ERROR="1")
