@@ -409,3 +409,16 @@ def test_evaluations_count_the_respaced_steps():
             d.evaluations("ddpm", bad)
     with pytest.raises(ValueError, match="sampler must be one of"):
         d.evaluations("plms", 50)
+
+
+@pytest.mark.parametrize("schedule,steps", [("cosine", 50), ("cosine", 7), ("linear", 20)])
+def test_respaced_ddpm_is_ddim_at_eta_1_over_the_same_timesteps(schedule, steps):
+    """DDIM's eta = 1 update is the respaced process's ancestral step (Song et al. 2021, eq. 16), and both
+    samplers draw one noise tensor per step but the last: with the same generator they give one sample."""
+    d = GaussianDiffusion(1000, schedule)
+    shape = (3, 12, 2)
+    ddpm = d.sample(_tanh_x0, shape, sampler="ddpm", steps=steps, generator=torch.Generator().manual_seed(5))
+    ddim = d.sample(_tanh_x0, shape, sampler="ddim", steps=steps, eta=1.0, generator=torch.Generator().manual_seed(5))
+    torch.testing.assert_close(ddpm, ddim, rtol=1e-3, atol=5e-4)  # float32 rounding of two algebraic forms
+    eta0 = d.sample(_tanh_x0, shape, sampler="ddim", steps=steps, eta=0.0, generator=torch.Generator().manual_seed(5))
+    assert (eta0 - ddpm).abs().max() > 1e-2
