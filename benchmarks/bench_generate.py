@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--steps", type=int, nargs="+", default=[50, 10])
     ap.add_argument("--modes", nargs="+", default=["autoregressive", "inpaint"])
-    ap.add_argument("--overlap", type=float, default=0.5)
+    ap.add_argument("--overlap", type=float, default=0.25)
     ap.add_argument("--video", action="store_true", help="also render preview.mp4 (first run only)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", default=None, help="keep the outputs here (default: a temporary folder)")

@@ -16,10 +16,10 @@ sampler: ddim         # or: ddpm (ancestral, M's timesteps respaced to steps; et
 steps: 50             # network evaluations per window, 1..M's timesteps; ddpm: steps=1000 is the full chain
 eta: 0.0
 mode: autoregressive  # or: inpaint (overlapping windows constrained during sampling, cross-faded)
-overlap: 0.5          # inpaint: fraction of the window shared with the previous one, in (0, 0.5]
+overlap: 0.25         # inpaint: fraction of the window shared with the previous one, in (0, 0.5]
 batch_windows: 16     # inpaint: windows sampled jointly per round
-inpaint_join: impose  # inpaint: impose (each overlap replaced by the previous window's estimate, EDGE) or fuse
-                      # (both windows' estimates cross-faded into one at every denoising step)
+inpaint_join: fuse    # inpaint: fuse (both windows' estimates cross-faded into one at every denoising step) or
+                      # impose (each overlap replaced by the previous window's estimate, EDGE); docs/natural_motion.md
 blend: 0.134          # autoregressive: the share of a window that starts before the previous one ends, cross-faded,
                       # in [0, 0.5]: 16 of the demo's 120 frames (docs/natural_motion.md, "Seams"); 0: windows abut
 window: null          # frames per window; null: M's training window (from its checkpoint / run config)

@@ -399,7 +399,7 @@ def test_generated_motion_is_the_recorded_one(m_ckpt, a_ckpt, tmp_path, mode):
     motion recorded for this input, window layout and seam measure included."""
     audio = write_audio(tmp_path / "in.wav", 2.5)
     r = gen.generate(audio, m_ckpt, tmp_path / mode, performer=1, steps=4, mode=mode, overlap=0.5, a_ckpt=a_ckpt,
-                     progress=False, video=False)  # fmt: skip
+                     progress=False, video=False, inpaint_join="impose")  # fmt: skip
     d = np.load(tmp_path / mode / "motion.npz")
     x = d["x_local"].astype(np.float64)
     total, absolute, first, last, starts, junctions, ratio = GENERATED[mode]

@@ -43,11 +43,11 @@ def _replay(tmp: Path, a, how: str, x: np.ndarray, spec, seed: int) -> tuple[dic
 
 def generate(
     audio_path, ckpt, out_dir, performer: int = 0, sampler: str = "ddim", steps: int = 50, eta: float = 0.0,
-    mode: str = "autoregressive", overlap: float = 0.5, seed: int = 0, device: str = "auto", a_ckpt=None,
+    mode: str = "autoregressive", overlap: float = 0.25, seed: int = 0, device: str = "auto", a_ckpt=None,
     video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16, blend: float = 0.0,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
     t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None, skeleton: str = "planted",
-    smooth: float = 0.0, inpaint_join: str = "impose",
+    smooth: float = 0.0, inpaint_join: str = "fuse",
 ) -> dict:
     """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
     (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,

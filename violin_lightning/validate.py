@@ -257,7 +257,7 @@ def _device(name: str, device: Any) -> None:
 def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overlap: Any, performer: Any, window: Any,
                            batch_windows: Any, camera: str, seed: Any = 0, guide: str = "none",
                            guide_mode: str = "constrain", guide_rows: str = "hands", skeleton: str = "planted",
-                           blend: Any = 0, smooth: Any = 0, inpaint_join: str = "impose") -> None:  # fmt: skip
+                           blend: Any = 0, smooth: Any = 0, inpaint_join: str = "fuse") -> None:  # fmt: skip
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
     :func:`violin_lightning.generation.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS
@@ -296,7 +296,8 @@ def check_generate(cfg: DictConfig) -> None:
         _checkpoint("a_ckpt", cfg.a_ckpt, "A")
     check_generate_options(cfg.sampler, cfg.steps, cfg.eta, cfg.mode, cfg.overlap, cfg.performer, cfg.get("window"),
                            cfg.batch_windows, cfg.camera, cfg.get("seed", 0), cfg.guide, cfg.guide_mode, cfg.guide_rows,
-                           cfg.get("skeleton", "planted"), cfg.get("blend", 0))  # fmt: skip
+                           cfg.get("skeleton", "planted"), cfg.get("blend", 0), cfg.get("smooth", 0),
+                           cfg.get("inpaint_join", "fuse"))  # fmt: skip
     if cfg.guide == "midi":
         if not cfg.get("guide_midi"):
             raise InputError("guide=midi needs guide_midi=<a MIDI file of the notes the audio plays>")
