@@ -243,8 +243,16 @@ def test_a_ddp_trainer_knows_its_rank_and_world_when_built(monkeypatch):
     import lightning as L
     from omegaconf import OmegaConf
 
+    from lightning.fabric.utilities import rank_zero as fabric_rank_zero
+    from lightning.pytorch.utilities import rank_zero as pl_rank_zero
+    from lightning_utilities.core import rank_zero as util_rank_zero
+
     from violin_lightning.evaluation import _device
 
+    # Building a Trainer sets the process-wide rank of rank_zero_only; put it back afterwards, or the
+    # loggers of later tests in this process would believe they run on rank 1 and write nothing.
+    for mod in (fabric_rank_zero, pl_rank_zero, util_rank_zero):
+        monkeypatch.setattr(mod.rank_zero_only, "rank", getattr(mod.rank_zero_only, "rank", 0))
     for local_rank in (0, 1):
         if local_rank:
             monkeypatch.setenv("LOCAL_RANK", str(local_rank))
