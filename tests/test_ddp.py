@@ -241,11 +241,10 @@ def test_a_ddp_trainer_knows_its_rank_and_world_when_built(monkeypatch):
     Lightning starts for rank 1 (``LOCAL_RANK=1`` in its environment) the rank is 1. The models go to
     the rank's device."""
     import lightning as L
-    from omegaconf import OmegaConf
-
     from lightning.fabric.utilities import rank_zero as fabric_rank_zero
     from lightning.pytorch.utilities import rank_zero as pl_rank_zero
     from lightning_utilities.core import rank_zero as util_rank_zero
+    from omegaconf import OmegaConf
 
     from violin_lightning.evaluation import _device
 

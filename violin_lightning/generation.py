@@ -155,7 +155,8 @@ def _sample_motion(
                        targets=targets, stream=stream, blend=blend, join=inpaint_join)  # fmt: skip
     if plan is not None and guide_mode == "snap":
         lf.x = snap_to_guide(lf.x, plan).astype(np.float32)
-    pinned = None if plan is None else torch.from_numpy((targets or plan.targets("hands"))[0])[None]
+    post = smooth > 0 or skeleton != "raw"
+    pinned = None if plan is None or not post else torch.from_numpy((targets or plan.targets("hands"))[0])[None]
     if smooth > 0:  # the guide's rows stay
         lf.x = smooth_motion(torch.from_numpy(lf.x)[None], smooth, pinned)[0].numpy()
     if skeleton != "raw":  # one length per bone over the whole piece; the rows the guide set stay

@@ -25,12 +25,11 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from violin_lightning import geometry
 from violin_lightning import skeleton as sk
 from violin_lightning.metrics.functional import _check_mask
 
-__all__ = ["bone_lengths", "bone_length_std", "foot_speed", "foot_speed_per_frame", "BoneLengthStd", "FootSpeed",
-           "FOOT_JOINTS"]  # fmt: skip
+__all__ = ["bone_lengths", "bone_length_std", "feet_in_pelvis_frame", "foot_speed", "foot_speed_per_frame",
+           "BoneLengthStd", "FootSpeed", "FOOT_JOINTS"]  # fmt: skip
 
 #: The joints whose speed :func:`foot_speed` reads.
 FOOT_JOINTS: tuple[int, ...] = tuple(sk.JOINT_INDEX[f"{s}_{p}"] for s in "lr" for p in ("ankle", "heel", "toe"))
@@ -79,15 +78,24 @@ def bone_length_std(pred: Tensor, mask: Tensor | None = None) -> Tensor:
     return total / count if count else torch.full_like(total, float("nan"))
 
 
+def feet_in_pelvis_frame(x: Tensor) -> Tensor:
+    """The :data:`FOOT_JOINTS` of ``x [B, F, >=73, 3]`` (metres) in each frame's pelvis frame,
+    ``[B, F, 6, 3]``: :func:`violin_lightning.geometry.pelvis_frame`'s axes and origin, in torch, so that
+    a loss's gradient flows through it."""
+    J = sk.JOINT_INDEX
+    pelvis, lhip, rhip, spine = (x[:, :, J[n]] for n in ("pelvis", "l_hip", "r_hip", "spine1"))
+    e1 = torch.nn.functional.normalize(rhip - lhip, dim=-1)
+    up = spine - pelvis
+    e3 = torch.nn.functional.normalize(up - (up * e1).sum(-1, keepdim=True) * e1, dim=-1)
+    R = torch.stack([e1, torch.cross(e3, e1, dim=-1), e3], dim=-1)  # axes as columns
+    return torch.einsum("bfij,bfki->bfkj", R, x[:, :, list(FOOT_JOINTS)] - pelvis[:, :, None])
+
+
 def foot_speed_per_frame(pred: Tensor, fps: float) -> Tensor:
     """``[B, F-1, 6]`` (mm/s): the speed of each of :data:`FOOT_JOINTS` between consecutive frames, in
     the pelvis frame of each frame."""
     _check(pred)
-    x = pred[:, :, : sk.J].detach().double()
-    pose = torch.from_numpy(geometry.pelvis_frame(x.cpu().numpy())).to(x)  # [B, F, 4, 3]: R (axes as columns), origin
-    R, o = pose[..., :3, :], pose[..., 3, :]
-    feet = x[:, :, list(FOOT_JOINTS)] - o[:, :, None]  # [B, F, 6, 3]
-    local = torch.einsum("bfij,bfki->bfkj", R, feet)  # R^T (foot - origin)
+    local = feet_in_pelvis_frame(pred[:, :, : sk.J].detach().double())
     return 1000.0 * float(fps) * (local[:, 1:] - local[:, :-1]).norm(dim=-1)
 
 

@@ -149,6 +149,7 @@ from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.skip_transformer import SkipTransformer
 from violin_lightning.models.diffusion import GaussianDiffusion
+from violin_lightning.models.longform import raised_cosine
 from violin_lightning.models.rigid import fit_skeleton
 from violin_lightning.models.smoothing import smooth_motion
 from violin_lightning.seeding import window_generators
@@ -251,29 +252,16 @@ def bone_loss(x_hat: Tensor, x: Tensor, mask: Tensor, counts: Counts = None) -> 
     return _masked_mean(d**2, mask, d.shape[-1], counts)
 
 
-def pelvis_frame_feet(x: Tensor) -> Tensor:
-    """The foot joints (:data:`~violin_lightning.metrics.body.FOOT_JOINTS`) of ``x [B, F, 77, 3]`` (metres)
-    in each frame's pelvis frame (:func:`violin_lightning.geometry.pelvis_frame`, here in torch so that
-    the gradient flows): ``[B, F, 6, 3]``."""
-    from violin_lightning.metrics.body import FOOT_JOINTS
-
-    J = skeleton.JOINT_INDEX
-    pelvis, lhip, rhip, spine = (x[:, :, J[n]] for n in ("pelvis", "l_hip", "r_hip", "spine1"))
-    e1 = F.normalize(rhip - lhip, dim=-1)
-    up = spine - pelvis
-    e3 = F.normalize(up - (up * e1).sum(-1, keepdim=True) * e1, dim=-1)
-    e2 = torch.cross(e3, e1, dim=-1)
-    R = torch.stack([e1, e2, e3], dim=-1)  # axes as columns
-    return torch.einsum("bfij,bfki->bfkj", R, x[:, :, list(FOOT_JOINTS)] - pelvis[:, :, None])
-
-
 def foot_velocity_loss(x_hat: Tensor, x: Tensor, mask: Tensor, counts: Counts = None) -> Tensor:
-    """Squared error of the feet's velocity (m/frame, :func:`pelvis_frame_feet`) in ``x_hat`` against
+    """Squared error of the feet's velocity (m/frame, in the pelvis frame:
+    :func:`~violin_lightning.metrics.body.feet_in_pelvis_frame`) in ``x_hat`` against
     ``x`` (denormalised ``[B, F, 77, 3]``), in units of :data:`CONTACT_SCALE_M` per frame squared, meaned
     over the 6 foot joints' 18 coordinates and the frame pairs that are both valid. A standing violinist's
     feet are planted in the world; in the pelvis frame they move only with the hips' sway."""
-    v_hat = torch.diff(pelvis_frame_feet(x_hat), dim=1).flatten(2) / CONTACT_SCALE_M
-    v = torch.diff(pelvis_frame_feet(x), dim=1).flatten(2) / CONTACT_SCALE_M
+    from violin_lightning.metrics.body import feet_in_pelvis_frame
+
+    v_hat = torch.diff(feet_in_pelvis_frame(x_hat), dim=1).flatten(2) / CONTACT_SCALE_M
+    v = torch.diff(feet_in_pelvis_frame(x), dim=1).flatten(2) / CONTACT_SCALE_M
     return _masked_mean((v_hat - v) ** 2, _diff_mask(mask, 1), v.shape[-1], counts)
 
 
@@ -427,12 +415,6 @@ class MotionFusionNet(nn.Module):
 CHAIN_JOINS = ("fuse", "impose")
 
 
-def _rising_weights(n: int) -> Tensor:
-    """Cross-fade weights ``[n]`` of the later window, ``0.5 − 0.5 cos(π (i + 0.5) / n)`` (float64)."""
-    i = torch.arange(n, dtype=torch.float64)
-    return 0.5 - 0.5 * torch.cos(torch.pi * (i + 0.5) / max(n, 1))
-
-
 class _WindowChain:
     """The chain of :meth:`MotionDiffusionModule.sample` (``chain = O`` frames, windows of ``W``):
     window ``b``'s clean prefix is window ``b−1``'s current estimate of the ``n_prev`` frames before
@@ -442,7 +424,7 @@ class _WindowChain:
       last ``O``. Window ``b−1`` never sees window ``b``, and window ``b`` changes course where the
       imposed frames end.
     * ``join="fuse"``: both windows' estimates of the overlap become one cross-fade of them
-      (:func:`_rising_weights`, from window ``b−1``'s to window ``b``'s), so each window continues into
+      (:func:`~violin_lightning.models.longform.raised_cosine`, from window ``b−1``'s to window ``b``'s), so each window continues into
       the other's frames and the change of source is spread over the overlap. ``lead [O, 77, 3]``
       (normalised): finished frames that window 0's first ``O`` are fused with in the same way.
 
@@ -459,9 +441,9 @@ class _WindowChain:
         self.on = bool(overlap) and (B > 1 or lead is not None)
         self.ov, self.H, self.net, self.ctx = int(overlap), W - int(overlap), net, ctx
         self.join, self.lead = join, lead
-        self.w = _rising_weights(self.ov).view(-1, 1, 1).to(ctx["frame_valid"].device) if overlap else None
         npv = net.n_prev
         dev = ctx["frame_valid"].device
+        self.w = torch.from_numpy(raised_cosine(self.ov)).view(-1, 1, 1).to(dev) if overlap else None
         self.prev_n = prev_n if prev_n is not None else net.prev_in.weight.new_zeros(B, npv, skeleton.N_ROWS, 3)
         self.pmask = prev_mask if prev_mask is not None else torch.full((B, npv), prev_n is not None, device=dev)
 
