@@ -10,7 +10,7 @@ from violin_lightning import geometry
 from violin_lightning import instrument as ins
 from violin_lightning import skeleton as sk
 from violin_lightning.data.features import notes_array
-from violin_lightning.data.guide import guide_from_notes, tidy_transcription
+from violin_lightning.data.guide import HELD_GAP_S, guide_from_notes, tidy_transcription
 from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.metrics.notes import note_f1
@@ -86,15 +86,37 @@ def test_tidying_makes_a_staggered_double_stop_one_event_and_joins_broken_notes(
     tidy, counts = tidy_transcription(notes, FPS)
     expected = [[1.0, 2.5, 58, 70], [1.0, 2.5, 66, 80], [3.0, 3.5, 69, 80], [4.0, 4.3, 71, 80], [4.3 + f, 4.6, 71, 80]]
     np.testing.assert_allclose(tidy, expected)
-    assert counts == {"double-stop onsets aligned": 1, "note pieces joined": 2}
+    assert counts == {"double-stop onsets aligned": 1, "note pieces joined": 2, "third voices dropped": 0}
     raw = guide_from_notes(notes, 150, FPS)
     g = guide_from_notes(notes, 150, FPS, tidy=True)
     frames = np.arange(31, 75)  # the double stop's frames
     assert (g.strings[frames] == [0, 1]).all()  # G and D together, as written
     assert not (raw.strings[frames] == [0, 1]).all(axis=1).all()  # untidied, part of it is single notes
-    assert g.repairs == counts and len(g.notes) == 5
+    assert g.repairs == {k: v for k, v in counts.items() if v} and len(g.notes) == 5
     with pytest.raises(ValueError, match="no slurs"):
         guide_from_notes(notes, 150, FPS, slur=np.zeros(len(notes), int), tidy=True)
+
+
+def test_tidying_holds_a_flickering_double_stop_voice_and_drops_a_third_voice():
+    """Under a held voice, pieces of the other voice join across gaps up to HELD_GAP_S (not beyond, and
+    not without the held voice); a blip inside a double stop is dropped, so that the validator does not
+    end the double stop at its onset."""
+    f = 1 / FPS
+    notes = np.array([[1.0, 2.5, 58, 70],  # G-string voice held ...
+                      [1.0, 1.3, 66, 80], [1.45, 1.8, 66, 80], [1.9, 2.5, 66, 80],  # ... D-string voice flickers
+                      [2.6, 2.9, 71, 80], [3.05, 3.3, 71, 80],  # a repeated note, nothing across: two notes
+                      [3.5, 4.2, 58, 70], [3.5, 3.7, 66, 80], [4.0, 4.2, 66, 80],  # a gap longer than HELD_GAP_S
+                      [5.0, 6.0, 67, 80], [5.0, 6.0, 74, 80], [5.4, 5.4 + 3 * f, 68, 60]])  # a third voice  # fmt: skip
+    assert HELD_GAP_S < 0.3 < 2 * HELD_GAP_S
+    tidy, counts = tidy_transcription(notes, FPS)
+    expected = [[1.0, 2.5, 58, 70], [1.0, 2.5, 66, 80], [2.6, 2.9, 71, 80], [3.05, 3.3, 71, 80],
+                [3.5, 4.2, 58, 70], [3.5, 3.7, 66, 80], [4.0, 4.2, 66, 80], [5.0, 6.0, 67, 80], [5.0, 6.0, 74, 80]]  # fmt: skip
+    np.testing.assert_allclose(tidy, expected)
+    assert counts == {"double-stop onsets aligned": 0, "note pieces joined": 2, "third voices dropped": 1}
+    g, raw = guide_from_notes(notes, 200, FPS, tidy=True), guide_from_notes(notes, 200, FPS)
+    held, chord = np.arange(31, 75), np.arange(151, 180)  # frames inside the held double stop and the chord
+    assert (g.strings[held] == [0, 1]).all() and (g.strings[chord, 1] >= 0).all()
+    assert (raw.strings[held, 1] < 0).any() and (raw.strings[chord, 1] < 0).any()  # untidied: single notes
 
 
 def test_tidying_leaves_a_clean_transcription_as_it_is(takes):
@@ -104,7 +126,7 @@ def test_tidying_leaves_a_clean_transcription_as_it_is(takes):
         notes = notes_array(take.midi)
         tidy, counts = tidy_transcription(notes, FPS)
         np.testing.assert_array_equal(tidy, notes[np.lexsort((notes[:, 2], notes[:, 0]))])
-        assert counts == {"double-stop onsets aligned": 0, "note pieces joined": 0}
+        assert counts == {"double-stop onsets aligned": 0, "note pieces joined": 0, "third voices dropped": 0}
 
 
 def test_unplayable_notes_are_repaired_and_counted_never_raised():

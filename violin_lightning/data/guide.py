@@ -44,6 +44,9 @@ CHORD_ALIGN_S = 0.12
 #: of them is a fragment of at most :data:`FRAGMENT_S` (or 1.5 frames), or another note sounds across.
 JOIN_GAP_S = 0.05
 FRAGMENT_S = 0.05
+#: :func:`tidy_transcription`: pieces of one pitch under a held voice (another note sounding across the
+#: whole gap) are one note across gaps up to this long: the weaker voice of a double stop flickers.
+HELD_GAP_S = 0.25
 
 
 @dataclass
@@ -158,14 +161,21 @@ def tidy_transcription(notes: np.ndarray, fps: float) -> tuple[np.ndarray, dict[
        note's length (or two frames), starts with it, so that the two are one double-stop event.
     2. *A note read in pieces*: consecutive notes of one pitch with a gap of at most
        :data:`JOIN_GAP_S` (or 1.5 frames) are joined when one of them is a fragment (at most
-       :data:`FRAGMENT_S` or 1.5 frames) or another note sounds across the gap. Two full-length notes
-       of one pitch with nothing across the gap stay two notes (a repeated note).
+       :data:`FRAGMENT_S` or 1.5 frames), and with a gap of at most :data:`HELD_GAP_S` when another
+       note sounds across the gap (the weaker voice of a double stop, which a bowed string cannot
+       re-articulate while the other voice sounds on). Two full-length notes of one pitch with
+       nothing across the gap stay two notes (a repeated note).
+    3. *A third voice*: a note that starts and ends while two notes of other pitches sound (a blip
+       inside a double stop, often a semitone off one of its voices) is dropped. Left in, the score
+       validator would keep at most a double stop by ending both held voices at its onset.
 
-    Measured on the demo's test takes (T, whole takes): the guide notes' F1 0.960 -> 0.978 and the guide's
-    string agreement with the performance 0.945 -> 0.961 (docs/guided.md). A score is not tidied: its
-    chords and repeated notes are written as meant."""
+    Measured on the demo's pieces (docs/guided.md): rules 1 and 2 took the guide notes' F1 on whole test
+    takes from 0.960 to 0.978 and the guide's string agreement with the performance from 0.945 to 0.961;
+    the held-voice gap and rule 3 took the guided string accuracy per window from 0.948 to 0.952 on the
+    validation pieces and from 0.939 to 0.956 on the test pieces. A score is not tidied: its chords and
+    repeated notes are written as meant."""
     n = np.asarray(notes, np.float64).reshape(-1, 4).copy()
-    counts = {"double-stop onsets aligned": 0, "note pieces joined": 0}
+    counts = {"double-stop onsets aligned": 0, "note pieces joined": 0, "third voices dropped": 0}
     if len(n) < 2:
         return n, counts
     f = 1.0 / float(fps)
@@ -183,7 +193,7 @@ def tidy_transcription(notes: np.ndarray, fps: float) -> tuple[np.ndarray, dict[
                 break
     n = n[np.lexsort((n[:, 2], n[:, 0]))]
     keep = np.ones(len(n), bool)
-    gap_max, fragment = max(JOIN_GAP_S, 1.5 * f), max(FRAGMENT_S, 1.5 * f)
+    gap_max, fragment, held_max = max(JOIN_GAP_S, 1.5 * f), max(FRAGMENT_S, 1.5 * f), max(HELD_GAP_S, 1.5 * f)
     for p in np.unique(n[:, 2]):
         idx = np.flatnonzero(n[:, 2] == p)
         cur = idx[0]
@@ -191,14 +201,22 @@ def tidy_transcription(notes: np.ndarray, fps: float) -> tuple[np.ndarray, dict[
             gap = n[k, 0] - n[cur, 1]
             short = min(n[cur, 1] - n[cur, 0], n[k, 1] - n[k, 0]) <= fragment
             across = np.any(keep & (n[:, 2] != p) & (n[:, 0] <= n[cur, 1] - f) & (n[:, 1] >= n[k, 0] + f))
-            if gap <= gap_max and (short or across):
+            if (gap <= gap_max and short) or (gap <= held_max and across):
                 n[cur, 1], n[cur, 3] = max(n[cur, 1], n[k, 1]), max(n[cur, 3], n[k, 3])
                 keep[k] = False
                 counts["note pieces joined"] += 1
             else:
                 cur = k
     n = n[keep]
-    return n[np.lexsort((n[:, 2], n[:, 0]))], counts
+    n = n[np.lexsort((n[:, 2], n[:, 0]))]
+    drop = np.zeros(len(n), bool)
+    for j in range(len(n)):
+        held = ~drop & (n[:, 2] != n[j, 2]) & (n[:, 0] <= n[j, 0]) & (n[:, 1] >= n[j, 1] - f)
+        held[j] = False
+        if held.sum() >= 2:
+            drop[j] = True
+    counts["third voices dropped"] = int(drop.sum())
+    return n[~drop], counts
 
 
 def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np.ndarray | None = None):
