@@ -13,7 +13,7 @@ writer, and ``study.json`` records the wall time of each stage):
             clean or a jittered training guide), the contact losses in training, and λ_ARD on top.
 
 Usage: ``python -m violin_lightning.study [--experiment demo] [--only seeds scaling levers]
-[--runs-dir runs] [--steps 1800] [hydra overrides]``; it needs A, the judge A and T (``make demo`` trains
+[--runs-dir runs] [--steps 1800] [--scaling 1 3 9] [--jobs N] [hydra overrides]``; it needs A, the judge A and T (``make demo`` trains
 them). Hydra overrides after the options go to every run, e.g. ``hydra/launcher=submitit_slurm`` to train
 and score on a cluster (docs/cluster.md); every run is given absolute paths.
 """
@@ -38,16 +38,58 @@ SEEDS = (0, 1, 2)
 SCALING = (1, 3, 9)  # multiples of the base steps: 1,800, 5,400 and 16,200 at the demo's sizes
 
 
-def train_m(name: str, root: Path, overrides: list[str], steps: int, extra: list[str] = ()) -> Path:
-    """Train one M (phase 1 only: λ_ARD = 0 for ``steps``) into ``root/name``, unless it exists."""
-    ckpt = root / name / "checkpoints" / "last.ckpt"
-    if ckpt.exists():
-        print(f"[study] {name}: reusing {ckpt}", flush=True)
-        return ckpt
-    run(hydra_job("violin-train-m", [*overrides, f"trainer.max_steps={steps}", f"callbacks.two_phase.switch_step={steps}",
-                                     "model.lambda_ard=0", "link_name=null", "callbacks.two_phase.link=null", *extra],
-                  root / name))  # fmt: skip
-    return ckpt
+def _m_job(name: str, root: Path, overrides: list[str], steps: int, extra: list[str]) -> list[str]:
+    return hydra_job("violin-train-m", [*overrides, f"trainer.max_steps={steps}", f"callbacks.two_phase.switch_step={steps}",
+                                        "model.lambda_ard=0", "link_name=null", "callbacks.two_phase.link=null", *extra],
+                     root / name)  # fmt: skip
+
+
+def train_all(jobs: list[tuple[str, int, list[str]]], root: Path, overrides: list[str], n_jobs: int = 1) -> list[Path]:
+    """Train the Ms ``jobs = [(name, steps, extra overrides)]`` into ``root/name`` (skipping those whose
+    checkpoint exists), up to ``n_jobs`` at once: with a cluster launcher each is a job of its own, and
+    on one machine each gets an equal share of the cores as its torch threads (``OMP_NUM_THREADS``). Beside
+    others a run writes its output to ``root/name.log``; a failed run raises naming its log, and the runs not yet started are not. Returns the checkpoints, in order."""
+    ckpts = [root / name / "checkpoints" / "last.ckpt" for name, _, _ in jobs]
+    todo = []
+    for (name, steps, extra), ckpt in zip(jobs, ckpts):
+        if ckpt.exists():
+            print(f"[study] {name}: reusing {ckpt}", flush=True)
+        else:
+            todo.append((name, _m_job(name, root, overrides, steps, extra)))
+    if n_jobs <= 1 or len(todo) <= 1:
+        for _, cmd in todo:
+            run(cmd)
+        return ckpts
+    import os
+    import shlex
+    import subprocess
+    from concurrent.futures import ThreadPoolExecutor
+
+    env = os.environ | {"OMP_NUM_THREADS": str(max(1, (os.cpu_count() or 1) // min(n_jobs, len(todo))))}
+
+    import threading
+
+    failed = threading.Event()
+
+    def one(job: tuple[str, list[str]]) -> None:
+        name, cmd = job
+        if failed.is_set():  # another run failed: start no more
+            print(f"[study] {name}: not started (another run failed)", flush=True)
+            return
+        log = root / f"{name}.log"
+        print(f"[study] {name}: training (threads {env['OMP_NUM_THREADS']}; log {log})\n+ " + shlex.join(cmd), flush=True)
+        t0 = time.time()
+        with open(log, "w") as fh:
+            rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env).returncode
+        if rc:
+            failed.set()
+            raise RuntimeError(f"study: training {name} failed (exit {rc}); see {log}")
+        print(f"[study] {name}: trained in {time.time() - t0:.0f} s", flush=True)
+
+    with ThreadPoolExecutor(min(n_jobs, len(todo))) as pool:
+        for f in [pool.submit(one, j) for j in todo]:
+            f.result()
+    return ckpts
 
 
 def score(rows: dict, root: Path, name: str, overrides: list[str]) -> Path:
@@ -63,10 +105,11 @@ def _pair(ckpt: Path, tag: str) -> dict:
     return {tag: str(ckpt), f"{tag} + {guide_label(**guide)}": {"ckpt": str(ckpt), "guide": guide, "skeleton": default_skeleton()}}
 
 
-def stage_seeds(root: Path, ov: list[str], steps: int) -> None:
+def stage_seeds(root: Path, ov: list[str], steps: int, jobs: int = 1) -> None:
+    ckpts = train_all([(f"m_seed{s}_{steps}", steps, [f"seed={s}"]) for s in SEEDS], root, ov, jobs)
     rows = {}
-    for s in SEEDS:
-        rows |= _pair(train_m(f"m_seed{s}_{steps}", root, ov, steps, [f"seed={s}"]), f"M seed {s}")
+    for s, ckpt in zip(SEEDS, ckpts):
+        rows |= _pair(ckpt, f"M seed {s}")
     csv = score(rows, root, "seeds", ov)
     write_spread(csv, root / "seeds_summary")
 
@@ -92,22 +135,28 @@ def write_spread(csv: Path, out: Path) -> None:
                 vals = [float(r[c]) for r in rs if r.get(c) not in (None, "")]
                 row[c] = float(fn(vals)) if vals else None
             out_rows.append(row)
-    write_table(out_rows, out, COLUMNS, protocol | {"seeds": list(SEEDS)}, title="Seeds of M (mean and std)",
+    write_table(out_rows, out, COLUMNS, protocol | {"training seeds": list(SEEDS)}, title="Seeds of M (mean and std)",
                 float_format=FLOAT_FORMAT)  # fmt: skip
 
 
-def stage_scaling(root: Path, ov: list[str], steps: int) -> None:
+def stage_scaling(root: Path, ov: list[str], steps: int, jobs: int = 1, multiples: tuple[int, ...] = SCALING) -> None:
+    # one at a time the shortest first (its row is ready soonest); with --jobs the longest first, so that
+    # the shorter ones train beside it
+    order = sorted(multiples, reverse=jobs > 1)
+    ckpts = dict(zip(order, train_all([(f"m_seed0_{k * steps}", k * steps, []) for k in order], root, ov, jobs)))
     rows = {}
-    for k in SCALING:
-        rows |= _pair(train_m(f"m_seed0_{k * steps}", root, ov, k * steps), f"M {k * steps} steps")
+    for k in sorted(multiples):
+        rows |= _pair(ckpts[k], f"M {k * steps} steps")
     score(rows, root, "scaling", ov)
 
 
-def stage_levers(root: Path, ov: list[str], steps: int, runs: Path) -> None:
-    base = train_m(f"m_seed0_{steps}", root, ov, steps)
-    cond = train_m(f"m_cond_{steps}", root, ov, steps, ["model.guide_conditioning=true"])
-    jit = train_m(f"m_cond_jitter_{steps}", root, ov, steps, ["model.guide_conditioning=true", "model.guide_jitter=2"])
-    contact = train_m(f"m_contact_{steps}", root, ov, steps, ["model.contact_weight=0.1", "model.bow_contact_weight=0.1"])
+def stage_levers(root: Path, ov: list[str], steps: int, runs: Path, jobs: int = 1) -> None:
+    base, cond, jit, contact = train_all([
+        (f"m_seed0_{steps}", steps, []),
+        (f"m_cond_{steps}", steps, ["model.guide_conditioning=true"]),
+        (f"m_cond_jitter_{steps}", steps, ["model.guide_conditioning=true", "model.guide_jitter=2"]),
+        (f"m_contact_{steps}", steps, ["model.contact_weight=0.1", "model.bow_contact_weight=0.1"]),
+    ], root, ov, jobs)  # fmt: skip
     t = {"source": "t"}
     rows = {
         "M (unguided)": str(base),
@@ -135,6 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="+", choices=STAGES, help="run only these stages")
     p.add_argument("--runs-dir", default="runs", help="where A, the judge A and T are (default: runs)")
     p.add_argument("--steps", type=int, default=1800, help="M's training steps at equal compute (default 1800)")
+    p.add_argument("--scaling", type=int, nargs="+", default=list(SCALING), metavar="K",
+                   help="the scaling stage's training steps, as multiples of --steps (default 1 3 9)")
+    p.add_argument("--jobs", type=lambda v: max(1, int(v)), default=1, help="Ms of a stage trained at once, the cores shared out (default 1)")
     p.add_argument("overrides", nargs="*", help="Hydra overrides for every run, e.g. hydra/launcher=submitit_slurm")
     a = p.parse_intermixed_args(argv)  # options and Hydra overrides in any order
     runs = Path(a.runs_dir).absolute()
@@ -150,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     for stage in a.only or STAGES:
         t0 = time.time()
         print(f"[study] {stage} ...", flush=True)
-        {"seeds": lambda: stage_seeds(root, ov, a.steps), "scaling": lambda: stage_scaling(root, ov, a.steps),
-         "levers": lambda: stage_levers(root, ov, a.steps, runs)}[stage]()  # fmt: skip
+        {"seeds": lambda: stage_seeds(root, ov, a.steps, a.jobs), "scaling": lambda: stage_scaling(root, ov, a.steps, a.jobs, tuple(a.scaling)),
+         "levers": lambda: stage_levers(root, ov, a.steps, runs, a.jobs)}[stage]()  # fmt: skip
         timings[stage] = time.time() - t0
         old = json.loads(log.read_text()) if log.exists() else {}
         log.write_text(json.dumps(old | {f"{stage}_seconds": timings[stage]}, indent=1))

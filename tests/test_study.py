@@ -1,0 +1,124 @@
+"""``make study``'s orchestration: its Ms trained one after another or several at once, the cores shared
+out, existing checkpoints reused, a failed run named by its log; and the seeds' mean and spread."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from violin_lightning import study
+
+# A stand-in for ``violin-train-m``: waits (up to 20 s) until every run of the batch has started, so it
+# proves that they ran at once, then writes its checkpoint and the threads it was given.
+FAKE = """
+import os, sys, time
+from pathlib import Path
+out, n, fail = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
+(out.parent / (out.name + ".started")).write_text("")
+t0 = time.time()
+while len(list(out.parent.glob("*.started"))) < n and time.time() - t0 < 20:
+    time.sleep(0.05)
+print("started together" if len(list(out.parent.glob("*.started"))) >= n else "alone")
+if fail:
+    sys.exit(3)
+time.sleep(1.0)  # a failing run ends first
+(out / "checkpoints").mkdir(parents=True)
+(out / "checkpoints" / "last.ckpt").write_text(os.environ.get("OMP_NUM_THREADS", "unset"))
+"""
+
+
+@pytest.fixture
+def fake_train(monkeypatch, tmp_path):
+    script = tmp_path / "fake_train.py"
+    script.write_text(FAKE)
+    failing: set[str] = set()
+    expected: dict[str, int] = {"n": 1}
+
+    def job(name, root, overrides, steps, extra):
+        return [sys.executable, str(script), str(root / name), str(expected["n"]), "1" if name in failing else "0"]
+
+    monkeypatch.setattr(study, "_m_job", job)
+    return expected, failing
+
+
+def test_runs_train_at_once_with_the_cores_shared_out(tmp_path, fake_train):
+    expected, _ = fake_train
+    expected["n"] = 2
+    root = tmp_path / "study"
+    root.mkdir()
+    ckpts = study.train_all([("m_a", 10, []), ("m_b", 20, [])], root, [], n_jobs=2)
+    assert ckpts == [root / "m_a/checkpoints/last.ckpt", root / "m_b/checkpoints/last.ckpt"]
+    threads = str(max(1, (os.cpu_count() or 1) // 2))
+    for name, ckpt in zip(("m_a", "m_b"), ckpts):
+        assert ckpt.read_text() == threads
+        assert (root / f"{name}.log").read_text().strip() == "started together"
+
+
+def test_one_at_a_time_and_existing_checkpoints_reused(tmp_path, fake_train, capsys):
+    root = tmp_path / "study"
+    (root / "m_old/checkpoints").mkdir(parents=True)
+    (root / "m_old/checkpoints/last.ckpt").write_text("old")
+    ckpts = study.train_all([("m_old", 10, []), ("m_new", 10, [])], root, [], n_jobs=1)
+    assert ckpts[0].read_text() == "old"  # not retrained
+    assert ckpts[1].read_text() == os.environ.get("OMP_NUM_THREADS", "unset")  # one run: the caller's threads
+    assert "m_old: reusing" in capsys.readouterr().out
+    assert not (root / "m_new.log").exists()  # one at a time: its output is the caller's
+
+
+def test_a_failed_run_names_its_log(tmp_path, fake_train):
+    expected, failing = fake_train
+    expected["n"] = 2
+    failing.add("m_bad")
+    root = tmp_path / "study"
+    root.mkdir()
+    with pytest.raises(RuntimeError, match=r"training m_bad failed \(exit 3\); see .*m_bad\.log"):
+        study.train_all([("m_bad", 10, []), ("m_ok", 10, []), ("m_later", 10, [])], root, [], n_jobs=2)
+    assert (root / "m_ok/checkpoints/last.ckpt").exists()  # the run beside it finished
+    assert not (root / "m_bad/checkpoints").exists()
+    assert not (root / "m_later.log").exists()  # queued behind the failure: never started
+
+
+def test_seed_spread_is_mean_and_population_std(tmp_path):
+    from violin_lightning.evaluate import COLUMNS, FLOAT_FORMAT
+    from violin_lightning.metrics.table import read_table, write_table
+
+    vals = {0: 0.80, 1: 0.83, 2: 0.77}
+    rows = []
+    for s, v in vals.items():
+        rows.append({"method": f"M seed {s}", "note F1": v / 10, "L1": 0.03 + s * 1e-3})
+        rows.append({"method": f"M seed {s} + guide (T)", "note F1": v, "L1": 0.025})
+    write_table(rows, tmp_path / "seeds", COLUMNS, {"sampler": "ddim", "steps": 50, "seeds": [0], "n_windows": 3, "ard_model": "a"},
+                title="seeds", float_format=FLOAT_FORMAT)
+    study.write_spread(tmp_path / "seeds.csv", tmp_path / "summary")
+    out, protocol = read_table(tmp_path / "summary.csv")
+    by = {r["method"]: r for r in out}
+    g = np.array(list(vals.values()))
+    assert float(by["M + guide (T) (mean over 3 seeds)"]["note F1"]) == pytest.approx(g.mean(), abs=1e-4)
+    assert float(by["M + guide (T) (std over 3 seeds)"]["note F1"]) == pytest.approx(g.std(), abs=1e-4)
+    assert float(by["M (std over 3 seeds)"]["L1"]) == pytest.approx(np.std([0.030, 0.031, 0.032]), abs=1e-5)
+    assert protocol["training seeds"] == [0, 1, 2] and protocol["seeds"] == [0]  # M's seeds; sampling's kept
+
+
+def test_study_refuses_without_the_demo_models(tmp_path, capsys):
+    assert study.main(["--runs-dir", str(tmp_path / "runs"), "--only", "seeds"]) == 2
+    assert "a/latest.ckpt does not exist; run `make demo` first" in capsys.readouterr().err
+    assert Path(tmp_path / "runs" / "study").is_dir()
+
+
+def test_scaling_stage_trains_the_multiples_asked_and_scores_each_guided_and_not(tmp_path, fake_train, monkeypatch):
+    root = tmp_path / "study"
+    root.mkdir()
+    scored = {}
+    monkeypatch.setattr(study, "score", lambda rows, root_, name, ov: scored.update(rows=rows, name=name))
+    study.stage_scaling(root, [], 100, jobs=1, multiples=(3, 1))
+    assert sorted(p.name for p in root.iterdir() if p.is_dir()) == ["m_seed0_100", "m_seed0_300"]
+    assert scored["name"] == "scaling"
+    rows = scored["rows"]
+    assert [k for k in rows if "+" not in k] == ["M 100 steps", "M 300 steps"]
+    guided = {k: v for k, v in rows.items() if "+" in k}
+    assert len(guided) == 2 and all(v["guide"] == study.default_guide() for v in guided.values())
+    assert rows["M 300 steps"] == str(root / "m_seed0_300/checkpoints/last.ckpt")
