@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from violin_lightning import study
 
@@ -26,8 +27,10 @@ print("started together" if len(list(out.parent.glob("*.started"))) >= n else "a
 if fail:
     sys.exit(3)
 time.sleep(1.0)  # a failing run ends first
-(out / "checkpoints").mkdir(parents=True)
-(out / "checkpoints" / "last.ckpt").write_text(os.environ.get("OMP_NUM_THREADS", "unset"))
+(out / "checkpoints").mkdir(parents=True, exist_ok=True)
+import torch
+torch.save({"global_step": int(sys.argv[4]), "threads": os.environ.get("OMP_NUM_THREADS", "unset"),
+            "args": sys.argv[5:]}, out / "checkpoints" / "last.ckpt")
 """
 
 
@@ -39,7 +42,8 @@ def fake_train(monkeypatch, tmp_path):
     expected: dict[str, int] = {"n": 1}
 
     def job(name, root, overrides, steps, extra):
-        return [sys.executable, str(script), str(root / name), str(expected["n"]), "1" if name in failing else "0"]
+        return [sys.executable, str(script), str(root / name), str(expected["n"]), "1" if name in failing else "0",
+                str(steps), *extra]
 
     monkeypatch.setattr(study, "_m_job", job)
     return expected, failing
@@ -54,18 +58,22 @@ def test_runs_train_at_once_with_the_cores_shared_out(tmp_path, fake_train):
     assert ckpts == [root / "m_a/checkpoints/last.ckpt", root / "m_b/checkpoints/last.ckpt"]
     threads = str(max(1, (os.cpu_count() or 1) // 2))
     for name, ckpt in zip(("m_a", "m_b"), ckpts):
-        assert ckpt.read_text() == threads
+        assert torch.load(ckpt)["threads"] == threads
         assert (root / f"{name}.log").read_text().strip() == "started together"
 
 
-def test_one_at_a_time_and_existing_checkpoints_reused(tmp_path, fake_train, capsys):
+def test_one_at_a_time_finished_checkpoints_reused_and_stopped_ones_resumed(tmp_path, fake_train, capsys):
     root = tmp_path / "study"
-    (root / "m_old/checkpoints").mkdir(parents=True)
-    (root / "m_old/checkpoints/last.ckpt").write_text("old")
-    ckpts = study.train_all([("m_old", 10, []), ("m_new", 10, [])], root, [], n_jobs=1)
-    assert ckpts[0].read_text() == "old"  # not retrained
-    assert ckpts[1].read_text() == os.environ.get("OMP_NUM_THREADS", "unset")  # one run: the caller's threads
-    assert "m_old: reusing" in capsys.readouterr().out
+    for name, step in (("m_old", 10), ("m_stopped", 4)):
+        (root / name / "checkpoints").mkdir(parents=True)
+        torch.save({"global_step": step, "old": True}, root / name / "checkpoints/last.ckpt")
+    ckpts = study.train_all([("m_old", 10, []), ("m_stopped", 10, []), ("m_new", 10, [])], root, [], n_jobs=1)
+    assert torch.load(ckpts[0]) == {"global_step": 10, "old": True}  # finished: not retrained
+    resumed = torch.load(ckpts[1])
+    assert resumed["global_step"] == 10 and resumed["args"] == [f"ckpt_path={ckpts[1]}"]  # went on from step 4
+    assert torch.load(ckpts[2])["threads"] == os.environ.get("OMP_NUM_THREADS", "unset")  # one run: the caller's threads
+    out = capsys.readouterr().out
+    assert "m_old: reusing" in out and "m_stopped: resuming" in out and "at step 4 of 10" in out
     assert not (root / "m_new.log").exists()  # one at a time: its output is the caller's
 
 

@@ -44,18 +44,31 @@ def _m_job(name: str, root: Path, overrides: list[str], steps: int, extra: list[
                      root / name)  # fmt: skip
 
 
+def _trained_steps(ckpt: Path) -> int | None:
+    """The training step a checkpoint was saved at (None: no checkpoint), read by the safe loader."""
+    if not ckpt.exists():
+        return None
+    from violin_lightning.checkpoints import read_checkpoint
+
+    return int(read_checkpoint(ckpt, "study checkpoint").get("global_step", 0))
+
+
 def train_all(jobs: list[tuple[str, int, list[str]]], root: Path, overrides: list[str], n_jobs: int = 1) -> list[Path]:
     """Train the Ms ``jobs = [(name, steps, extra overrides)]`` into ``root/name`` (skipping those whose
-    checkpoint exists), up to ``n_jobs`` at once: with a cluster launcher each is a job of its own, and
+    checkpoint has the steps; one short of them, left by a run stopped early, is resumed), up to ``n_jobs`` at once: with a cluster launcher each is a job of its own, and
     on one machine each gets an equal share of the cores as its torch threads (``OMP_NUM_THREADS``). Beside
     others a run writes its output to ``root/name.log``; a failed run raises naming its log, and the runs not yet started are not. Returns the checkpoints, in order."""
     ckpts = [root / name / "checkpoints" / "last.ckpt" for name, _, _ in jobs]
     todo = []
     for (name, steps, extra), ckpt in zip(jobs, ckpts):
-        if ckpt.exists():
+        done = _trained_steps(ckpt)
+        if done is not None and done >= steps:
             print(f"[study] {name}: reusing {ckpt}", flush=True)
-        else:
-            todo.append((name, _m_job(name, root, overrides, steps, extra)))
+            continue
+        if done is not None:  # a run stopped early leaves its periodic last.ckpt: go on from it
+            print(f"[study] {name}: resuming {ckpt} at step {done} of {steps}", flush=True)
+            extra = [*extra, f"ckpt_path={ckpt}"]
+        todo.append((name, _m_job(name, root, overrides, steps, extra)))
     if n_jobs <= 1 or len(todo) <= 1:
         for _, cmd in todo:
             run(cmd)
