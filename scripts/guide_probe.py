@@ -17,37 +17,36 @@ import argparse
 
 import hydra
 import numpy as np
+import torch
 from hydra import compose, initialize_config_dir
 
 from violin_lightning import checkpoints
+from violin_lightning.arms import guidance_for
 from violin_lightning.data import guide as guide_mod
 from violin_lightning.metrics.notes import note_f1, oracle_window_measures, rolls_to_notes
-from violin_lightning.models.longform import transcribe_long
 from violin_lightning.train import CONFIG_PATH
 
 
 def probe(dm, split: str, source: str, t=None) -> dict[str, float]:
-    """The oracle's window measures of the guide of ``source`` (``t`` or ``midi``) on ``split``, and the
-    guide notes' F1 against the true MIDI (mean over takes)."""
+    """The oracle's window measures of the guide of ``source`` (``t`` or ``midi``) on ``split``, each window
+    given its slice of its take's guide by the same :class:`~violin_lightning.models.guidance.Guidance` as
+    ``violin-evaluate``'s guided rows, and the guide notes' F1 against the true MIDI (mean over takes)."""
+    g = guidance_for({"source": source, "mode": "constrain", "rows": "hands"}, dm.fps, dm.pitch_min, t, "take", dm)
     ds = dm.dataset(split)
     items = [ds[i] for i in range(len(ds))]
-    guides, f1 = {}, []
+    f1 = []
     for k in sorted({int(it["take"]) for it in items}):
         take = dm.full_take(k)
-        true = rolls_to_notes(np.asarray(take["midi"]), dm.fps, dm.pitch_min)
-        notes = true if source == "midi" else t.read_notes(transcribe_long(t, np.asarray(take["mel"]), int(dm.window)))
-        guides[k] = guide_mod.guide_from_notes(notes, len(take["mel"]), dm.fps, tidy=source != "midi") if len(notes) else None
-        f1.append(note_f1(true, guides[k].notes if guides[k] is not None else np.zeros((0, 4))))
-    x = []
-    for it in items:
-        g = guides[int(it["take"])]
-        motion = it["motion"].numpy()
-        if g is not None:
-            mask, value = g.window(int(it["start"]), motion.shape[0]).targets("hands")
-            motion = np.where(mask[..., None], value, motion)
-        x.append(motion)
-    stack = lambda key: np.stack([it[key].numpy() for it in items])  # noqa: E731
-    r = oracle_window_measures(np.stack(x), stack("motion"), stack("midi"), stack("mask"), fps=dm.fps, pitch_min=dm.pitch_min)
+        plan = g.take_guide(take)
+        f1.append(note_f1(rolls_to_notes(np.asarray(take["midi"]), dm.fps, dm.pitch_min),
+                          plan.notes if plan is not None else np.zeros((0, 4))))  # fmt: skip
+    batch = {k: torch.stack([it[k] for it in items]) for k in ("motion", "midi", "mask", "take", "start")}
+    guides, _ = g.batch_guides(batch)
+    x = batch["motion"]
+    held = g.constraint(guides, x)
+    if held is not None:
+        x = torch.where(held[0], held[1], x)
+    r = oracle_window_measures(x, batch["motion"], batch["midi"], batch["mask"], fps=dm.fps, pitch_min=dm.pitch_min)
     return {k: float(v) for k, v in r.items()} | {"guide note F1": float(np.mean(f1)), "windows": len(items)}
 
 

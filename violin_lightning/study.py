@@ -22,9 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import shlex
+import subprocess
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from omegaconf import OmegaConf
@@ -54,10 +59,13 @@ def _trained_steps(ckpt: Path) -> int | None:
 
 
 def train_all(jobs: list[tuple[str, int, list[str]]], root: Path, overrides: list[str], n_jobs: int = 1) -> list[Path]:
-    """Train the Ms ``jobs = [(name, steps, extra overrides)]`` into ``root/name`` (skipping those whose
-    checkpoint has the steps; one short of them, left by a run stopped early, is resumed), up to ``n_jobs`` at once: with a cluster launcher each is a job of its own, and
-    on one machine each gets an equal share of the cores as its torch threads (``OMP_NUM_THREADS``). Beside
-    others a run writes its output to ``root/name.log``; a failed run raises naming its log, and the runs not yet started are not. Returns the checkpoints, in order."""
+    """Train the Ms ``jobs = [(name, steps, extra overrides)]`` into ``root/name``, up to ``n_jobs`` at once.
+
+    A checkpoint that has its steps is reused; one short of them (a run stopped early leaves its periodic
+    ``last.ckpt``) is resumed. With a cluster launcher each run is a job of its own; on one machine each
+    gets an equal share of the cores as its torch threads (``OMP_NUM_THREADS``). Beside others a run
+    writes its output to ``root/name.log``; a failed run raises naming its log, and the runs not yet
+    started are not started. Returns the checkpoints, in order."""
     ckpts = [root / name / "checkpoints" / "last.ckpt" for name, _, _ in jobs]
     todo = []
     for (name, steps, extra), ckpt in zip(jobs, ckpts):
@@ -73,15 +81,7 @@ def train_all(jobs: list[tuple[str, int, list[str]]], root: Path, overrides: lis
         for _, cmd in todo:
             run(cmd)
         return ckpts
-    import os
-    import shlex
-    import subprocess
-    from concurrent.futures import ThreadPoolExecutor
-
     env = os.environ | {"OMP_NUM_THREADS": str(max(1, (os.cpu_count() or 1) // min(n_jobs, len(todo))))}
-
-    import threading
-
     failed = threading.Event()
 
     def one(job: tuple[str, list[str]]) -> None:

@@ -108,11 +108,13 @@ class Guidance:
         out = []
         for t, s in zip(batch["take"].tolist(), batch["start"].tolist()):
             if t not in cache:
-                cache[t] = self._take_guide(self.takes(t))
+                cache[t] = self.take_guide(self.takes(t))
             out.append(None if cache[t] is None else cache[t].window(int(s), F))
         return out, [np.zeros((0, 4)) if g is None else g.notes for g in out]
 
-    def _take_guide(self, take: dict):
+    def take_guide(self, take: dict):
+        """The guide of a whole take (:meth:`ViolinDataModule.full_take`): its transcription by T, or its
+        true notes, planned by :func:`~violin_lightning.data.guide.guide_from_notes` (None: no playable note)."""
         from violin_lightning.data.guide import guide_from_notes
         from violin_lightning.metrics.notes import rolls_to_notes
         from violin_lightning.models.longform import transcribe_long
