@@ -160,6 +160,26 @@ def test_sigterm_writes_last_ckpt_at_the_step_and_the_resume_is_exact(reference,
     assert_same_state(last, _ckpt_dir(root, "full") / "last.ckpt")
 
 
+# ------------------------------------------------------------------------------ the last step
+
+
+@pytest.mark.parametrize("final", [True, False], ids=["final", "without-final"])
+def test_last_ckpt_holds_the_last_step_off_the_interval_and_the_run_extends_exactly(reference, final):
+    """max_steps = 5 with checkpoints every 2 steps: last.ckpt holds step 5, not the periodic step 4, and
+    it keeps the live weights beside the EMA ones, so that extending it to 6 steps ends bit-identical to
+    the uninterrupted 6-step run. Without FinalCheckpoint (``callbacks.final=null``) Lightning leaves
+    last.ckpt at step 4: the case the callback exists for."""
+    from violin_lightning.train import train
+
+    root, out = reference, f"five_{final}"
+    train(_cfg(root, out, "trainer.max_steps=5", *([] if final else ["callbacks.final=null"])))
+    last = _ckpt_dir(root, out) / "last.ckpt"
+    assert torch.load(last, weights_only=True)["global_step"] == (5 if final else 4)
+    if final:
+        train(_cfg(root, out, f"ckpt_path={last}"))  # COMMON's max_steps: 6
+        assert_same_state(last, _ckpt_dir(root, "full") / "last.ckpt")
+
+
 class SignalInValidation(L.Callback):
     """Send SIGTERM to this process in the validation that follows step ``step``."""
 

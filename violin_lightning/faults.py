@@ -11,6 +11,8 @@
   current training step; :class:`PreemptionCheckpoint` writes ``last.ckpt`` at the end of that step, so
   that ``ckpt_path=.../last.ckpt`` resumes exactly where the run stopped. The command then exits with
   :data:`EXIT_SIGTERM` and one line that names the checkpoint.
+* **The last step is kept** (:class:`FinalCheckpoint`): ``last.ckpt`` is written at the end of the run's
+  last step, also when ``trainer.max_steps`` is not a multiple of the checkpoint interval.
 * **SIGTERM in other commands**: :func:`sigterm_raises` turns the signal into :class:`Terminated`, so the
   clean-ups that remove partial output (``finally``, ``except BaseException``) run before the command
   exits with :data:`EXIT_SIGTERM` and one line.
@@ -169,6 +171,37 @@ class PreemptionCheckpoint(Checkpoint):
             last = _newest(trainer)
             log.warning("SIGTERM outside a training step (step %d): no checkpoint written; the newest is %s",
                         trainer.global_step, last or "none")  # fmt: skip
+
+
+class FinalCheckpoint(Checkpoint):
+    """Write ``<checkpoint dir>/last.ckpt`` at the end of a run's last training step (``trainer.max_steps``).
+
+    Lightning's ``ModelCheckpoint`` writes ``last.ckpt`` with its periodic saves (``every_n_train_steps``,
+    or after a validation) and, at the end of training, only if it never wrote one. A run whose
+    ``max_steps`` is not a multiple of the interval would end with ``last.ckpt`` at its last periodic
+    step and lose the steps after it (the demo's M, 2,100 steps with saves every 500, kept step 2,000).
+
+    Written at the end of the last step, like :class:`PreemptionCheckpoint`'s, and not at the end of
+    training, where ``EMAWeightAveraging`` has already copied the averaged weights over the live ones: the
+    checkpoint keeps both, and ``ckpt_path=`` with a larger ``trainer.max_steps`` continues the run
+    exactly. Nothing is written when ``ModelCheckpoint`` already saved that step."""
+
+    def __init__(self, filename: str = "last.ckpt") -> None:
+        self.filename = filename
+        self.saved: tuple[Path, int] | None = None
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        step = int(trainer.global_step)
+        if trainer.max_steps is None or trainer.max_steps < 1 or step < trainer.max_steps or trainer.received_sigterm:
+            return  # not the last step (a SIGTERM is PreemptionCheckpoint's)
+        cb = model_checkpoint(trainer)
+        if cb is None or not cb.save_last or getattr(cb, "_last_global_step_saved", None) == step:
+            return
+        path = _checkpoint_dir(trainer) / self.filename
+        cb.last_model_path = str(path)
+        trainer.save_checkpoint(path)
+        self.saved = (path, step)
+        log.info("wrote %s at the last step, %d", path, step)
 
 
 def preempted_message(trainer) -> str:

@@ -17,6 +17,9 @@ nonfinite:
   _target_: violin_lightning.faults.NonFiniteLoss
   action: stop
   max_skips: 10
+# The last step: write last.ckpt there, also when max_steps is not a multiple of every_n_train_steps.
+final:
+  _target_: violin_lightning.faults.FinalCheckpoint
 # SIGTERM (pre-emption): write last.ckpt at the end of the running step, then exit 143 (docs/faults.md).
 preemption:
   _target_: violin_lightning.faults.PreemptionCheckpoint
