@@ -130,3 +130,37 @@ def test_scaling_stage_trains_the_multiples_asked_and_scores_each_guided_and_not
     guided = {k: v for k, v in rows.items() if "+" in k}
     assert len(guided) == 2 and all(v["guide"] == study.default_guide() for v in guided.values())
     assert rows["M 300 steps"] == str(root / "m_seed0_300/checkpoints/last.ckpt")
+
+
+def test_every_stage_s_training_overrides_compose_with_the_real_config(tmp_path, monkeypatch):
+    """Each M a stage trains is a ``violin-train-m`` command whose overrides must compose with
+    ``conf/`` (the guide options are in ``conf/model/m.yaml``, so they need no ``+``) and reach the model."""
+    from tests.conftest import compose_config
+
+    jobs: list[tuple[str, int, list[str]]] = []
+
+    def capture(js, root, overrides, n_jobs=1):
+        jobs.extend(js)
+        return [root / name / "checkpoints" / "last.ckpt" for name, _, _ in js]
+
+    monkeypatch.setattr(study, "train_all", capture)
+    monkeypatch.setattr(study, "score", lambda *a, **k: tmp_path / "t.csv")
+    monkeypatch.setattr(study, "write_spread", lambda *a, **k: None)
+    root = tmp_path / "study"
+    root.mkdir()
+    study.stage_seeds(root, [], 100)
+    study.stage_scaling(root, [], 100)
+    study.stage_levers(root, [], 100, tmp_path)
+    names = [n for n, _, _ in jobs]
+    assert {"m_cond_100", "m_cond_jitter_100", "m_contact_100", "m_seed2_100", "m_seed0_900"} <= set(names)
+    for name, steps, extra in jobs:
+        cmd = study._m_job(name, root, [], steps, extra)
+        over = [c for c in cmd[1:] if not c.startswith("hydra.")]
+        cfg = compose_config("train_m", tmp_path, over)
+        assert cfg.trainer.max_steps == steps and cfg.callbacks.two_phase.switch_step == steps
+        for o in extra:
+            key, value = o.split("=", 1)
+            node = cfg
+            for part in key.split("."):
+                node = node[part]
+            assert str(node).lower() == value.lower(), (name, o, node)

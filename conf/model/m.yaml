@@ -21,6 +21,15 @@ motion_velocity_weight: 0.0
 acceleration_weight: 0.0
 bone_weight: 0.0
 foot_weight: 0.0
+# Beyond the paper (off by default; docs/guided.md): the guide as a second input stream, dropped for
+# guide_dropout of the training windows (classifier-free) and shifted by up to guide_jitter frames; the
+# contact losses (ELGAR's HICL and BICL) pulling the stopping fingertip onto its stop point and the bow
+# hair onto the played string. Each take's training guide comes from its own MIDI (the prepared cache).
+guide_conditioning: false
+guide_dropout: 0.3
+guide_jitter: 0.0
+contact_weight: 0.0
+bow_contact_weight: 0.0
 a_checkpoint: ${paths.runs_dir}/a/latest.ckpt
 compute_ard: true
 # Each training step's timesteps and noise are seeded by (noise_seed, global_step), drawn for the whole global
