@@ -156,12 +156,8 @@ class PreemptionCheckpoint(Checkpoint):
             stop = trainer.strategy.reduce_boolean_decision(stop, all=False)
         if not stop or self.saved is not None:
             return
-        path = _checkpoint_dir(trainer) / self.filename
-        cb = model_checkpoint(trainer)
-        if cb is not None and cb.save_last:
-            cb.last_model_path = str(path)  # so that a resumed ModelCheckpoint keeps writing this file
-        trainer.save_checkpoint(path)
-        self.saved = (path, int(trainer.global_step))
+        self.saved = _write_last(trainer, self.filename)
+        path = self.saved[0]
         log.warning("SIGTERM: wrote %s at step %d; resume with ckpt_path=%s", path, trainer.global_step, path)
 
     def on_exception(self, trainer, pl_module, exception: BaseException) -> None:
@@ -184,24 +180,31 @@ class FinalCheckpoint(Checkpoint):
     Written at the end of the last step, like :class:`PreemptionCheckpoint`'s, and not at the end of
     training, where ``EMAWeightAveraging`` has already copied the averaged weights over the live ones: the
     checkpoint keeps both, and ``ckpt_path=`` with a larger ``trainer.max_steps`` continues the run
-    exactly. Nothing is written when ``ModelCheckpoint`` already saved that step."""
+    exactly. Nothing is written when ``ModelCheckpoint`` already saved that step. Every rank takes the
+    same decision (the step and the saves are the same on all), so the save's collectives never wait."""
 
     def __init__(self, filename: str = "last.ckpt") -> None:
         self.filename = filename
-        self.saved: tuple[Path, int] | None = None
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         step = int(trainer.global_step)
-        if trainer.max_steps is None or trainer.max_steps < 1 or step < trainer.max_steps or trainer.received_sigterm:
-            return  # not the last step (a SIGTERM is PreemptionCheckpoint's)
+        if trainer.max_steps is None or trainer.max_steps < 1 or step < trainer.max_steps:
+            return
         cb = model_checkpoint(trainer)
         if cb is None or not cb.save_last or getattr(cb, "_last_global_step_saved", None) == step:
             return
-        path = _checkpoint_dir(trainer) / self.filename
-        cb.last_model_path = str(path)
-        trainer.save_checkpoint(path)
-        self.saved = (path, step)
+        path, _ = _write_last(trainer, self.filename)
         log.info("wrote %s at the last step, %d", path, step)
+
+
+def _write_last(trainer, filename: str) -> tuple[Path, int]:
+    """Write the trainer's resumable state to ``<checkpoint dir>/filename`` now; returns (path, step)."""
+    path = _checkpoint_dir(trainer) / filename
+    cb = model_checkpoint(trainer)
+    if cb is not None and cb.save_last:
+        cb.last_model_path = str(path)  # so that a resumed ModelCheckpoint keeps writing this file
+    trainer.save_checkpoint(path)
+    return path, int(trainer.global_step)
 
 
 def preempted_message(trainer) -> str:
