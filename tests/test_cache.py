@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
+from tests._pins import RECORD, assert_pinned, mismatches
 from tests._takes import make_dataset, make_take, sine_audio
 from violin_lightning import geometry
 from violin_lightning import skeleton as sk
@@ -55,34 +56,45 @@ def test_entry_matches_direct_computation_and_round_trips(prepared):
 
 
 
-def _sha(arrays: dict) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    for k in sorted(arrays):
-        h.update(k.encode())
-        h.update(np.ascontiguousarray(arrays[k]).tobytes())
-    return h.hexdigest()[:16]
+#: Float32 rounding steps of the cache's deepest array, the mel (resampling, an FFT of 2048, the mel filters'
+#: matrix product and a log): the tolerance of its pin (tests/_pins.py).
+CACHE_DEPTH = 64
 
 
-#: Every entry's arrays (sha256 over the names and bytes, 16 hex digits) with its split, and the
-#: statistics', as this version of ``prepare`` writes them for the module's dataset.
-PREPARED_SHA = {
-    "perf0_piece00": ("val", "bd9c7e17fe58e1e4"), "perf0_piece01": ("train", "8b8a7018e3a51955"),
-    "perf0_piece02": ("test", "0ec812206b9e565a"), "perf0_piece03": ("train", "e0bb5dd3c3f93998"),
-    "perf1_piece00": ("val", "11663ad4109e4ec1"), "perf1_piece01": ("train", "59268ddce98806e9"),
-    "perf1_piece02": ("test", "588c562961213915"), "perf1_piece03": ("train", "8ccd492e2bce5ff2"),
-}  # fmt: skip
-STATS_SHA = "9cc005110107b9b1"
+def _pin_arrays(man) -> dict:
+    """Every entry's arrays and split, and the statistics, by name: what the cache pin holds."""
+    out = {}
+    for t in man.takes:
+        out |= {f"{t.name}/{k}": np.asarray(v) for k, v in C.open_entry(Path(t.entry), man.feature_cfg, t.name).items()}
+        out[f"{t.name}/split"] = t.split
+    return out | {f"stats/{k}": v for k, v in man.stats.items()}
 
 
-def test_prepared_arrays_are_the_recorded_bytes(prepared):
-    """The cache's arrays and statistics are bit-identical to the ones recorded for this dataset."""
+def test_prepared_arrays_are_the_recorded_ones(prepared):
+    """The cache's arrays and statistics are the ones recorded for this dataset, within float32's rounding
+    (their fingerprints, tests/pins/cache.json), and the splits are the recorded ones exactly."""
     root, man = prepared
-    got = {t.name: (t.split, _sha(C.open_entry(Path(t.entry), man.feature_cfg, t.name))) for t in man.takes}
-    assert got == PREPARED_SHA
-    assert _sha(man.stats) == STATS_SHA
+    assert_pinned("cache", "prepared", _pin_arrays(man), CACHE_DEPTH)
     assert man.splits == {"train": ["piece01", "piece03"], "val": ["piece00"], "test": ["piece02"]}
+
+
+@pytest.mark.skipif(RECORD, reason="recording pins")
+@pytest.mark.parametrize("mutation", ["seed + 1", "fmin x 1.0001", "LOG_FLOOR x 1.0001"])
+def test_the_cache_pin_fails_on_a_seed_or_a_constant_changed(tmp_path, monkeypatch, mutation):
+    """The pin keeps the protection of a hash: the dataset's seed + 1, or one constant of the cache or its
+    features x 1.0001, moves the fingerprints beyond the tolerance."""
+    from violin_lightning.data import features
+
+    seed = 1 if mutation == "seed + 1" else 0
+    if mutation.startswith("fmin"):  # the mel's lowest frequency, a default of the cache's features
+        monkeypatch.setitem(C.DEFAULT_FEATURES, "fmin", C.DEFAULT_FEATURES["fmin"] * 1.0001)
+    if mutation.startswith("LOG_FLOOR"):
+        monkeypatch.setattr(features, "LOG_FLOOR", features.LOG_FLOOR * 1.0001)
+    make_dataset(tmp_path / "data", n_performers=2, n_pieces=4, n_frames=240, seed=seed)
+    man = _prep(tmp_path / "data", tmp_path / "cache")
+    bad = mismatches("cache", "prepared", _pin_arrays(man), CACHE_DEPTH, record=False)
+    assert bad and not any("missing" in b or "not pinned" in b for b in bad), bad
+
 
 def test_stats_from_training_split_only(prepared):
     root, man = prepared

@@ -13,6 +13,7 @@ import warnings
 import numpy as np
 import pytest
 
+from tests._pins import RECORD, assert_pinned, mismatches
 from violin_lightning import export
 from violin_lightning import skeleton as sk
 from violin_lightning.data.importers import synthetic_markers as sm
@@ -219,21 +220,16 @@ def test_bvh_mixamo_map(tmp_path):
     np.testing.assert_allclose(lp, want, atol=1e-9)
 
 
-def _sha(*arrays) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    for a in arrays:
-        h.update(np.ascontiguousarray(np.nan_to_num(a, nan=-1.0)).tobytes())
-    return h.hexdigest()[:16]
+#: Float32 rounding steps of the importer's pinned values (float32 audio and markers through onset
+#: envelopes, correlations and rigid fits): the tolerance of their pins (tests/_pins.py).
+IMPORT_DEPTH = 64
 
 
-def test_a_drifting_clock_is_fitted_as_recorded():
-    """``fit_clock`` over 120 s of clicks on a clock 0.8 s ahead and 1000 ppm fast (seven correlation
-    windows): the drift is recovered within 1 %, and the whole fit is the one recorded for this input."""
+def _clock_fit(seed: int = 5):
+    """``fit_clock`` over 120 s of clicks on a clock 0.8 s ahead and 1000 ppm fast (seven correlation windows)."""
     from violin_lightning.data.importers import align
 
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(seed)
     sr = 12000
     events = np.sort(rng.uniform(1, 118, 260))
     y = 1e-4 * rng.standard_normal(int(125 * sr)).astype(np.float32)
@@ -241,38 +237,88 @@ def test_a_drifting_clock_is_fitted_as_recorded():
         i = int(e * sr)
         y[i : i + 200] += (0.5 * rng.standard_normal(200) * np.exp(-np.arange(200) / 30)).astype(np.float32)
     env, rate = align.onset_envelope(y, sr)
-    fit = align.fit_clock("mocap", env, rate, events, (0.0, 120.0), 5.0)
+    return align.fit_clock("mocap", env, rate, events, (0.0, 120.0), 5.0)
+
+
+def _clock_pin(fit) -> dict:
+    return {"offset_s": float(fit.offset_s), "drift": float(fit.drift), "method": fit.method,
+            "drift_method": fit.drift_method, "windows": int(fit.details["windows"]),
+            "inliers": int(fit.details["inliers"])}  # fmt: skip
+
+
+def test_a_drifting_clock_is_fitted_as_recorded():
+    """The drift is recovered within 1 %, and the fit is the one recorded for this input: its offset and
+    drift within float32's rounding (tests/pins/importer.json), its methods and counts exactly."""
+    fit = _clock_fit()
     assert abs(fit.drift - 1e-3) < 1e-5
-    assert (fit.offset_s, fit.drift) == pytest.approx((0.764140760874033, 0.00099590007378049), rel=1e-9)
     assert (fit.method, fit.drift_method, fit.confidence, fit.low_confidence) == ("correlation", "windows", 1.0, False)
-    assert fit.details == {"peak_r": 0.596, "margin": 0.866, "matched": 0.969, "windows": 7, "inliers": 7,
-                           "residual_ms": 1.03, "drift_se_ppm": 13.0, "drift_significant": True,
-                           "drift_fitted_ppm": 995.9}  # fmt: skip
+    assert fit.details == pytest.approx({"peak_r": 0.596, "margin": 0.866, "matched": 0.969, "windows": 7, "inliers": 7,
+                                         "residual_ms": 1.03, "drift_se_ppm": 13.0, "drift_significant": True,
+                                         "drift_fitted_ppm": 995.9}, abs=0.051)  # fmt: skip
+    assert_pinned("importer", "drifting_clock", _clock_pin(fit), IMPORT_DEPTH)
 
 
-def test_a_clapped_recording_is_written_and_imported_as_recorded(tmp_path, take40):
-    """A recording with a clap, its mocap 1.12 s behind the audio and its MIDI 0.25 s ahead: the
-    files written and the take imported from them are bit-identical to the ones recorded."""
+@pytest.mark.skipif(RECORD, reason="recording pins")
+@pytest.mark.parametrize("mutation", ["seed + 1", "ENV_RATE_HZ x 1.0001"])
+def test_the_clock_pin_fails_on_a_seed_or_a_constant_changed(monkeypatch, mutation):
+    """The clicks' seed + 1, or the onset envelope's rate x 1.0001, moves the fit beyond the tolerance."""
+    from violin_lightning.data.importers import align
+
+    if mutation != "seed + 1":
+        monkeypatch.setattr(align, "ENV_RATE_HZ", align.ENV_RATE_HZ * 1.0001)
+    fit = _clock_fit(6 if mutation == "seed + 1" else 5)
+    bad = mismatches("importer", "drifting_clock", _clock_pin(fit), IMPORT_DEPTH, record=False)
+    assert any(b.startswith(("offset_s", "drift:")) for b in bad), bad
+
+
+def _clapped(tmp_path, take, seed: int = 3) -> tuple[dict, dict]:
+    """A recording with a clap, its mocap 1.12 s behind the audio and its MIDI 0.25 s ahead, written with
+    marker noise ``seed`` and imported: (the pin entries, the import's report)."""
     import soundfile as sf
 
     from violin_lightning.data.importers import markers as mk
 
-    paths, _ = _planted(tmp_path, take40, mocap=-1.12, midi=0.25, timecode=False, clap=True, lead=3.0)
+    ck = sm.Clocks(audio_lead_s=3.0, audio_tail_s=2.5, mocap_offset_s=-1.12, midi_offset_s=0.25, timecode=False,
+                   clap=True)  # fmt: skip
+    paths, _ = sm.write_recording(take, tmp_path / "rec", clocks=ck, seed=seed)
     md = mk.read_c3d(paths["c3d"])
     audio, _ = sf.read(paths["audio"], dtype="float32")
-    assert md.labels[-2:] == ["CLAP", "CLAPB"] and md.points.shape == (2808, 94, 3) and len(audio) == 1126400
-    assert (_sha(md.points), _sha(audio)) == ("c9a7113a873c2562", "ed6b3f922181e2a7")
     res = import_recording(paths["c3d"], tmp_path / "out")
-    al = res.report["alignment"]
-    assert (al["mocap"]["method"], al["mocap"]["offset_s"], al["midi"]["method"], al["midi"]["offset_s"]) == (
-        "clap", -1.1204, "correlation", 0.25477)
-    assert (al["take_start_in_audio_s"], al["take_seconds"]) == (0.0, 45.6667)
     t = res.take
-    assert t.n_frames == 2740
-    assert (_sha(t.joints), _sha(t.violin), _sha(t.bow), _sha(t.audio)) == (
-        "0277d546a82664a7", "43e2c4c6d0acf4fc", "d567ac7d11d3ae77", "e8d1b849e6a60cd5")
-    assert {k: v["rms_mm"] for k, v in res.report["rigid"].items()} == {
-        "violin": {"median": 0.603, "p95": 0.864, "max": 1.139}, "bow": {"median": 0.538, "p95": 0.824, "max": 1.179}}
-    assert (res.report["marker_gap_frames_filled"], res.report["take_gaps"]["frames"]) == (48, 312)
     notes = t.midi.instruments[0].notes
-    assert len(notes) == 95 and notes[0].start == pytest.approx(3.3047728295317698, abs=1e-12)
+    al = res.report["alignment"]
+    pin = {"c3d_points": md.points, "c3d_labels": ",".join(md.labels), "audio_written": audio, "joints": t.joints,
+           "violin": t.violin, "bow": t.bow, "audio": t.audio, "n_frames": int(t.n_frames),
+           "note_pitch": np.array([n.pitch for n in notes], np.int64),
+           "note_times": np.array([(n.start, n.end) for n in notes], np.float64),
+           "mocap_method": al["mocap"]["method"], "mocap_offset_s": float(al["mocap"]["offset_s"]),
+           "midi_method": al["midi"]["method"], "midi_offset_s": float(al["midi"]["offset_s"]),
+           "gap_frames_filled": int(res.report["marker_gap_frames_filled"]),
+           "take_gap_frames": int(res.report["take_gaps"]["frames"])}  # fmt: skip
+    return pin, res.report
+
+
+def test_a_clapped_recording_is_written_and_imported_as_recorded(tmp_path, take40):
+    """The files written and the take imported from them are the ones recorded (tests/pins/importer.json):
+    every array by its fingerprint within float32's rounding, the counts, labels and methods exactly."""
+    pin, report = _clapped(tmp_path, take40)
+    assert pin["c3d_labels"].split(",")[-2:] == ["CLAP", "CLAPB"] and pin["c3d_points"].shape == (2808, 94, 3)
+    assert len(pin["audio_written"]) == 1126400 and pin["n_frames"] == 2740 and len(pin["note_pitch"]) == 95
+    al = report["alignment"]
+    assert (al["mocap"]["method"], al["mocap"]["offset_s"], al["midi"]["method"]) == ("clap", pytest.approx(-1.12, abs=2e-3),
+                                                                                       "correlation")  # fmt: skip
+    assert al["midi"]["offset_s"] == pytest.approx(0.25, abs=0.01)
+    assert (al["take_start_in_audio_s"], al["take_seconds"]) == (0.0, pytest.approx(45.6667, abs=1e-4))
+    rigid = {k: v["rms_mm"] for k, v in report["rigid"].items()}
+    assert rigid == {"violin": pytest.approx({"median": 0.603, "p95": 0.864, "max": 1.139}, abs=0.0011),
+                     "bow": pytest.approx({"median": 0.538, "p95": 0.824, "max": 1.179}, abs=0.0011)}  # fmt: skip
+    assert_pinned("importer", "clapped_recording", pin, IMPORT_DEPTH)
+
+
+@pytest.mark.skipif(RECORD, reason="recording pins")
+def test_the_recording_pin_fails_on_a_seed_changed(tmp_path, take40):
+    """The marker noise's seed + 1 moves the written markers, the fitted poses and the joints beyond the tolerance."""
+    pin, _ = _clapped(tmp_path, take40, seed=4)
+    bad = mismatches("importer", "clapped_recording", pin, IMPORT_DEPTH, record=False)
+    for name in ("c3d_points", "violin", "bow", "joints"):
+        assert any(b.startswith(f"{name}.") for b in bad), (name, bad)

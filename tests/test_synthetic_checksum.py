@@ -1,29 +1,29 @@
-"""The synthetic violinist's takes are bit-identical from one version of the code to the next.
+"""The synthetic violinist's takes are the recorded ones from one version of the code to the next.
 
 A small dataset is written by the dataset builder (``make_dataset``, as ``violin-synth`` and the
 demo's ``prepare_data`` call it) with the demo's dataset seed and settings (seed 0, 6 performers,
 30 fps, 24 kHz, melody source); only the number and length of the pieces are small. Every take the
-builder saves is caught in memory, and a SHA-256 runs over every array (joints, violin, bow), every
-audio sample (float32, before the 16-bit WAV), the performed score (every note's pitch, times,
-velocity, slur), the metadata and the MIDI file written to disk. The digest was recorded on the code
-before the synthetic violinist became a package and before ``render_violin``, ``generate_melody`` and
-``validate_score`` were split into named steps: those changes keep the order of the random draws and
-every floating-point operation, so the digest must not move. A change that means to alter the data
-records a new digest here and says why.
-
-The digest is of float arithmetic: another NumPy/SciPy build or CPU may round differently, so on such
-a platform the first failure names the take whose arrays differ (record the platform's digest then).
+builder saves is caught in memory and pinned (tests/_pins.py, tests/pins/synthetic.json): every array
+(joints, violin, bow, the audio samples before the 16-bit WAV, the notes' times) by its fingerprint at
+the tolerance of float32's rounding, and the integers exactly: shapes, the notes' pitches, velocities
+and slurs, the metadata's integers and strings, and the MIDI file's bytes (times quantised to ticks).
+Refactors that keep the order of the random draws and every floating-point operation keep the pin; a
+change that means to alter the data records a new one (``VIOLIN_RECORD_PINS=1``) and says why. Another
+CPU, BLAS or NumPy build rounds a few last bits otherwise, which the tolerance absorbs; a seed + 1 or
+one constant of the synthesiser x 1.0001 does not pass (the mutation tests below).
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from tests._pins import RECORD, assert_pinned, mismatches
+from violin_lightning.data import audio as audio_mod
 from violin_lightning.data.audio import render_violin
 from violin_lightning.data.score import Note, Score
 from violin_lightning.data.score.melody import generate_melody
@@ -34,52 +34,38 @@ from violin_lightning.data.take import MIDI_FILE, Take
 DATASET = dict(
     n_performers=6, n_pieces=2, piece_seconds=12.0, seed=0, source="melody", fps=30, sample_rate=24000
 )
-#: SHA-256 of the dataset above (see :func:`take_digest`), one per take, recorded on the code before
-#: the refactor.
-DIGESTS = {
-    "p0_melody_000_000": "3e17e2699e19b3b33a0a42a551c3db21dc65ef8fa62cbd87974fa64f8464df98",
-    "p0_melody_000_001": "97736782cee197e137e67c78bda8f51f89a4126cd3091247e13a5b4a36c84055",
-    "p1_melody_000_000": "54432e9efd9f79944f038741762cdf13d940bc1aba90e2d33981618ecb6b0a50",
-    "p1_melody_000_001": "71bf908d898fc62c4bc19a06d8b1430b8447b5fdac213b38d8ee62411a2cd81a",
-    "p2_melody_000_000": "d5063491fc9f35b8d624febd4c71180753c5880f92358924f4fd5236ea5d7c74",
-    "p2_melody_000_001": "b69fe82ab17a93b700cd9f21b621006ffe58edc129b06e3a0b3bdb6813937ed0",
-    "p3_melody_000_000": "db7a56d1af5e4794141855ddf2e39f6631ce8df65ebb9655fd17776f64b69ac0",
-    "p3_melody_000_001": "04d73f664929a8d0b0238adcaed616621498b860287cfa9063113f60f89c90ba",
-    "p4_melody_000_000": "6f6917aafffddebc75e3a2446ce86a2a374558f1c751ae2d669d0e4089120144",
-    "p4_melody_000_001": "deafb3ee5469d232892fe6613ab09a8b5dc47dde36036a50301d0c79ffbe6b7e",
-    "p5_melody_000_000": "25f30eb55b93c4ca3b24509fce0a422bc856eaae6034a088d4ce310cec2a13de",
-    "p5_melody_000_001": "5b6b9860db6dd851282058e5fabfa14edfedfa781ee792897d043c1e0ba42714",
-}
-#: SHA-256 of ``validate_score(_messy_score())`` (notes, metadata and warnings).
-VALIDATED_DIGEST = "983974adaf4711d6f93d667881ba36883110caccd47d3b2052692d18a0f45e86"
-#: SHA-256 of the NumPy synthesiser's samples for a melody without bow curves.
-VELOCITY_AUDIO_DIGEST = "0c3c9513563cb3dbfc6237950edbf53056ff877bc07eb52bbd40f437a7ea5938"
+#: Float32 rounding steps of the synthesiser's arrays: float64 arithmetic stored once as float32 (the
+#: audio) or kept as float64, with margin. The tolerance of the pins (tests/_pins.py).
+SYNTH_DEPTH = 16
 
 
-def _update_array(h, name: str, a: np.ndarray) -> None:
-    a = np.ascontiguousarray(a)
-    h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
-    h.update(a.tobytes())
+def _flat(prefix: str, value) -> dict:
+    """A JSON-like value as pin entries: ints, strings and bools exactly, floats within the tolerance."""
+    if isinstance(value, dict):
+        return {k: v for key, item in value.items() for k, v in _flat(f"{prefix}/{key}", item).items()}
+    if isinstance(value, (list, tuple)):
+        if all(isinstance(v, (bool, int)) for v in value):
+            return {prefix: np.asarray(value, np.int64)}
+        return {k: v for i, item in enumerate(value) for k, v in _flat(f"{prefix}/{i}", item).items()}
+    return {prefix: value}
 
 
-def take_digest(take: Take, midi_bytes: bytes) -> str:
-    """SHA-256 over a take's arrays, audio samples, notes, metadata and MIDI file."""
-    h = hashlib.sha256()
-    for name in ("joints", "violin", "bow", "audio"):
-        _update_array(h, name, getattr(take, name))
-    notes = [(n.pitch, n.start, n.end, n.velocity) for inst in take.midi.instruments for n in inst.notes]
-    _update_array(h, "notes", np.array(notes, np.float64).reshape(-1, 4))
-    meta = dict(
-        name=take.name, performer=take.performer, piece=take.piece, fps=take.fps, sample_rate=take.sample_rate,
-        source=take.source, extra=take.extra,
-    )  # fmt: skip
-    h.update(json.dumps(meta, sort_keys=True).encode())
-    h.update(midi_bytes)
-    return h.hexdigest()
+def take_pin(take: Take, midi_bytes: bytes) -> dict:
+    """A take's pin entries: arrays, audio samples, notes, metadata and MIDI file."""
+    out = {name: getattr(take, name) for name in ("joints", "violin", "bow", "audio")}
+    notes = [n for inst in take.midi.instruments for n in inst.notes]
+    out["note_pitch"] = np.array([n.pitch for n in notes], np.int64)
+    out["note_velocity"] = np.array([n.velocity for n in notes], np.int64)
+    out["note_times"] = np.array([(n.start, n.end) for n in notes], np.float64).reshape(-1, 2)
+    meta = dict(name=take.name, performer=take.performer, piece=take.piece, fps=take.fps, sample_rate=take.sample_rate,
+                source=take.source, extra=take.extra)  # fmt: skip
+    out |= _flat("meta", meta)
+    out["midi_file_sha"] = hashlib.sha256(midi_bytes).hexdigest()
+    return out
 
 
-def dataset_digests(out_dir: Path, monkeypatch, **kw) -> dict[str, str]:
-    """Run ``make_dataset(out_dir, **kw)`` and return ``{take name: digest}`` of every take it saves."""
+def dataset_pins(out_dir: Path, monkeypatch, **kw) -> dict[str, dict]:
+    """Run ``make_dataset(out_dir, **kw)`` and return ``{take name: pin entries}`` of every take it saves."""
     from violin_lightning.data.synthetic import make_dataset
 
     saved: dict[str, Take] = {}
@@ -93,15 +79,30 @@ def dataset_digests(out_dir: Path, monkeypatch, **kw) -> dict[str, str]:
     monkeypatch.setattr(Take, "save", catching_save)
     paths = make_dataset(out_dir, workers=1, **kw)
     assert sorted(saved) == sorted(p.name for p in paths)
-    return {
-        name: take_digest(saved[name], (out_dir / name / MIDI_FILE).read_bytes()) for name in sorted(saved)
-    }
+    return {name: take_pin(saved[name], (out_dir / name / MIDI_FILE).read_bytes()) for name in sorted(saved)}
 
 
 def test_the_demo_seed_gives_the_recorded_takes(tmp_path, monkeypatch):
-    got = dataset_digests(tmp_path / "takes", monkeypatch, **DATASET)
+    got = dataset_pins(tmp_path / "takes", monkeypatch, **DATASET)
     assert len(got) == 12
-    assert got == DIGESTS
+    for name, entries in got.items():
+        assert_pinned("synthetic", name, entries, SYNTH_DEPTH)
+
+
+@pytest.mark.skipif(RECORD, reason="recording pins")
+@pytest.mark.parametrize("mutation", ["seed + 1", "_GAIN x 1.0001", "BOW_SPEED_REF x 1.0001"])
+def test_the_takes_pin_fails_on_a_seed_or_a_constant_changed(tmp_path, monkeypatch, mutation):
+    """A seed + 1, or one constant of the synthesiser x 1.0001 (the output gain; the bow speed of full
+    loudness), moves every take beyond the tolerance: the pin keeps the protection of a hash."""
+    kw = dict(DATASET)
+    if mutation == "seed + 1":
+        kw["seed"] += 1
+    else:
+        name = mutation.split()[0]
+        monkeypatch.setattr(audio_mod, name, getattr(audio_mod, name) * 1.0001)
+    got = dataset_pins(tmp_path / "takes", monkeypatch, **kw)
+    failed = {name for name, entries in got.items() if mismatches("synthetic", name, entries, SYNTH_DEPTH, record=False)}
+    assert failed == set(got) and len(got) == 12
 
 
 def _messy_score() -> Score:
@@ -122,16 +123,26 @@ def test_validate_score_repairs_as_recorded():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fixed = validate_score(_messy_score())
-    h = hashlib.sha256()
-    _update_array(h, "notes", np.array([[n.pitch, n.start, n.end, n.velocity, n.slur] for n in fixed.notes]))
-    h.update(json.dumps([fixed.meta, [str(w.message) for w in caught]], sort_keys=True).encode())
-    assert len(fixed.notes) < len(_messy_score().notes)
-    assert h.hexdigest() == VALIDATED_DIGEST
+    notes = np.array([[n.pitch, n.velocity, n.slur] for n in fixed.notes], np.int64)
+    times = np.array([[n.start, n.end] for n in fixed.notes], np.float64)
+    assert 0 < len(fixed.notes) < len(_messy_score().notes)
+    pin = {"notes": notes, "times": times, "warnings": "\n".join(str(w.message) for w in caught)} | _flat("meta", fixed.meta)
+    assert_pinned("synthetic", "validated_score", pin, SYNTH_DEPTH)
 
 
 def test_render_violin_from_velocities_as_recorded():
     """The synthesiser's other path (loudness from the velocities, no bow curves), as in ``violin-audio``."""
     y = render_violin(generate_melody(3, 10.0), 24000, seed=5)
-    h = hashlib.sha256()
-    _update_array(h, "audio", y)
-    assert h.hexdigest() == VELOCITY_AUDIO_DIGEST
+    assert_pinned("synthetic", "velocity_audio", {"audio": y}, SYNTH_DEPTH)
+
+
+@pytest.mark.skipif(RECORD, reason="recording pins")
+@pytest.mark.parametrize("mutation", ["seed + 1", "_GAIN x 1.0001"])
+def test_the_velocity_audio_pin_fails_on_a_seed_or_a_constant_changed(monkeypatch, mutation):
+    seed = 5
+    if mutation == "seed + 1":
+        seed += 1
+    else:
+        monkeypatch.setattr(audio_mod, "_GAIN", audio_mod._GAIN * 1.0001)
+    y = render_violin(generate_melody(3, 10.0), 24000, seed=seed)
+    assert mismatches("synthetic", "velocity_audio", {"audio": y}, SYNTH_DEPTH, record=False)
