@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 import torch
@@ -153,3 +154,19 @@ def test_bad_inputs_raise_clear_errors():
         dtw(x, x, mask=torch.ones(2, 4, dtype=torch.bool))
     with pytest.raises(ValueError, match="band"):
         dtw(x, x, band=-1)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="numba has one thread here: nothing to change")
+def test_dtw_numba_leaves_torch_s_thread_count_as_it_was():
+    """numba's OpenMP layer shares torch's OpenMP runtime and sets its thread count at each launch: the DTW
+    kernel must leave torch's count as it found it (else the rest of a run, and a multirun's next job,
+    train with numba's count and round differently)."""
+    n = torch.get_num_threads()
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(4, 16, 6)).astype(np.float32)
+    try:
+        torch.set_num_threads(1)
+        dtw_numba(x, x[:, ::-1].copy())
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(n)

@@ -168,10 +168,19 @@ def dtw_numba(
     if lengths.shape != (a.shape[0],) or (lengths > a.shape[1]).any():
         raise ValueError(f"dtw_numba: lengths must be [B] with values <= F={a.shape[1]}, got {lengths}")
     out = np.empty(a.shape[0], dtype=np.float64)
-    # One pair per work item: threads that get descheduled on a busy machine do not hold up a
-    # static share of the pairs.
-    with numba.parallel_chunksize(1):
-        _dtw_kernel(a, b, lengths, -1 if band is None else int(band), out)
+    # numba's OpenMP layer runs on the OpenMP runtime torch loaded (the same libgomp.so.1) and sets its
+    # thread count at every launch: left alone, the first DTW of a run would change the thread count of
+    # every later torch op in the process (a multirun's next job included), and with it the rounding of
+    # training. The kernel runs on torch's count, and torch's count is put back whatever happens.
+    threads = torch.get_num_threads()
+    try:
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        # One pair per work item: threads that get descheduled on a busy machine do not hold up a
+        # static share of the pairs.
+        with numba.parallel_chunksize(1):
+            _dtw_kernel(a, b, lengths, -1 if band is None else int(band), out)
+    finally:
+        torch.set_num_threads(threads)
     return out
 
 
