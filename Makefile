@@ -5,8 +5,11 @@ SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-# The stamp is keyed on pyproject.toml's content: setup is a no-op until it changes.
-STAMP := $(VENV)/.stamp-$(shell sha256sum pyproject.toml 2>/dev/null | cut -c1-16)
+# The locked versions the tests were run with (every package but torch, which TORCH_SPEC pins); `make lock`
+# re-resolves them. They hold for the Python they were resolved on (the file's first line says which).
+LOCK := constraints.txt
+# The stamp is keyed on pyproject.toml's and the lock's content: setup is a no-op until either changes.
+STAMP := $(VENV)/.stamp-$(shell cat pyproject.toml $(LOCK) 2>/dev/null | sha256sum | cut -c1-16)
 # The CPU build of torch, from the local wheel store (see README, "Using your own torch").
 TORCH_SPEC ?= torch==2.13.0
 
@@ -16,16 +19,22 @@ AUDIO ?=
 CKPT ?= runs/m/latest.ckpt
 
 .PHONY: help setup demo data prepare import train-a train-t train-m ablate study evaluate generate tensorboard \
-        test test-full bench lint format gpu-check clean
+        test test-full bench lint format gpu-check lock clean
 
 help: ## Show this help
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-12s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "$(TORCH_SPEC)"
-	$(PY) -m pip install -q -e ".[dev]"
+	@lockpy=$$(sed -n '1s/^# python \([0-9.]*\).*/\1/p' $(LOCK)); \
+	if [ "$$($(PY) -c 'import sys; print("%d.%d" % sys.version_info[:2])')" = "$$lockpy" ]; then \
+	  echo "$(PY) -m pip install -q -c $(LOCK) -e .[dev]"; $(PY) -m pip install -q -c $(LOCK) -e ".[dev]"; \
+	else \
+	  echo "note: $(LOCK) was resolved on Python $$lockpy; installing the newest versions pyproject.toml allows"; \
+	  $(PY) -m pip install -q -e ".[dev]"; \
+	fi
 	@rm -f $(VENV)/.stamp-*
 	@touch $@
 
@@ -87,6 +96,16 @@ format: setup ## Apply ruff's fixes and formatting
 
 gpu-check: setup ## The paper config's first steps at full size on a GPU: ms/step, samples/s, peak memory, MFU (< 5 min)
 	$(PY) -m violin_lightning.gpu_check $(ARGS)
+
+lock: ## Re-resolve constraints.txt, the locked versions, in a fresh venv from pyproject.toml (then run make test)
+	rm -rf .venv-lock && $(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/pip install -q --upgrade pip
+	.venv-lock/bin/pip install -q "$(TORCH_SPEC)"
+	.venv-lock/bin/pip install -q -e ".[dev]"
+	{ .venv-lock/bin/python -c 'import sys; print("# python %d.%d: the versions make setup installs (every package but torch, pinned by TORCH_SPEC); make lock writes this file" % sys.version_info[:2])'; \
+	  .venv-lock/bin/pip freeze --exclude-editable | grep -v -i -E '^(torch|pip|setuptools|wheel)=='; } > $(LOCK).tmp
+	mv $(LOCK).tmp $(LOCK) && rm -rf .venv-lock
+	@echo "$(LOCK) rewritten; make setup installs it on the next call"
 
 clean: ## Remove caches, runs and build artefacts (keeps .venv and data)
 	rm -rf runs outputs multirun cache .pytest_cache .ruff_cache build *.egg-info
