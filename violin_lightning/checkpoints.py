@@ -24,6 +24,7 @@ Public API::
 
 from __future__ import annotations
 
+import hashlib
 import inspect
 import os
 import pickle
@@ -300,6 +301,21 @@ def data_spec(m, window: int | None = None) -> DataSpec:
         n_performers=int(hp["n_performers"]), pitch_min=int(hp["pitch_min"]), pitch_max=int(hp["pitch_max"]),
         features=feats, source=source,
     )  # fmt: skip
+
+
+def state_dict_digest(path: os.PathLike | str) -> str:
+    """SHA-256 of a checkpoint's weights alone: every tensor of its ``state_dict`` (name, dtype, shape and
+    bytes, in name order). Unlike the file's hash it leaves out the run's paths, times and optimizer
+    state, so two runs that trained the same weights have the same digest."""
+    sd = read_checkpoint(path).get("state_dict", {})
+    h = hashlib.sha256()
+    for k in sorted(sd):
+        v = sd[k]
+        if isinstance(v, torch.Tensor):
+            t = v.detach().cpu().contiguous()
+            h.update(f"{k}:{t.dtype}:{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
 
 
 def _sha256(path: Path) -> str:

@@ -38,6 +38,40 @@ def stage_data(overrides: list[str]) -> None:
     dm.prepare_data()
 
 
+#: The demo's digests: each checkpoint's weights and the table, in the runs folder.
+DIGESTS = "demo_digests.json"
+
+
+def table_digest(text: str) -> str:
+    """SHA-256 of a results table's text in every column but ``s/window`` (a timing, which no two runs share)."""
+    import hashlib
+
+    rows = [ln for ln in text.splitlines() if ln.startswith("|")]
+    if not rows:
+        return hashlib.sha256(text.encode()).hexdigest()
+    head = [c.strip() for c in rows[0].strip("|").split("|")]
+    drop = {i for i, c in enumerate(head) if c == "s/window"}
+    kept = ["|".join(c.strip() for i, c in enumerate(r.strip("|").split("|")) if i not in drop) for r in rows]
+    return hashlib.sha256("\n".join(kept).encode()).hexdigest()
+
+
+def write_digests(runs: Path, table: Path) -> dict[str, str]:
+    """``runs/demo_digests.json``: the state-dict digest (:func:`~violin_lightning.checkpoints.state_dict_digest`,
+    the weights alone, no paths) of A, the judge A, T, M's phase-1 end and each λ arm, and the table's digest
+    (:func:`table_digest`). Two runs that print the same digests trained the same weights and scored the same table."""
+    import json
+
+    from violin_lightning.checkpoints import state_dict_digest
+
+    ckpts = {"a": runs / "a" / "latest.ckpt", "judge_a": runs / "a" / "judge.ckpt", "t": runs / "t" / "latest.ckpt",
+             "m_phase1_end": runs / "m" / "phase1-end.ckpt"}  # fmt: skip
+    ckpts |= {f"m_{p.parent.parent.name}": p for p in sorted(table.parent.glob("lambda_ard_*/checkpoints/last.ckpt"))}
+    out = {k: state_dict_digest(p) for k, p in ckpts.items() if p.exists()}
+    out["table"] = table_digest(table.read_text())
+    (runs / DIGESTS).write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--experiment", default="demo", help="experiment config for every stage (default: demo)")
@@ -77,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(table.read_text())
                 shutil.copyfile(table, runs / "demo_table.md")
                 print(f"[demo] table: {table} (copied to {runs / 'demo_table.md'})")
+                digests = write_digests(runs, table)
+                print(f"[demo] digests ({runs / DIGESTS}): " + ", ".join(f"{k} {v[:16]}" for k, v in digests.items()))
             print(f"[demo] TensorBoard logs: {runs}/  ->  make tensorboard")
         timings[stage] = time.time() - t
         print(f"[demo] {stage} done in {timings[stage]:.0f} s", flush=True)
