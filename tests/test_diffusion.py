@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests._pins import U
 from violin_lightning.models.diffusion import GaussianDiffusion, make_betas
 
 
@@ -270,10 +271,14 @@ def test_ddpm_over_all_T_steps_is_the_full_chain_bit_for_bit():
     out = d.ddpm_sample(fn, (64, 1), generator=torch.Generator().manual_seed(11))
     assert torch.equal(out, _full_chain_ddpm(d, fn, (64, 1), 11))
     assert torch.equal(out, d.sample(fn, (64, 1), "ddpm", 1000, generator=torch.Generator().manual_seed(11)))
-    assert out.double().sum().item() == pytest.approx(26.48038911819458, rel=1e-6)
-    assert out.double().abs().sum().item() == pytest.approx(107.51697635650635, rel=1e-6)
+    # The pinned numbers hold on another CPU within float32's rounding over the chain's 1000 steps (each
+    # step a few float32 operations): depth x u, u = 2^-24 (tests/_pins.py). The sampling routes above are
+    # the same operations in the same order, so they agree bit for bit on any machine.
+    rtol = d.timesteps * U
+    assert out.double().sum().item() == pytest.approx(26.48038911819458, rel=rtol)
+    assert out.double().abs().sum().item() == pytest.approx(107.51697635650635, rel=rtol)
     np.testing.assert_allclose(out[:6, 0].numpy(), [2.1048081, -1.9831415, 1.5456960, 2.2244496, 1.1758676, 1.3513339],
-                               rtol=1e-6)  # fmt: skip
+                               rtol=rtol)  # fmt: skip
     shape = (3, 5, 2)
     mask = torch.zeros(1, 5, 1, dtype=torch.bool)
     mask[:, :2] = True
@@ -281,8 +286,8 @@ def test_ddpm_over_all_T_steps_is_the_full_chain_bit_for_bit():
     out = d.ddpm_sample(_tanh_x0, shape, generator=torch.Generator().manual_seed(11), constraint=(mask, value))
     assert torch.equal(out, _full_chain_ddpm(d, _tanh_x0, shape, 11, (mask, value)))
     assert torch.equal(out[:, :2], value[:, :2])
-    assert out.double().sum().item() == pytest.approx(-5.721627593040466, rel=1e-6)
-    assert out[2, 3, 0].item() == pytest.approx(-1.1521692276000977, rel=1e-6)
+    assert out.double().sum().item() == pytest.approx(-5.721627593040466, rel=rtol)
+    assert out[2, 3, 0].item() == pytest.approx(-1.1521692276000977, rel=rtol)
 
 
 # ---------------------------------------------------------------------------------- DDPM respaced
