@@ -35,6 +35,8 @@ _TABLE = 2048
 NOISE_KINDS = ("white", "pink", "hum", "room")
 TIMBRES = ("piano", "strings")
 DISTANCES = {"close": 12.0, "distant": -3.0}
+#: Seeds of :func:`draw_conditions` from here up are never drawn for training (held-out conditions).
+HELD_OUT_SEED = 2**31
 
 #: Every range :func:`draw_conditions` draws from (uniform unless said otherwise). Frozen on the
 #: validation pieces with the NumPy audio alone; ``docs/guided.md`` says when.
@@ -420,17 +422,13 @@ def noise_signal(n: int, sr: int, kind: str, seed: int) -> np.ndarray:
     else:
         mains = 50.0 if rng.uniform() < 0.5 else 60.0
         t = np.arange(n) / sr
-        wobble = 0.002 * np.sin(2 * np.pi * rng.uniform(0.05, 0.3) * t)
+        # the mains frequency wavers by 0.2 %: the phase integrates it
+        cycles = np.cumsum(1.0 + 0.002 * np.sin(2 * np.pi * rng.uniform(0.05, 0.3) * t)) / sr * mains
         x = np.zeros(n)
         for h in range(1, 8):
-            f = h * mains
-            if f >= 0.45 * sr:
+            if h * mains >= 0.45 * sr:
                 break
-            x += (
-                rng.uniform(0.2, 1.0)
-                / h
-                * np.sin(2 * np.pi * f * t * (1 + wobble) + rng.uniform(0, 2 * np.pi))
-            )
+            x += rng.uniform(0.2, 1.0) / h * np.sin(2 * np.pi * h * cycles + rng.uniform(0, 2 * np.pi))
         x += 0.01 * rng.standard_normal(n)
     return x / (_rms(x) + 1e-20)
 
