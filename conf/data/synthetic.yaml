@@ -25,6 +25,15 @@ val_fraction: 0.15
 test_fraction: 0.15
 split_file: null
 seed: ${seed}
+# T's randomised renderings (violin_lightning/data/renderings.py): this many renderings per training
+# take under seeded draws of instrument, room, chain, noise and accompaniment, their log-mel cached
+# once; a training window hears the take's own audio with probability plain_share, else one of them.
+# 0 (A and M): the take's own audio only. T's experiments set it (conf/task_experiment/t/).
+renderings: 0
+renderings_seed: 0
+plain_share: 0.25
+# Processes that build the cache's entries (and T's renderings) when prepare_data runs.
+prepare_workers: 1
 performers: null
 # "synthetic": when data_dir holds no takes, prepare_data synthesises them first (violin-synth
 # arguments below). data=takes sets "takes": recorded takes only, never synthesised.

@@ -187,8 +187,13 @@ class TrainWindows(Dataset):
     ``(seed, g // batch_size, g % batch_size)`` (``batch_size`` the global batch), the same on every
     rank. ``len`` is the virtual epoch length."""
 
-    def __init__(self, store, takes, perf_idx, take_idx, intervals, window, n_prev, batch_size, length, seed):
+    def __init__(self, store, takes, perf_idx, take_idx, intervals, window, n_prev, batch_size, length, seed,
+                 renderings=None, plain_share: float = 1.0):  # fmt: skip
         self.store, self.window, self.n_prev = store, window, n_prev
+        #: per local take: the path of its randomised renderings' mel ``[K, F, n_mels]`` (or None)
+        self.renderings = renderings
+        self.plain_share = float(plain_share)
+        self._rendering_maps: dict[int, np.ndarray] = {}
         self.n_frames = np.asarray([t.n_frames for t in takes], np.int64)
         self.perf_idx, self.take_idx = perf_idx, take_idx
         # intervals of allowed starts: (local take, first start, count), cumulative counts
@@ -218,10 +223,40 @@ class TrainWindows(Dataset):
         i = int(np.searchsorted(self.cum, u, side="right")) - 1
         return int(self.iv_take[i]), int(self.iv_start[i] + (u - self.cum[i]))
 
+    def rendering(self, g: int) -> int:
+        """Which audio global sample ``g`` hears: -1 the take's own, else that randomised rendering
+        (a counter-based hash of ``(seed, 1, b, j)``: the take's own with probability ``plain_share``)."""
+        if not self.renderings:
+            return -1
+        b, j = divmod(int(g), self.batch_size)
+        h = counter_hash(self.seed, 1, b, j)
+        if (h >> 11) / float(1 << 53) < self.plain_share:
+            return -1
+        t, _ = self._locate(g)
+        if self.renderings[t] is None:
+            return -1
+        return int(counter_hash(self.seed, 2, b, j) % self._rendering_map(t).shape[0])
+
+    def _rendering_map(self, t: int) -> np.ndarray:
+        a = self._rendering_maps.get(t)
+        if a is None:
+            a = self._rendering_maps[t] = np.load(self.renderings[t], mmap_mode="r", allow_pickle=False)
+        return a
+
     def __getitem__(self, g: int) -> dict[str, torch.Tensor]:
         t, s = self._locate(g)
         w = _window(self.store, t, s, self.window, self.n_prev, int(self.n_frames[t]))
+        r = self.rendering(g)
+        if r >= 0:
+            mel = self._rendering_map(t)[r]
+            n = min(self.window, int(self.n_frames[t]) - s)
+            w["mel"][:n] = mel[s : s + n]
         return _to_item(w, int(self.perf_idx[t]), int(self.take_idx[t]), int(g), s)
+
+    def __getstate__(self) -> dict:  # never pickle memory maps
+        d = dict(self.__dict__)
+        d["_rendering_maps"] = {}
+        return d
 
 
 class EvalWindows(Dataset):
@@ -381,6 +416,9 @@ class ViolinDataModule(L.LightningDataModule):
         source: str = "synthetic",
         prepare_workers: int = 1,
         on_error: str = "raise",
+        renderings: int = 0,
+        renderings_seed: int = 0,
+        plain_share: float = 0.25,
     ) -> None:
         super().__init__()
         # Plain containers (Hydra passes DictConfig/ListConfig), so that checkpoints stay loadable
@@ -413,6 +451,11 @@ class ViolinDataModule(L.LightningDataModule):
         # Recorded takes are never synthesised, whatever an experiment sets under data.synthesize.
         self.synthesize = dict(synthesize) if synthesize and source == "synthetic" else None
         self.prepare_workers, self.on_error = int(prepare_workers), on_error
+        if int(renderings) < 0 or not 0 <= float(plain_share) <= 1:
+            raise InputError(f"data.renderings must be >= 0 (got {renderings}) and data.plain_share in [0, 1] (got {plain_share})")
+        # T's randomised renderings (data/renderings.py): K per training take; 0 for A and M
+        self.renderings, self.renderings_seed = int(renderings), int(renderings_seed)
+        self.plain_share = float(plain_share) if self.renderings else 1.0
         self.feature_cfg = cache_mod.feature_config(
             {"fps": fps, "sample_rate": sample_rate, "n_mels": n_mels, "n_fft": n_fft, "fmin": fmin, "fmax": fmax,
              "pitch_min": pitch_min, "pitch_max": pitch_max, "max_gap_frames": max_gap_frames}
@@ -436,10 +479,14 @@ class ViolinDataModule(L.LightningDataModule):
             kw.setdefault("fps", self.fps)
             kw.setdefault("sample_rate", self.feature_cfg["sample_rate"])
             synthetic.make_dataset(self.data_dir, **kw)
-        cache_mod.prepare(
+        man = cache_mod.prepare(
             self.data_dir, self.cache_dir, self.feature_cfg, workers=self.prepare_workers, split=self.split_cfg,
             on_error=self.on_error,
         )  # fmt: skip
+        if self.renderings:
+            from violin_lightning.data.renderings import prepare_renderings
+
+            prepare_renderings(man, self.renderings, self.renderings_seed, workers=self.prepare_workers)
 
     def setup(self, stage: str | None = None) -> None:
         """Every rank: read the manifest, map performers, build windows (no feature computation). Under a
@@ -484,10 +531,16 @@ class ViolinDataModule(L.LightningDataModule):
             del valid
         self.dropped_windows = dropped
         self.manifest = man
+        rendered = None
+        if self.renderings:
+            from violin_lightning.data.renderings import load_renderings
+
+            found = load_renderings(man, self.renderings, self.renderings_seed)
+            rendered = [str(found[t.name] / "mel.npy") if t.name in found else None for t in takes]
         if any(t.split == "train" for t in takes):
             self._datasets["train"] = TrainWindows(
                 self.store, takes, self.perf_idx, self.take_idx, ivs, self.window, self.n_prev,
-                self.batch_size, self.batches_per_epoch * self.batch_size, self.seed,
+                self.batch_size, self.batches_per_epoch * self.batch_size, self.seed, rendered, self.plain_share,
             )  # fmt: skip
         for s in ("val", "test"):
             self._datasets[s] = EvalWindows(self.store, takes, self.perf_idx, self.take_idx, evals[s], self.window, self.n_prev)

@@ -11,6 +11,11 @@ model:
   lr: 2.0e-3
   warmup_steps: 100
   attn_window: 2
+data:
+  # T hears randomised renderings (docs/guided.md, "Randomised renderings"): 4 per training take,
+  # built by 2 processes (the demo's other stages are not running then).
+  renderings: 4
+  prepare_workers: 2
 trainer:
   max_steps: 1500
   val_check_interval: 500
