@@ -43,8 +43,9 @@ from violin_lightning.data.score import Note, Score
 from violin_lightning.data.take import Take
 
 COMPLETE = "COMPLETE"
-#: Version of how a rendering becomes features (bump to rebuild every entry).
-RENDER_VERSION = 1
+#: Version of how a rendering is made (bump to rebuild every entry). 2: the mains hum integrates its
+#: wavering frequency (1 swept it).
+RENDER_VERSION = 2
 
 
 def training_seed(seed: int, take: str, k: int) -> int:
