@@ -119,3 +119,22 @@ def test_the_demo_trains_t_on_renderings_and_a_and_m_on_the_takes_own_audio():
         p = compose("train_m", overrides=["experiment=paper"])
     assert t.data.renderings == 4 and 0 < t.data.plain_share < 1
     assert a.data.renderings == 0 and m.data.renderings == 0 and p.data.renderings == 0
+
+
+@pytest.mark.parametrize(
+    ("arg", "message"),
+    [("data.renderings=-1", "data.renderings must be >= 0, got -1"),
+     ("data.plain_share=1.5", "data.plain_share must be <= 1, got 1.5"),
+     ("data.renderings=2.5", "data.renderings must be an integer, got 2.5")],
+)  # fmt: skip
+def test_the_train_command_refuses_bad_rendering_options_in_one_line(arg, message, tmp_path):
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).parent / "violin-train-t"
+    r = subprocess.run([str(exe), "experiment=smoke", f"paths.root_dir={tmp_path}", arg], capture_output=True,
+                       text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and message in lines[0] and lines[0].startswith("violin-train-t: error:")
+    assert not any(tmp_path.iterdir())  # nothing written

@@ -97,6 +97,10 @@ def check_data(data: DictConfig) -> None:
     _number("data.pitch_max", data.pitch_max, integer=True, low=data.pitch_min, high=127)
     for k in ("val_fraction", "test_fraction"):
         _number(f"data.{k}", data.get(k, 0.15), low=0, high=1, high_open=True)
+    _number("data.renderings", data.get("renderings", 0), integer=True, low=0)
+    _number("data.renderings_seed", data.get("renderings_seed", 0), integer=True, low=0)
+    _number("data.plain_share", data.get("plain_share", 0.25), low=0, high=1)
+    _number("data.prepare_workers", data.get("prepare_workers", 1), integer=True, low=1)
     if data.n_prev >= data.window:
         raise InputError(f"data.window ({data.window}) must be longer than data.n_prev ({data.n_prev}) frames")
     if data.get("source", "synthetic") == "takes" and data.get("data_dir") is None:
