@@ -1,6 +1,9 @@
 # @package _global_
-# Sized for about 5 minutes on 2 CPU cores, beside A, the judge A and M in the demo. At 600 steps T
-# read test note F1 0.957 and the guided M's string accuracy was 0.941; at 1500, 0.965 and 0.956.
+# Sized for about 5 minutes on 2 CPU cores, beside A, the judge A and M in the demo. Trained on the
+# takes' own audio alone (data.renderings=0), at 600 steps T read test note F1 0.957 and the guided
+# M's string accuracy was 0.941; at 1500, 0.965 and 0.956. On the randomised renderings (below) it
+# reads 0.942 and the guide's string accuracy is 0.915, and it reads FluidSynth violins at note F1
+# 0.76 instead of 0.13 (docs/guided.md, "Randomised renderings").
 model:
   d_model: 64
   n_heads: 4
