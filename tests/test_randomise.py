@@ -261,9 +261,9 @@ def test_accompaniment_plays_the_scores_harmony(timbre):
     pc = np.rint(12 * np.log2(f[sel] / 440.0) + 69).astype(int) % 12
     chroma = np.bincount(pc, P[sel], 12)
     assert chroma[[0, 4, 7]].sum() / chroma.sum() > 0.9
-    # under the violin: its fundamentals lie between MIDI 36 and 67
+    # under and into the violin's range: the strongest partial lies between MIDI 36 and 71
     fund = f[sel][np.argmax(P[sel])]
-    assert 36 - 0.5 <= 12 * np.log2(fund / 440.0) + 69 <= 67 + 0.5
+    assert 36 - 0.5 <= 12 * np.log2(fund / 440.0) + 69 <= 71 + 0.5
     gen = rz.accompaniment(None, SR, 4 * SR, 2, timbre)
     assert _power_db(gen) == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_array_equal(gen, rz.accompaniment(None, SR, 4 * SR, 2, timbre))

@@ -535,8 +535,8 @@ def accompaniment(score_or_notes, sr: int, n_samples: int, seed: int, timbre: st
     best covers the violin's pitch classes there); ``None`` generates chords. ``timbre``
     ``"piano"``: a bass note and the chord struck at each span (an inharmonic, decaying partial
     series) and re-struck on some beats; ``"strings"``: a sustained bass and chord (a bowed,
-    band-limited harmonic series with a slow attack). Bass 36-47, chord 48-67 (under and into the
-    violin's range). Mix it with :func:`mix_at_snr`."""
+    band-limited harmonic series with a slow attack). Bass 36-47, chord tones 48-59, each an octave
+    up with probability 0.3 (under and into the violin's range). Mix it with :func:`mix_at_snr`."""
     if timbre not in TIMBRES:
         raise ValueError(f"timbre must be one of {TIMBRES}, got {timbre!r}")
     sr, n = int(sr), int(n_samples)
