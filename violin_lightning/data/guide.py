@@ -235,7 +235,8 @@ def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ScoreWarning)
         try:
-            score = validate_score(Score.from_array(n, name=name, slur=slur))
+            # the fingering reaches E5 + MAX_STOP (MIDI 100); the score range (to 102) would let 101-102 through
+            score = validate_score(Score.from_array(n, name=name, slur=slur), pitch_max=ins.OPEN_STRINGS[-1] + ins.MAX_STOP)
         except ScoreError:
             return None, {"outside the frames": dropped, "unplayable": len(n)}
     repairs = {str(k): int(v) for k, v in (score.meta.get("validation") or {}).items() if k != "policy"}
