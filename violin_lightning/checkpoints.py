@@ -231,7 +231,9 @@ def load_t(path: os.PathLike | str, device: str | torch.device = "cpu"):
         t.load_state_dict(ckpt["state_dict"], strict=True)
     except (RuntimeError, ValueError, TypeError) as err:
         raise CheckpointError(f"T checkpoint {path} does not match TranscriberModule: {err}") from None
+    data = ckpt.get("datamodule_hyper_parameters")
     t.checkpoint_path = str(path)
+    t.data_hparams = dict(data) if isinstance(data, dict) else None
     t.to(resolve_device(device)).eval()
     for p in t.parameters():
         p.requires_grad_(False)
@@ -300,6 +302,34 @@ def data_spec(m, window: int | None = None) -> DataSpec:
         n_performers=int(hp["n_performers"]), pitch_min=int(hp["pitch_min"]), pitch_max=int(hp["pitch_max"]),
         features=feats, source=source,
     )  # fmt: skip
+
+
+def t_data_spec(t, window: int | None = None) -> DataSpec:
+    """The :class:`DataSpec` of T (loaded by :func:`load_t`) for reading new audio on its own, without
+    an M: T's frame rate, mel bins and pitch range, and the mel settings and window of the data module
+    stored in its checkpoint (the data defaults, with a warning, for a checkpoint without them).
+    ``window`` overrides the window length (frames). T needs no clean prefix and knows no performers."""
+    from violin_lightning.data import cache
+
+    hp = t.hparams
+    found = getattr(t, "data_hparams", None)
+    where = getattr(t, "checkpoint_path", None) or "T"
+    source = f"the data settings stored in {where}"
+    if not found:
+        found, source = {}, "the data defaults"
+        warnings.warn(f"{where}: no data settings in the checkpoint; using the data defaults "
+                      f"({cache.DEFAULT_FEATURES['sample_rate']} Hz, n_fft auto, fmin 30 Hz, window 480 frames)",
+                      stacklevel=2)  # fmt: skip
+    for k in ("fps", "n_mels"):
+        theirs = found.get(k)
+        if theirs is not None and abs(float(theirs) - float(hp[k])) > 1e-6:
+            raise CheckpointError(f"T checkpoint {where}: T has {k}={hp[k]} but its data settings have {theirs}")
+    feats = {k: found.get(k, cache.DEFAULT_FEATURES[k]) for k in ("sample_rate", "n_fft", "fmin", "fmax")}
+    win = int(window) if window else int(found.get("window") or 480)
+    if win < 1:
+        raise CheckpointError(f"window must be >= 1 frame, got {win}")
+    return DataSpec(fps=float(hp["fps"]), window=win, n_prev=0, n_mels=int(hp["n_mels"]), n_performers=0,
+                    pitch_min=int(hp["pitch_min"]), pitch_max=int(hp["pitch_max"]), features=feats, source=source)  # fmt: skip
 
 
 def _sha256(path: Path) -> str:

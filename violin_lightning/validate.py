@@ -7,6 +7,8 @@ is wrong; the console scripts turn it into one line on stderr and exit code 2
     check_train(cfg)      violin-train-a, violin-train-m
     check_evaluate(cfg)   violin-evaluate
     check_generate(cfg)   violin-generate
+    check_transcribe(cfg) violin-transcribe
+    check_eval_transcription(cfg)  make eval-transcription
     check_prepare(args)   violin-prepare
     check_synth(args)     violin-synth
 """
@@ -312,6 +314,78 @@ def check_generate(cfg: DictConfig) -> None:
     _writable_dir("out", out)
     if out.is_dir() and any(out.iterdir()) and not cfg.get("overwrite"):
         raise InputError(f"out: output folder {out} exists and is not empty; choose another out=... or overwrite=true")
+
+
+def check_transcribe_options(source: Any, window: Any, fps: Any) -> None:
+    """The options of ``violin-transcribe`` (also checked when :func:`violin_lightning.transcribe.transcribe`
+    is called from Python)."""
+    _choice("source", source, ("t", "tracker"))
+    _number("window", window, integer=True, low=1, allow_none=True)
+    _number("fps", fps, low=0, low_open=True)
+
+
+def check_midi_out(name: str, path: Any, overwrite: bool = False) -> None:
+    """``path`` is a MIDI file to write: it ends in ``.mid`` or ``.midi``, it is not a folder, its folder
+    can be created, and it does not exist unless ``overwrite``."""
+    p = Path(str(path))
+    if p.suffix.lower() not in (".mid", ".midi"):
+        raise InputError(f"{name}: {p} must end in .mid or .midi (a MIDI file is written)")
+    if p.is_dir():
+        raise InputError(f"{name}: {p} is a folder; name the MIDI file to write")
+    _writable_dir(name, p.parent)
+    if p.exists() and not overwrite:
+        raise InputError(f"{name}: {p} exists; choose another out=... or overwrite=true")
+
+
+def check_transcribe(cfg: DictConfig) -> None:
+    """``violin-transcribe``: the audio file, the options, T's checkpoint (for ``source=t``) and the output file."""
+    if OmegaConf.is_missing(cfg, "audio") or not cfg.audio:
+        raise InputError("audio=... is required: the audio file to transcribe (quote a path with spaces: "
+                         "\"audio='my take.wav'\")")  # fmt: skip
+    _file("audio", cfg.audio, "audio file")
+    check_transcribe_options(cfg.source, cfg.get("window"), cfg.get("fps", 30))
+    if cfg.source == "t":
+        if not cfg.get("t_ckpt") or not Path(str(cfg.t_ckpt)).is_file():
+            raise InputError(f"t_ckpt: T checkpoint {cfg.get('t_ckpt')} does not exist; train T with `make train-t`, "
+                             "or transcribe with source=tracker (no training)")  # fmt: skip
+        _checkpoint("t_ckpt", cfg.t_ckpt, "T")
+    _device("device", cfg.device)
+    check_midi_out("out", cfg.out, bool(cfg.get("overwrite")))
+
+
+def check_eval_transcription(cfg: DictConfig) -> None:
+    """``make eval-transcription`` (:mod:`violin_lightning.eval_transcription`): the transcribers, the
+    checkpoints, the conditions' settings, the data and the output folder."""
+    from violin_lightning.data.randomise import NOISE_KINDS, TIMBRES
+    from violin_lightning.eval_transcription import SOURCES
+
+    sources = list(cfg.sources) if OmegaConf.is_list(cfg.sources) else [cfg.sources]
+    if not sources:
+        raise InputError(f"sources must name at least one of {', '.join(SOURCES)}, got []")
+    for s in sources:
+        _choice("sources", s, SOURCES)
+    if "t" in sources or cfg.motion:
+        if not cfg.get("t_ckpt") or not Path(str(cfg.t_ckpt)).is_file():
+            raise InputError(f"t_ckpt: T checkpoint {cfg.get('t_ckpt')} does not exist; train T with `make train-t`")
+        _checkpoint("t_ckpt", cfg.t_ckpt, "T")
+    if cfg.motion:
+        if not Path(str(cfg.ckpt)).is_file():
+            raise InputError(f"ckpt: M checkpoint {cfg.ckpt} does not exist; train M with `make demo`, or score the "
+                             "transcriptions alone with motion=false")  # fmt: skip
+        _checkpoint("ckpt", cfg.ckpt, "M")
+    _number("steps", cfg.steps, integer=True, low=1)
+    _number("takes", cfg.get("takes"), integer=True, low=1, allow_none=True)
+    _number("held_out_draws", cfg.held_out_draws, integer=True, low=0)
+    for key in ("rooms", "noise_snr_db", "accompaniment_snr_db"):
+        values = cfg[key] if OmegaConf.is_list(cfg[key]) else [cfg[key]]
+        for v in values:
+            _number(key, v, low=0 if key == "rooms" else None)
+    _choice("noise_kind", cfg.noise_kind, NOISE_KINDS)
+    _choice("accompaniment_timbre", cfg.accompaniment_timbre, TIMBRES)
+    _choice("split", cfg.split, ("test", "val"))
+    _device("device", cfg.device)
+    check_data(cfg.data)
+    _writable_dir("out", cfg.out)
 
 
 def check_guide_mode(mode: str, m, what: str) -> None:

@@ -186,27 +186,23 @@ def snap_to_guide(x: np.ndarray, guide, sigma: float = 1.5) -> np.ndarray:
     return x
 
 
-def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray, fps: float, window: int,
-                    transcriber=None, seed: int = 0, midi=None):  # fmt: skip
-    """The guide of a whole piece for long-form generation: ``(Guide or None, notes [N, 4], message)``, the
-    notes being those the guide plays (a transcription tidied, :func:`~violin_lightning.data.guide.tidy_transcription`).
-    ``source``: ``"t"`` (T reads ``mel [F, n_mels]``, :func:`~violin_lightning.models.longform.transcribe_long`),
-    ``"tracker"`` (the pitch tracker reads ``audio``), ``"midi"`` (the notes of the MIDI file ``midi``: a
-    score the audio plays, aligned to it) or ``"none"``. A transcription without a playable note gives no
-    guide (unguided motion) and says so."""
-    from violin_lightning.data.guide import guide_from_notes
+def notes_from_audio(source: str, audio: np.ndarray, sr: int, fps: float, n_frames: int, mel: np.ndarray | None = None,
+                     window: int | None = None, transcriber=None, midi=None, progress: bool = False):  # fmt: skip
+    """``(notes [N, 4], how)``: the notes ``source`` reads from a whole piece, as read (not tidied), and
+    a phrase saying who read them. ``source``: ``"t"`` (T reads ``mel [F, n_mels]`` in windows of
+    ``window`` frames, :func:`~violin_lightning.models.longform.transcribe_long`, with a progress bar over
+    the windows of long audio when ``progress``), ``"tracker"`` (the pitch tracker reads ``audio``; notes
+    starting after the ``n_frames`` frames at ``fps`` are dropped) or ``"midi"`` (the notes of the MIDI
+    file ``midi``: a score the audio plays, aligned to it)."""
     from violin_lightning.models.longform import transcribe_long
     from violin_lightning.models.transcriber import track_notes
 
-    F = len(mel)
-    if source == "none":
-        return None, np.zeros((0, 4)), "unguided (guide=none)"
     if source == "t":
-        notes = transcriber.read_notes(transcribe_long(transcriber, mel, window))
+        notes = transcriber.read_notes(transcribe_long(transcriber, mel, window, progress=progress))
         how = f"T ({getattr(transcriber, 'checkpoint_path', 'in memory')})"
     elif source == "tracker":
         notes, how = track_notes(audio, sr, fps), "the pitch tracker (pyin)"
-        notes = notes[notes[:, 0] < F / fps]
+        notes = notes[notes[:, 0] < n_frames / fps]
     elif source == "midi":
         import pretty_midi
 
@@ -219,6 +215,23 @@ def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray, fp
         how = f"the MIDI file {midi}"
     else:
         raise ValueError(f"guide source must be t, tracker, midi or none, got {source!r}")
+    return notes, how
+
+
+def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray | None, fps: float, window: int | None,
+                    transcriber=None, seed: int = 0, midi=None, progress: bool = False, n_frames: int | None = None):  # fmt: skip
+    """The guide of a whole piece for long-form generation: ``(Guide or None, notes [N, 4], message)``, the
+    notes being those the guide plays (a transcription tidied, :func:`~violin_lightning.data.guide.tidy_transcription`).
+    ``source``: ``"t"``, ``"tracker"`` or ``"midi"`` (:func:`notes_from_audio`) or ``"none"``; the guide
+    covers the frames of ``mel [F, n_mels]`` (or ``n_frames`` of them when no mel is given, as the
+    tracker and a MIDI file need none). A transcription without a playable note gives no guide
+    (unguided motion) and says so."""
+    from violin_lightning.data.guide import guide_from_notes
+
+    F = len(mel) if mel is not None else int(n_frames)
+    if source == "none":
+        return None, np.zeros((0, 4)), "unguided (guide=none)"
+    notes, how = notes_from_audio(source, audio, sr, fps, F, mel, window, transcriber, midi, progress)
     guide = guide_from_notes(notes, F, fps, seed=seed, tidy=source != "midi") if len(notes) else None
     if guide is None:
         return None, notes, f"the transcription by {how} holds no playable note: generating unguided motion"

@@ -315,18 +315,25 @@ def notes_from_motion_long(a, x: np.ndarray, window: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def transcribe_long(t, mel: np.ndarray, window: int) -> np.ndarray:
+def transcribe_long(t, mel: np.ndarray, window: int, progress: bool = False, batch_windows: int = 64) -> np.ndarray:
     """T's rolls ``[F, 3, P]`` for a whole piece's log-mel ``mel [F, n_mels]``: windows of ``window`` frames
-    overlapping by half, batched, each weighted by a raised cosine (a Hann window) so that every frame is
-    read mostly from the windows it is central in."""
+    overlapping by half, read ``batch_windows`` at a time (a progress bar over the windows when
+    ``progress``), each weighted by a raised cosine (a Hann window) so that every frame is read mostly
+    from the windows it is central in."""
     F, W = len(mel), int(window)
     H = max(W // 2, 1)
     starts = list(range(0, max(F - H, 1), H))
     wins = [pad_window(mel, s, W) for s in starts]
     dev = t.head.weight.device
-    x = torch.from_numpy(np.stack([w[0] for w in wins])).to(dev)
-    valid = torch.from_numpy(np.stack([w[1] for w in wins])).to(dev)
-    probs = t.transcribe(x, valid).float().cpu().numpy()
+    parts = []
+    with _bar(len(starts), "T", progress and len(starts) > batch_windows) as bar:
+        for i in range(0, len(starts), int(batch_windows)):
+            chunk = wins[i : i + int(batch_windows)]
+            x = torch.from_numpy(np.stack([w[0] for w in chunk])).to(dev)
+            valid = torch.from_numpy(np.stack([w[1] for w in chunk])).to(dev)
+            parts.append(t.transcribe(x, valid).float().cpu().numpy())
+            bar.update(len(chunk))
+    probs = np.concatenate(parts)
     w = np.sin(np.pi * (np.arange(W) + 0.5) / W) ** 2 + 1e-3
     acc = np.zeros((starts[-1] + W, *probs.shape[2:]))
     tot = np.zeros(starts[-1] + W)
