@@ -21,6 +21,7 @@ import soundfile as sf
 import torch
 
 from tests.test_generate import a_ckpt, m_ckpt, write_audio  # noqa: F401 - fixtures
+from tests.test_transcribe import t_ckpt  # noqa: F401 - fixture
 from violin_lightning import cli, validate
 from violin_lightning.errors import InputError
 
@@ -32,15 +33,17 @@ BIN = Path(sys.executable).parent
 @dataclass(frozen=True)
 class Case:
     command: str  # console script
-    args: tuple[str, ...]  # its arguments; {tmp}, {m_ckpt}, {a_ckpt}, {crafted}, {audio}, {file} are filled in
+    args: tuple[str, ...]  # its arguments; {tmp}, {m_ckpt}, {a_ckpt}, {t_ckpt}, {crafted}, {audio}, {file} are filled in
     what: str  # the input, in words
     expect: str  # a part of the one-line message
 
 
 HYDRA = {"violin-train-a": ("train_a", validate.check_train), "violin-train-m": ("train_m", validate.check_train),
-         "violin-evaluate": ("evaluate", validate.check_evaluate), "violin-generate": ("generate", validate.check_generate)}  # fmt: skip
+         "violin-evaluate": ("evaluate", validate.check_evaluate), "violin-generate": ("generate", validate.check_generate),
+         "violin-transcribe": ("transcribe", validate.check_transcribe)}  # fmt: skip
 GEN = ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen", "guide=none")
 EVAL = ("ckpt={m_ckpt}", "a_ckpt={a_ckpt}", "data.window=24", "data.n_mels=16")
+TRX = ("audio={audio}", "t_ckpt={t_ckpt}", "out={tmp}/notes.mid")
 
 CASES: list[Case] = [
     # trainers
@@ -114,6 +117,21 @@ CASES: list[Case] = [
     Case("violin-generate", (*GEN, "a_ckpt={crafted}"), "a crafted A checkpoint", "was refused"),
     Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={file}/sub", "guide=none"), "an output folder under a file", "cannot be created"),
     Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}", "guide=none"), "an output folder that is not empty", "exists and is not empty"),
+    # transcribe
+    Case("violin-transcribe", (), "no audio file", "audio=... is required"),
+    Case("violin-transcribe", ("audio={tmp}/missing.wav", *TRX[1:]), "an audio file that does not exist", "audio: audio file"),
+    Case("violin-transcribe", ("audio={file}", *TRX[1:]), "a file that is not audio", "could not be read"),
+    Case("violin-transcribe", (*TRX, "source=foo"), "an unknown transcriber", "source must be one of t, tracker; got 'foo'"),
+    Case("violin-transcribe", ("audio={audio}", "out={tmp}/notes.mid"), "no T checkpoint", "T checkpoint"),
+    Case("violin-transcribe", ("audio={audio}", "out={tmp}/notes.mid", "t_ckpt={m_ckpt}"), "an M checkpoint given as T", "is an M (motion generator) checkpoint, not a T checkpoint"),
+    Case("violin-transcribe", ("audio={audio}", "out={tmp}/notes.mid", "t_ckpt={crafted}"), "a crafted T checkpoint", "was refused"),
+    Case("violin-transcribe", (*TRX, "window=0"), "an empty window", "window must be >= 1, got 0"),
+    Case("violin-transcribe", (*TRX[:2], "source=tracker", "fps=0"), "a zero tracker frame rate", "fps must be > 0, got 0"),
+    Case("violin-transcribe", ("audio={audio}", "t_ckpt={t_ckpt}", "out={tmp}/notes.wav"), "an output that is not a MIDI file", "must end in .mid or .midi"),
+    Case("violin-transcribe", ("audio={audio}", "t_ckpt={t_ckpt}", "out={tmp}"), "an output that is a folder", "is a folder; name the MIDI file to write"),
+    Case("violin-transcribe", ("audio={audio}", "t_ckpt={t_ckpt}", "out={file}/notes.mid"), "an output under a file", "cannot be created"),
+    Case("violin-transcribe", ("audio={audio}", "t_ckpt={t_ckpt}", "out={midi}"), "an output file that exists", "exists; choose another out=... or overwrite=true"),
+    Case("violin-transcribe", ("audio={short}", *TRX[1:]), "audio shorter than 4 frames", "at least 4 frames"),
     # prepare
     Case("violin-prepare", ("--data-dir", "{tmp}", "--fps", "0"), "a zero frame rate", "--fps must be >= 1, got 0"),
     Case("violin-prepare", ("--data-dir", "{tmp}", "--n-mels", "0"), "no mel bins", "--n-mels must be >= 1, got 0"),
@@ -139,7 +157,7 @@ class Evil:
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory, m_ckpt, a_ckpt):  # noqa: F811 - the imported fixtures
+def env(tmp_path_factory, m_ckpt, a_ckpt, t_ckpt):  # noqa: F811 - the imported fixtures
     tmp = tmp_path_factory.mktemp("bad input")
     marker = tmp / "PWNED"
     crafted = tmp / "crafted.ckpt"
@@ -148,8 +166,10 @@ def env(tmp_path_factory, m_ckpt, a_ckpt):  # noqa: F811 - the imported fixtures
     (tmp / "partial").mkdir()
     np.savez(tmp / "partial" / "motion.npz", joints=np.zeros((2, 73, 3)))
     audio = write_audio(tmp / "in.wav", 0.5)
-    return {"tmp": tmp, "marker": marker, "crafted": crafted, "m_ckpt": m_ckpt, "a_ckpt": a_ckpt, "audio": audio,
-            "file": tmp / "not_audio.txt"}  # fmt: skip
+    short = write_audio(tmp / "short.wav", 0.05)
+    (tmp / "exists.mid").write_bytes(b"")
+    return {"tmp": tmp, "marker": marker, "crafted": crafted, "m_ckpt": m_ckpt, "a_ckpt": a_ckpt, "t_ckpt": t_ckpt,
+            "audio": audio, "short": short, "midi": tmp / "exists.mid", "file": tmp / "not_audio.txt"}  # fmt: skip
 
 
 def _fill(args: tuple[str, ...], env: dict) -> list[str]:
@@ -163,7 +183,7 @@ def _run_in_process(case: Case, env: dict) -> str:
     with pytest.raises((InputError, SystemExit)) as info:
         if case.command in HYDRA:
             name, check = HYDRA[case.command]
-            base = [] if case.command == "violin-generate" else ["experiment=smoke"]
+            base = [] if case.command in ("violin-generate", "violin-transcribe") else ["experiment=smoke"]
             cfg = cli.compose_command_line(name, [*base, f"paths.root_dir={env['tmp']}", *args])
             cli.checked(check, cfg)
             _run_after_checks(case.command, cfg)
@@ -192,6 +212,10 @@ def _run_after_checks(command: str, cfg) -> None:
         from violin_lightning import evaluate
 
         evaluate.evaluate(cfg)
+    elif command == "violin-transcribe":
+        from violin_lightning import transcribe
+
+        transcribe._run(cfg)
 
 
 @pytest.mark.parametrize("case", CASES, ids=[f"{c.command[7:]}: {c.what}" for c in CASES])
@@ -254,6 +278,7 @@ def test_a_crafted_checkpoint_never_runs_in_any_loader(env, tmp_path):
         ("violin-generate", [f"audio={env['audio']}", f"ckpt={c}", f"out={tmp_path}/g1", "guide=none"]),
         ("violin-generate", [f"audio={env['audio']}", f"ckpt={env['m_ckpt']}", f"a_ckpt={c}", f"out={tmp_path}/g2", "guide=none"]),
         ("violin-generate", [f"audio={env['audio']}", f"ckpt={env['m_ckpt']}", f"t_ckpt={c}", f"out={tmp_path}/g3"]),
+        ("violin-transcribe", [f"audio={env['audio']}", f"t_ckpt={c}", f"out={tmp_path}/t.mid"]),
         ("violin-evaluate", [f"ckpt={c}", f"paths.root_dir={tmp_path}"]),
         ("violin-evaluate", [f"ckpt={env['m_ckpt']}", f"a_ckpt={c}", f"paths.root_dir={tmp_path}"]),
         ("violin-evaluate", [f"ckpt={env['m_ckpt']}", f"judge_a_ckpt={c}", f"paths.root_dir={tmp_path}"]),
@@ -275,6 +300,7 @@ def test_a_crafted_checkpoint_never_runs_in_any_loader(env, tmp_path):
     ("violin-train-m", ["experiment=smoke", "model.d_modl=3"], "Could not override 'model.d_modl'"),
     ("violin-evaluate", ["n_windows=-1"], "n_windows must be >= 1"),
     ("violin-generate", [], "audio=... is required"),
+    ("violin-transcribe", [], "audio=... is required"),
     ("violin-prepare", ["--data-dir", ".", "--fps", "0"], "--fps must be >= 1"),
     ("violin-synth", ["out", "--pieces", "0"], "--pieces must be >= 1"),
 ])  # fmt: skip

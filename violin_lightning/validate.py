@@ -328,10 +328,15 @@ def check_midi_out(name: str, path: Any, overwrite: bool = False) -> None:
     """``path`` is a MIDI file to write: it ends in ``.mid`` or ``.midi``, it is not a folder, its folder
     can be created, and it does not exist unless ``overwrite``."""
     p = Path(str(path))
-    if p.suffix.lower() not in (".mid", ".midi"):
-        raise InputError(f"{name}: {p} must end in .mid or .midi (a MIDI file is written)")
     if p.is_dir():
         raise InputError(f"{name}: {p} is a folder; name the MIDI file to write")
+    if p.suffix.lower() not in (".mid", ".midi"):
+        raise InputError(f"{name}: {p} must end in .mid or .midi (a MIDI file is written)")
+    q = p.parent
+    while not q.exists():
+        q = q.parent
+    if not q.is_dir():
+        raise InputError(f"{name}: {p} cannot be created: {q} is a file")
     _writable_dir(name, p.parent)
     if p.exists() and not overwrite:
         raise InputError(f"{name}: {p} exists; choose another out=... or overwrite=true")
