@@ -15,7 +15,8 @@ ARGS ?=
 AUDIO ?=
 CKPT ?= runs/m/latest.ckpt
 
-.PHONY: help setup demo data prepare import train-a train-t train-m ablate study evaluate generate tensorboard \
+.PHONY: help setup demo data prepare import train-a train-t train-m ablate study evaluate generate transcribe \
+        eval-transcription basic-pitch tensorboard \
         test test-full bench lint format gpu-check clean
 
 help: ## Show this help
@@ -65,6 +66,17 @@ evaluate: setup ## Evaluate an M checkpoint on the test split (Table 1 layout): 
 generate: setup ## Generate motion from an audio file: AUDIO=path.wav [CKPT=...]
 	@test -n "$(AUDIO)" || { echo "usage: make generate AUDIO=path/to/audio.wav [CKPT=runs/m/latest.ckpt]"; exit 2; }
 	$(VENV)/bin/violin-generate audio="$(AUDIO)" ckpt=$(CKPT) $(ARGS)
+
+transcribe: setup ## The notes of an audio file as MIDI, read by T: AUDIO=path.wav [ARGS="out=notes.mid source=tracker"]
+	@test -n "$(AUDIO)" || { echo 'usage: make transcribe AUDIO=path/to/audio.wav [ARGS="out=notes.mid source=t|tracker"]'; exit 2; }
+	$(VENV)/bin/violin-transcribe audio="$(AUDIO)" $(ARGS)
+
+eval-transcription: setup ## Transcription on timbres, rooms and mixes T never heard, and the guided motion (after make demo; ~1 h): ARGS="t_ckpt=..."
+	$(PY) -m violin_lightning.eval_transcription experiment=$(EXPERIMENT) $(ARGS)
+
+basic-pitch: setup ## Optional: install basic-pitch (ONNX, no TensorFlow) for make eval-transcription's basic-pitch columns
+	$(VENV)/bin/pip install -q --no-deps basic-pitch==0.4.0
+	$(VENV)/bin/pip install -q onnxruntime resampy==0.4.3
 
 tensorboard: setup ## Open TensorBoard on runs/
 	$(VENV)/bin/tensorboard --logdir runs --bind_all
