@@ -417,6 +417,19 @@ def evaluate_transcription(cfg) -> dict:
             "notices": notices, "conditions": [c.name for c in conds], "sources": sources}  # fmt: skip
 
 
+def generate_defaults() -> dict:
+    """``violin-generate``'s defaults (``conf/generate.yaml``) for the options :func:`_guided_motion` does
+    not set: the long-form mode, its cross-fade or overlap, the guide's mode and rows, the skeleton."""
+    from omegaconf import OmegaConf
+
+    from violin_lightning.train import CONFIG_PATH
+
+    g = OmegaConf.load(Path(CONFIG_PATH) / "generate.yaml")  # plain values: no composition needed
+    return {"mode": str(g.mode), "blend": float(g.blend), "overlap": float(g.overlap), "inpaint_join": str(g.inpaint_join),
+            "guide_mode": str(g.guide_mode), "guide_rows": str(g.guide_rows), "skeleton": str(g.skeleton),
+            "smooth": float(g.smooth), "sampler": str(g.sampler), "eta": float(g.eta)}  # fmt: skip
+
+
 def _guided_motion(cfg, y: np.ndarray, sr: int, stem: Path, performer: int, gt, ref, fps: float) -> dict:
     """The guided motion of ``y`` (``violin-generate``'s whole-take path with T's guide), measured."""
     import contextlib
@@ -431,7 +444,8 @@ def _guided_motion(cfg, y: np.ndarray, sr: int, stem: Path, performer: int, gt, 
     try:
         with contextlib.redirect_stderr(io.StringIO()):  # generate's own report, once per take and condition
             generate(wav, cfg.ckpt, out, performer=int(performer), steps=int(cfg.steps), video=False, bvh=False,
-                     progress=False, guide="t", t_ckpt=cfg.t_ckpt, device=str(cfg.device), overwrite=True)  # fmt: skip
+                     progress=False, guide="t", t_ckpt=cfg.t_ckpt, device=str(cfg.device), overwrite=True,
+                     **generate_defaults())  # fmt: skip
         x = np.load(out / "motion.npz")["x_local"]
     finally:
         shutil.rmtree(out, ignore_errors=True)
