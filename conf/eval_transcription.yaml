@@ -25,6 +25,7 @@ held_out_draws: 1     # rows of the randomiser at held-out seeds (one draw per t
 # Applied to the renderings of base_soundfont (the first soundfont found when it is absent).
 base_soundfont: FluidR3_GM
 rooms: [0.5, 1.5, 2.5]            # RT60, s
+room_distances: [close, distant]  # the microphone: the direct sound 12 dB over the reverberation, or 3 dB under
 noise_kind: pink
 noise_snr_db: [20, 10]
 accompaniment_timbre: piano

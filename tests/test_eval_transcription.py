@@ -111,13 +111,13 @@ def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take
 
 @pytest.mark.skipif(not HAVE_FLUIDSYNTH, reason="needs the fluidsynth command and a soundfont")
 def test_the_fluidsynth_rows_on_every_soundfont_and_the_room_on_the_base_one(smoke_dataset, t_ckpt, tmp_path):  # noqa: F811
-    cfg = _cfg(tmp_path, smoke_dataset, t_ckpt, "motion=false", "takes=1", "sources=[t]", "rooms=[1.5]",
+    cfg = _cfg(tmp_path, smoke_dataset, t_ckpt, "motion=false", "takes=1", "sources=[t]", "rooms=[1.5]", "room_distances=[distant]",
                "noise_snr_db=[]", "accompaniment_snr_db=[]", "held_out_draws=0")  # fmt: skip
     r = et.evaluate_transcription(cfg)
     fonts = et.find_soundfonts()
     base = next((Path(f).stem for f in fonts if Path(f).stem == "FluidR3_GM"), Path(fonts[0]).stem)
     assert r["conditions"] == ["NumPy synthesiser (training timbre)", *(f"FluidSynth {Path(f).stem}" for f in fonts),
-                               f"{base} + room RT60 1.5 s"]  # fmt: skip
+                               f"{base} + room RT60 1.5 s, distant mic"]  # fmt: skip
     assert all(0.0 <= row["T"] <= 1.0 for row in r["per_take"])
 
 
@@ -132,7 +132,7 @@ def test_the_degraded_renderings_keep_the_violin_and_change_the_sound(smoke_data
     fs = render.audio(et.Condition("fs", "fluidsynth", base))
     rms = float(np.sqrt(np.mean(fs.astype(np.float64) ** 2)))
     assert len(fs) == len(take.audio) and rms > 1e-3
-    for c in (et.Condition("room", "room", base, 1.5), et.Condition("noise", "noise", base, 10.0, {"kind": "pink"}),
+    for c in (et.Condition("room", "room", base, 1.5, {"distance": "distant"}), et.Condition("noise", "noise", base, 10.0, {"kind": "pink"}),
               et.Condition("acc", "accompaniment", base, 0.0, {"timbre": "piano"})):  # fmt: skip
         y = render.audio(c)
         diff = float(np.sqrt(np.mean((y.astype(np.float64) - fs) ** 2)))

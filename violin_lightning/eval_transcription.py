@@ -15,7 +15,9 @@ T's training audio, each read by every transcriber and each given to guided gene
   counted once by real path); with none, or without the ``fluidsynth`` command, one line says so and
   these rows and the ones below are skipped;
 * on the renderings of one soundfont (``base_soundfont``, FluidR3_GM when present): a room of each
-  RT60 in ``rooms`` (:func:`~violin_lightning.data.randomise.apply_room`, a close microphone), noise
+  RT60 in ``rooms`` heard by each microphone of ``room_distances``
+  (:func:`~violin_lightning.data.randomise.apply_room`: ``close``, the direct sound 12 dB over the
+  reverberation, or ``distant``, 3 dB under it), noise
   at each SNR in ``noise_snr_db`` (:func:`~violin_lightning.data.randomise.add_noise`, ``noise_kind``)
   and the randomiser's accompaniment (``accompaniment_timbre``, the harmony of the take's own score) at each
   violin-to-accompaniment SNR in ``accompaniment_snr_db``
@@ -180,8 +182,9 @@ def conditions(cfg, soundfonts: list[str]) -> list[Condition]:
         want = str(cfg.base_soundfont)
         base = next((s for s in soundfonts if _sf_name(s) == want), soundfonts[0])
         b = _sf_name(base)
-        for rt in cfg.rooms:
-            out.append(Condition(f"{b} + room RT60 {float(rt):g} s", "room", base, float(rt)))
+        for d in cfg.room_distances:
+            for rt in cfg.rooms:
+                out.append(Condition(f"{b} + room RT60 {float(rt):g} s, {d} mic", "room", base, float(rt), {"distance": str(d)}))
         for snr in cfg.noise_snr_db:
             out.append(Condition(f"{b} + {cfg.noise_kind} noise {float(snr):g} dB SNR", "noise", base, float(snr),
                                  {"kind": str(cfg.noise_kind)}))  # fmt: skip
@@ -227,7 +230,7 @@ class Renderer:
         if c.kind == "fluidsynth":
             return fs
         if c.kind == "room":
-            return np.asarray(rz.apply_room(fs, self.sr, c.value, seed), np.float32)
+            return np.asarray(rz.apply_room(fs, self.sr, c.value, seed, distance=c.extra["distance"]), np.float32)
         if c.kind == "noise":
             return np.asarray(rz.add_noise(fs, self.sr, c.value, c.extra["kind"], seed), np.float32)
         if c.kind == "accompaniment":

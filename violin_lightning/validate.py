@@ -361,7 +361,7 @@ def check_transcribe(cfg: DictConfig) -> None:
 def check_eval_transcription(cfg: DictConfig) -> None:
     """``make eval-transcription`` (:mod:`violin_lightning.eval_transcription`): the transcribers, the
     checkpoints, the conditions' settings, the data and the output folder."""
-    from violin_lightning.data.randomise import NOISE_KINDS, TIMBRES
+    from violin_lightning.data.randomise import DISTANCES, NOISE_KINDS, TIMBRES
     from violin_lightning.eval_transcription import SOURCES
 
     sources = list(cfg.sources) if OmegaConf.is_list(cfg.sources) else [cfg.sources]
@@ -385,6 +385,8 @@ def check_eval_transcription(cfg: DictConfig) -> None:
         values = cfg[key] if OmegaConf.is_list(cfg[key]) else [cfg[key]]
         for v in values:
             _number(key, v, low=0 if key == "rooms" else None)
+    for d in cfg.room_distances:
+        _choice("room_distances", d, tuple(DISTANCES))
     _choice("noise_kind", cfg.noise_kind, NOISE_KINDS)
     _choice("accompaniment_timbre", cfg.accompaniment_timbre, TIMBRES)
     _choice("split", cfg.split, ("test", "val"))
