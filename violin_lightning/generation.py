@@ -80,7 +80,7 @@ def generate(
          f"(from {spec.source}); {mode}, {sampler}-{steps}, device {m.device}")  # fmt: skip
     validate.check_steps(sampler, steps, m, f"M checkpoint {ckpt}")
     t0 = time.perf_counter()
-    plan, notes, msg = guide_for_audio(guide, audio, sr, mel, spec.fps, W, t, int(seed), guide_midi)
+    plan, notes, msg = guide_for_audio(guide, audio, sr, mel, spec.fps, W, t, int(seed), guide_midi, progress=progress)
     note(f"{msg}; M was trained with guide: {m.training_guide_source()}")
     timings["transcribe"] = time.perf_counter() - t0
     with atomic_output_dir(out_dir, overwrite) as tmp:
