@@ -132,7 +132,7 @@ def test_noise_free_markers_give_the_take_back(tmp_path, take20, mmap):
 
 
 def test_round_trip_with_noise_and_occlusion(tmp_path, take20, mmap):
-    """The issue's round trip on a 20 s take (the 2-minute ones are in test_import_slow.py):
+    """The round trip on a 20 s take (the 2-minute ones are in test_import_slow.py):
     1 mm noise, gaps of 5-30 frames on 10 % of the markers, C3D and TRC."""
     paths, deg = sm.write_recording(take20, tmp_path / "rec", formats=("c3d", "trc"), noise_mm=1.0, seed=4)
     assert len(deg.occluded) == round(0.1 * len(sm.marker_labels())) == 9
