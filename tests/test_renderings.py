@@ -110,14 +110,17 @@ def test_bad_rendering_options_name_the_option(data):
         ViolinDataModule(str(data / "data"), renderings=2, plain_share=1.5)
 
 
-def test_the_demo_trains_t_on_renderings_and_a_and_m_on_the_takes_own_audio():
+def test_renderings_reach_t_on_request_and_a_and_m_never():
+    """The demo's T trains on its takes' own audio (data.renderings=0, docs/guided.md says why); asked for,
+    renderings reach T's data module, and A and M (the demo's and the paper's) always hear the takes' own audio."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        t = compose("train_t", overrides=["experiment=demo"])
+        t0 = compose("train_t", overrides=["experiment=demo"])
+        t = compose("train_t", overrides=["experiment=demo", "data.renderings=4"])
         a = compose("train_a", overrides=["experiment=demo"])
         m = compose("train_m", overrides=["experiment=demo"])
         p = compose("train_m", overrides=["experiment=paper"])
-    assert t.data.renderings == 4 and 0 < t.data.plain_share < 1
+    assert t0.data.renderings == 0 and t.data.renderings == 4 and 0 < t.data.plain_share < 1
     assert a.data.renderings == 0 and m.data.renderings == 0 and p.data.renderings == 0
 
 
