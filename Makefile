@@ -71,7 +71,7 @@ transcribe: setup ## The notes of an audio file as MIDI, read by T: AUDIO=path.w
 	@test -n "$(AUDIO)" || { echo 'usage: make transcribe AUDIO=path/to/audio.wav [ARGS="out=notes.mid source=t|tracker"]'; exit 2; }
 	$(VENV)/bin/violin-transcribe audio="$(AUDIO)" $(ARGS)
 
-eval-transcription: setup ## Transcription on timbres, rooms and mixes T never heard, and the guided motion (after make demo; ~1 h): ARGS="t_ckpt=..."
+eval-transcription: setup ## T, the tracker and basic-pitch on timbres, rooms and mixes T never heard, and the guided motion (after make demo; hours on 2 cores, ARGS="motion=false" ~35 min)
 	$(PY) -m violin_lightning.eval_transcription experiment=$(EXPERIMENT) $(ARGS)
 
 basic-pitch: setup ## Optional: install basic-pitch (ONNX, no TensorFlow) for make eval-transcription's basic-pitch columns
