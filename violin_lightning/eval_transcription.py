@@ -63,8 +63,7 @@ import numpy as np
 
 from violin_lightning.errors import InputError
 
-#: The transcribers of the table, in its column order.
-SOURCES = ("t", "tracker", "basic-pitch")
+#: The labels of the table's transcribers (their column order: ``validate.TRANSCRIPTION_SOURCES``).
 LABELS = {"t": "T", "tracker": "tracker", "basic-pitch": "basic-pitch"}
 #: The motion's columns.
 MOTION_COLUMNS = ("motion note F1", "string acc", "L1", "L1 ×training", "Jerk ×GT")

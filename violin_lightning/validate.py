@@ -362,11 +362,15 @@ def check_transcribe(cfg: DictConfig) -> None:
     check_midi_out("out", cfg.out, bool(cfg.get("overwrite")))
 
 
+#: The transcribers of ``make eval-transcription``'s table, in its column order.
+TRANSCRIPTION_SOURCES = ("t", "tracker", "basic-pitch")
+
+
 def check_eval_transcription(cfg: DictConfig) -> None:
     """``make eval-transcription`` (:mod:`violin_lightning.eval_transcription`): the transcribers, the
     checkpoints, the conditions' settings, the data and the output folder."""
     from violin_lightning.data.randomise import DISTANCES, NOISE_KINDS, TIMBRES
-    from violin_lightning.eval_transcription import SOURCES
+    SOURCES = TRANSCRIPTION_SOURCES
 
     sources = list(cfg.sources) if OmegaConf.is_list(cfg.sources) else [cfg.sources]
     if not sources:
