@@ -272,32 +272,39 @@ class DataSpec:
         return mel
 
 
-def data_spec(m, window: int | None = None) -> DataSpec:
-    """The :class:`DataSpec` of M (loaded by :func:`load_m`): the data module's settings stored in
-    its checkpoint, or, for a checkpoint without them, the data defaults (with a warning).
-    ``window`` overrides the window length (frames)."""
+def _stored_data_settings(model, kind: str, window: int | None, hint: str = "") -> tuple[dict, int, str]:
+    """The mel settings, window and their source of a loaded M or T (``kind``): the data module's settings
+    stored in its checkpoint, or, for a checkpoint without them, the data defaults (with a warning that
+    ends with ``hint``); ``window`` overrides the window length (frames). A stored fps or mel count that
+    disagrees with the model's is a :class:`CheckpointError`."""
     from violin_lightning.data import cache
 
-    hp = m.hparams
-    found = getattr(m, "data_hparams", None)
-    where = getattr(m, "checkpoint_path", None) or "M"
+    hp = model.hparams
+    found = getattr(model, "data_hparams", None)
+    where = getattr(model, "checkpoint_path", None) or kind
     source = f"the data settings stored in {where}"
     if not found:
         found, source = {}, "the data defaults"
-        warnings.warn(
-            f"{where}: no data settings in the checkpoint; using the data defaults "
-            f"({cache.DEFAULT_FEATURES['sample_rate']} Hz, n_fft auto, fmin 30 Hz, window 480 frames): pass "
-            "window=... if M was trained on other windows",
-            stacklevel=2,
-        )
+        warnings.warn(f"{where}: no data settings in the checkpoint; using the data defaults "
+                      f"({cache.DEFAULT_FEATURES['sample_rate']} Hz, n_fft auto, fmin 30 Hz, window 480 frames){hint}",
+                      stacklevel=3)  # fmt: skip
     for k in ("fps", "n_mels"):
         theirs = found.get(k)
         if theirs is not None and abs(float(theirs) - float(hp[k])) > 1e-6:
-            raise CheckpointError(f"M checkpoint {where}: M has {k}={hp[k]} but its data settings have {theirs}")
+            raise CheckpointError(f"{kind} checkpoint {where}: {kind} has {k}={hp[k]} but its data settings have {theirs}")
     feats = {k: found.get(k, cache.DEFAULT_FEATURES[k]) for k in ("sample_rate", "n_fft", "fmin", "fmax")}
     win = int(window) if window else int(found.get("window") or 480)
     if win < 1:
         raise CheckpointError(f"window must be >= 1 frame, got {win}")
+    return feats, win, source
+
+
+def data_spec(m, window: int | None = None) -> DataSpec:
+    """The :class:`DataSpec` of M (loaded by :func:`load_m`): the data module's settings stored in
+    its checkpoint, or, for a checkpoint without them, the data defaults (with a warning).
+    ``window`` overrides the window length (frames)."""
+    hp = m.hparams
+    feats, win, source = _stored_data_settings(m, "M", window, ": pass window=... if M was trained on other windows")
     return DataSpec(
         fps=float(hp["fps"]), window=win, n_prev=int(hp["n_prev"]), n_mels=int(hp["n_mels"]),
         n_performers=int(hp["n_performers"]), pitch_min=int(hp["pitch_min"]), pitch_max=int(hp["pitch_max"]),
@@ -325,25 +332,8 @@ def t_data_spec(t, window: int | None = None) -> DataSpec:
     an M: T's frame rate, mel bins and pitch range, and the mel settings and window of the data module
     stored in its checkpoint (the data defaults, with a warning, for a checkpoint without them).
     ``window`` overrides the window length (frames). T needs no clean prefix and knows no performers."""
-    from violin_lightning.data import cache
-
     hp = t.hparams
-    found = getattr(t, "data_hparams", None)
-    where = getattr(t, "checkpoint_path", None) or "T"
-    source = f"the data settings stored in {where}"
-    if not found:
-        found, source = {}, "the data defaults"
-        warnings.warn(f"{where}: no data settings in the checkpoint; using the data defaults "
-                      f"({cache.DEFAULT_FEATURES['sample_rate']} Hz, n_fft auto, fmin 30 Hz, window 480 frames)",
-                      stacklevel=2)  # fmt: skip
-    for k in ("fps", "n_mels"):
-        theirs = found.get(k)
-        if theirs is not None and abs(float(theirs) - float(hp[k])) > 1e-6:
-            raise CheckpointError(f"T checkpoint {where}: T has {k}={hp[k]} but its data settings have {theirs}")
-    feats = {k: found.get(k, cache.DEFAULT_FEATURES[k]) for k in ("sample_rate", "n_fft", "fmin", "fmax")}
-    win = int(window) if window else int(found.get("window") or 480)
-    if win < 1:
-        raise CheckpointError(f"window must be >= 1 frame, got {win}")
+    feats, win, source = _stored_data_settings(t, "T", window)
     return DataSpec(fps=float(hp["fps"]), window=win, n_prev=0, n_mels=int(hp["n_mels"]), n_performers=0,
                     pitch_min=int(hp["pitch_min"]), pitch_max=int(hp["pitch_max"]), features=feats, source=source)  # fmt: skip
 
