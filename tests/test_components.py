@@ -245,3 +245,78 @@ def test_attn_window_limits_the_receptive_field():
     assert torch.isfinite(one(h, key_padding_mask=kpm)).all()
     with pytest.raises(ValueError, match="attn_window"):
         SkipTransformer(16, 2, 32, attn_window=-1)
+
+
+@pytest.mark.parametrize("w", [0, 2, 5, 40])
+def test_banded_attention_is_the_masked_band(w):
+    """``attention="banded"`` computes the band's scores only; against the band mask over the whole
+    sequence (scaled_dot_product_attention, the reference) it gives the same outputs and gradients,
+    with padding at the end, a padded run inside, a sequence that is all padding, and a window wider
+    than the sequence. Tolerance: float32, a few roundings per score (sums of 16 products)."""
+    torch.manual_seed(0)
+    L = 30
+    masked = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.0, attn_window=w).eval()
+    banded = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.0, attn_window=w, attention="banded").eval()
+    banded.load_state_dict(masked.state_dict())
+    kpm = torch.zeros(4, L, dtype=torch.bool)
+    kpm[1, 20:] = True
+    kpm[2, :] = True
+    kpm[3, 8:12] = True
+    for mask in (None, kpm):
+        h = torch.randn(4, L, 16)
+        h1, h2 = h.clone().requires_grad_(), h.clone().requires_grad_()
+        a, b = masked(h1, key_padding_mask=mask), banded(h2, key_padding_mask=mask)
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
+        g = torch.randn_like(a)
+        (a * g).sum().backward()
+        (b * g).sum().backward()
+        torch.testing.assert_close(h2.grad, h1.grad, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="attn_window"):
+        SkipTransformer(16, 2, 32, attention="banded")
+    with pytest.raises(ValueError, match="attention"):
+        SkipTransformer(16, 2, 32, attn_window=2, attention="sparse")
+
+
+def test_byte_dropout_drops_at_its_quantised_rate_and_keeps_the_expectation():
+    """``ByteDropout(0.1)`` zeroes each element with probability 26/256 (0.1 quantised to 1/256),
+    independently of its byte's place in the random word, scales the rest by 256/230, is the
+    identity in eval mode, reproducible under a seed, and has nn.Dropout's state dict (none)."""
+    from violin_lightning.models.components.dropout import ByteDropout, byte_dropout, make_dropout
+
+    n = 7 * 40_000
+    x = torch.rand(n) + 0.5  # no zeros of its own
+    torch.manual_seed(1)
+    y = byte_dropout(x, 0.1)
+    dropped = y == 0
+    q = 26 / 256
+    sigma = (q * (1 - q) / n) ** 0.5
+    assert abs(float(dropped.float().mean()) - q) < 5 * sigma
+    for place in range(7):  # each of the seven bytes of a word drops at the same rate
+        assert abs(float(dropped.view(-1, 7)[:, place].float().mean()) - q) < 5 * sigma * 7**0.5
+    # neighbours are independent: P(both dropped) = q^2
+    both = float((dropped[1:] & dropped[:-1]).float().mean())
+    assert abs(both - q * q) < 5 * (q * q / n) ** 0.5
+    torch.testing.assert_close(y[~dropped], x[~dropped] * (256 / 230), rtol=0, atol=0)
+    torch.manual_seed(1)
+    assert torch.equal(byte_dropout(x, 0.1), y)
+    m = ByteDropout(0.1).eval()
+    assert m(x) is x
+    assert byte_dropout(x, 0.0) is x
+    g = x.clone().requires_grad_()
+    torch.manual_seed(2)
+    out = byte_dropout(g, 0.25)
+    out.sum().backward()
+    torch.testing.assert_close(g.grad, (out.detach() != 0).float() * (256 / 192), rtol=0, atol=0)
+    # a rate below 1/512 quantises to 0: torch's dropout instead, at the rate asked
+    torch.manual_seed(3)
+    assert float((byte_dropout(x, 0.001) == 0).float().mean()) < 0.01
+    with pytest.raises(ValueError, match="dropout kind"):
+        make_dropout(0.1, "fast")
+    a = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.1, attn_window=2)
+    b = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.1, attn_window=2, attention="banded", dropout_kind="bytes")
+    assert list(a.state_dict()) == list(b.state_dict())
+    b.load_state_dict(a.state_dict())
+    h = torch.randn(2, 12, 16)
+    torch.testing.assert_close(b.eval()(h), a.eval()(h), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="dropout_kind"):
+        SkipTransformer(16, 2, 32, dropout_kind="fast")

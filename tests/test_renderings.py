@@ -111,12 +111,12 @@ def test_bad_rendering_options_name_the_option(data):
 
 
 def test_renderings_reach_t_on_request_and_a_and_m_never():
-    """The demo's T trains on its takes' own audio (data.renderings=0, docs/guided.md says why); asked for,
-    renderings reach T's data module, and A and M (the demo's and the paper's) always hear the takes' own audio."""
+    """The demo's T trains on 4 randomised renderings per take besides the takes' own audio (docs/guided.md);
+    data.renderings=0 turns them off; A and M (the demo's and the paper's) always hear the takes' own audio."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        t0 = compose("train_t", overrides=["experiment=demo"])
-        t = compose("train_t", overrides=["experiment=demo", "data.renderings=4"])
+        t0 = compose("train_t", overrides=["experiment=demo", "data.renderings=0"])
+        t = compose("train_t", overrides=["experiment=demo"])
         a = compose("train_a", overrides=["experiment=demo"])
         m = compose("train_m", overrides=["experiment=demo"])
         p = compose("train_m", overrides=["experiment=paper"])

@@ -38,6 +38,8 @@ def test_the_loader_gives_back_the_same_transcriber(trained):
     again = checkpoints.load_t(path)
     mel = torch.randn(2, 32, 128) - 6
     assert torch.equal(t.transcribe(mel), again.transcribe(mel))
+    assert (t.hparams.attention, t.hparams.dropout_kind) == ("banded", "bytes")  # the smoke config's
+    assert t.transformer.encoder[0].attn.banded == t.hparams.attn_window
     assert bool(t.mel_normalizer.initialized) and not t.training and not any(p.requires_grad for p in t.parameters())
     with pytest.raises(checkpoints.CheckpointError, match="is a T .* not an M"):
         checkpoints.load_m(path)

@@ -8,6 +8,12 @@ n_dec: 3
 dropout: 0.1
 # Local attention: each frame attends to the frames within this many of it (null: the whole window).
 attn_window: 4
+# How the local attention is computed: masked (a band mask over the window) or banded (the band's keys only:
+# the same function in linear time; models/components/skip_transformer.py).
+attention: masked
+# Dropout's masks: torch (nn.Dropout) or bytes (drawn as bytes, the rate quantised to 1/256: several times
+# cheaper on CPU; models/components/dropout.py).
+dropout_kind: torch
 # Append the mel's frame-to-frame differences (note attacks).
 mel_deltas: true
 n_mels: ${data.n_mels}

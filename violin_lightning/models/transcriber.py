@@ -25,6 +25,7 @@ from torchmetrics.classification import BinaryF1Score
 from violin_lightning.metrics.classes import TranscriptionMeasures
 from violin_lightning.metrics.scorer import updated
 from violin_lightning.models.audio_generator import ddp_counts, first_differences
+from violin_lightning.models.components.dropout import make_dropout
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.rolls import roll_losses, roll_probabilities
@@ -37,7 +38,9 @@ CHECKPOINT_KEY = "transcriber"
 class TranscriberModule(L.LightningModule):
     """T: log-mel -> MIDI rolls. The mel is normalised with the training split's statistics (stored in
     the checkpoint); with ``mel_deltas`` its frame-to-frame differences (onsets) are appended. An MLP
-    input projection, the shared :class:`SkipTransformer` (``attn_window``: ±frames of local attention)
+    input projection, the shared :class:`SkipTransformer` (``attn_window``: ±frames of local attention,
+    computed as a band mask or over the band alone, ``attention``; ``dropout_kind``: torch's dropout or
+    the cheaper byte masks of :mod:`.components.dropout`)
     and a linear roll head; ``thresholds`` read notes from the rolls."""
 
     def __init__(
@@ -45,7 +48,7 @@ class TranscriberModule(L.LightningModule):
         dropout: float = 0.1, attn_window: int | None = 4, n_mels: int = 128, fps: float = 60.0,
         pitch_min: int = 55, pitch_max: int = 102, mel_deltas: bool = True, onset_pos_weight: float = 5.0,
         onset_threshold: float = 0.5, frame_threshold: float = 0.5, orphan_frames: int | None = 3, lr: float = 1e-3,
-        weight_decay: float = 0.01, warmup_steps: int = 100,
+        weight_decay: float = 0.01, warmup_steps: int = 100, attention: str = "masked", dropout_kind: str = "torch",
     ) -> None:  # fmt: skip
         super().__init__()
         hp = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
@@ -54,9 +57,11 @@ class TranscriberModule(L.LightningModule):
         self.n_pitches = self.pitch_max - self.pitch_min + 1
         self.mel_normalizer = Normalizer(int(n_mels))
         d_in = int(n_mels) * (2 if mel_deltas else 1)
-        self.input_proj = nn.Sequential(nn.Linear(d_in, d_model), nn.GELU(), nn.Dropout(dropout), nn.Linear(d_model, d_model))
+        self.input_proj = nn.Sequential(nn.Linear(d_in, d_model), nn.GELU(), make_dropout(dropout, dropout_kind),
+                                        nn.Linear(d_model, d_model))  # fmt: skip
         self.transformer = SkipTransformer(d_model, n_heads, d_ff, n_enc=n_enc, n_dec=n_dec, dropout=dropout,
-                                           attn_window=attn_window)  # fmt: skip
+                                           attn_window=attn_window, attention=attention,
+                                           dropout_kind=dropout_kind)  # fmt: skip
         self.head = nn.Linear(d_model, 3 * self.n_pitches)
         with torch.no_grad():  # start at the priors: onsets and active notes are rare per pitch
             b = self.head.bias.view(3, self.n_pitches)

@@ -7,3 +7,5 @@ model:
   n_dec: 1
   dropout: 0.0
   warmup_steps: 1
+  attention: banded       # as the demo's T
+  dropout_kind: bytes

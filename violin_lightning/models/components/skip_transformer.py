@@ -6,6 +6,8 @@ Public API (stable)::
         d_model: int, n_heads: int, d_ff: int, n_enc: int = 5, n_dec: int = 4, dropout: float = 0.1,
         norm_first: bool = True, positions: str = "sinusoidal",   # "sinusoidal" | "learned" | "none"
         max_len: int = 2048, cond_dim: int | None = None, attn_window: int | None = None,
+        attention: str = "masked",                                 # "masked" | "banded"
+        dropout_kind: str = "torch",                               # "torch" | "bytes" (dropout.py)
     )
         forward(h: Tensor [B, L, d_model], cond: Tensor [B, cond_dim] | None = None,
                 key_padding_mask: Tensor [B, L] bool (True = padding) | None = None) -> Tensor [B, L, d_model]
@@ -51,7 +53,17 @@ identity-at-init property does not hold.
 positions of it (a band mask, ``|i - j| <= w``, in every block); ``None`` (the default) attends to
 the whole sequence. A reads notes from motion that is local in time (a note's pitch is where the
 finger stops the string, its onset a bow change or a finger landing), and a band keeps it from
-learning the long-range melodic context of its few training pieces instead.
+learning the long-range melodic context of its few training pieces instead. ``attention="masked"``
+(the default) computes it as a band mask over the whole sequence; ``"banded"`` computes only the
+``2w + 1`` scores of each query's band (:func:`banded_attention`): the same function up to rounding,
+in time and memory linear in the sequence length. On CPU it is much faster in training, where the
+attention dropout otherwise draws a random number for every one of the ``L x L`` scores. The two
+draw different dropout masks, so a model trained with one is not bit-identical to one trained with
+the other; A's and M's configs keep ``masked``.
+
+**Dropout.** ``dropout_kind="torch"`` (the default) is ``nn.Dropout``; ``"bytes"`` draws the masks as
+bytes (:mod:`.dropout`, the rate quantised to 1/256), several times cheaper on CPU. With
+``attention="masked"`` the attention dropout stays scaled_dot_product_attention's own.
 
 Attention uses ``torch.nn.functional.scaled_dot_product_attention`` (flash/efficient kernels on GPU).
 Padded keys (``key_padding_mask`` True) are never attended to; outputs at padded query positions are
@@ -64,9 +76,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from violin_lightning.models.components.dropout import DROPOUTS, byte_dropout, make_dropout
 from violin_lightning.models.components.embeddings import sinusoidal_positions
 
 POSITIONS = ("sinusoidal", "learned", "none")
+#: How local attention (``attn_window``) is computed: ``masked``, a band mask over the whole sequence
+#: (scaled_dot_product_attention); ``banded``, over the band's keys only (:func:`banded_attention`).
+ATTENTION = ("masked", "banded")
 
 
 def _modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
@@ -77,7 +93,9 @@ def _modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
 class MultiHeadSelfAttention(nn.Module):
     """Self-attention over ``[B, L, d]`` with a boolean key-padding mask (True = padding)."""
 
-    def __init__(self, d_model: int, n_heads: int, dropout: float = 0.0) -> None:
+    def __init__(
+        self, d_model: int, n_heads: int, dropout: float = 0.0, banded: int | None = None, dropout_kind: str = "torch"
+    ) -> None:
         super().__init__()
         if d_model % n_heads:
             raise ValueError(f"d_model ({d_model}) must be divisible by n_heads ({n_heads})")
@@ -85,11 +103,19 @@ class MultiHeadSelfAttention(nn.Module):
         self.qkv = nn.Linear(d_model, 3 * d_model)
         self.out = nn.Linear(d_model, d_model)
         self.dropout = dropout
+        #: With a window w, attention is computed over the 2w + 1 keys around each query only
+        #: (:func:`banded_attention`); None: over all keys, with ``band`` as a mask.
+        self.banded = banded
+        self.dropout_kind = dropout_kind
 
     def forward(self, x: Tensor, key_padding_mask: Tensor | None = None, band: Tensor | None = None) -> Tensor:
-        """``band [L, L]`` bool (True = may attend), or None for full attention."""
+        """``band [L, L]`` bool (True = may attend), or None for full attention (ignored when ``banded``)."""
         B, L, d = x.shape
         q, k, v = self.qkv(x).view(B, L, 3, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)
+        if self.banded is not None:
+            keep = None if key_padding_mask is None else ~key_padding_mask.to(torch.bool)
+            y = banded_attention(q, k, v, self.banded, keep, self.dropout if self.training else 0.0, self.dropout_kind)
+            return self.out(y.transpose(1, 2).reshape(B, L, d))
         attn_mask = None if band is None else band[None, None]
         if key_padding_mask is not None:
             keep = ~key_padding_mask.to(torch.bool)  # [B, L], True = attend
@@ -105,6 +131,40 @@ class MultiHeadSelfAttention(nn.Module):
         return self.out(y.transpose(1, 2).reshape(B, L, d))
 
 
+def banded_attention(q: Tensor, k: Tensor, v: Tensor, window: int, keep: Tensor | None = None,
+                     dropout_p: float = 0.0, dropout_kind: str = "torch") -> Tensor:
+    """Scaled dot-product attention of ``q, k, v [B, H, L, dh]`` in which query ``i`` attends to the keys
+    ``|i - j| <= window`` only, computed over those ``2 window + 1`` keys (time and memory linear in
+    ``L``) instead of as a band mask over all ``L`` (quadratic, and on CPU the attention dropout's random
+    numbers over ``[B, H, L, L]`` cost more than the attention itself). ``keep [B, L]`` (True = a real
+    key) follows the dense path's rules: padded keys are never attended to, a sequence that is all
+    padding attends to every key in its band, and a query whose band holds only padding attends to its
+    own position. Equal to ``scaled_dot_product_attention`` with that mask up to rounding (tested).
+    ``dropout_kind``: the attention dropout's, torch's or :func:`~.dropout.byte_dropout`."""
+    B, H, L, dh = q.shape
+    w = int(window)
+    n = 2 * w + 1
+    # key j = i - w + m at band place m; the padded keys and values shifted by m are contiguous slices
+    # (faster than an unfold's strided views, forward and backward)
+    kp, vp = F.pad(k, (0, 0, w, w)), F.pad(v, (0, 0, w, w))
+    scores = torch.stack([(q * kp[:, :, m : m + L]).sum(-1) for m in range(n)], -1) * dh**-0.5  # [B, H, L, n]
+    j = torch.arange(L, device=q.device)[:, None] + torch.arange(-w, w + 1, device=q.device)[None, :]
+    allowed = ((j >= 0) & (j < L))[None, None]  # [1, 1, L, n]
+    if keep is not None:
+        keep = keep | ~keep.any(dim=1, keepdim=True)
+        kpad = F.pad(keep, (w, w), value=False)
+        near = torch.stack([kpad[:, m : m + L] for m in range(n)], -1)  # [B, L, n]
+        allowed = allowed & near[:, None]
+        allowed = allowed | (torch.arange(n, device=q.device) == w)  # own position
+    p = scores.masked_fill(~allowed, float("-inf")).softmax(-1)
+    if dropout_p > 0:
+        p = byte_dropout(p, dropout_p) if dropout_kind == "bytes" else F.dropout(p, dropout_p)
+    out = p[..., 0:1] * vp[:, :, 0:L]
+    for m in range(1, n):
+        out = out + p[..., m : m + 1] * vp[:, :, m : m + L]
+    return out
+
+
 class SkipBlock(nn.Module):
     """One transformer block (self-attention + feed-forward), optionally adaLN-Zero conditioned."""
 
@@ -116,6 +176,8 @@ class SkipBlock(nn.Module):
         dropout: float = 0.1,
         norm_first: bool = True,
         cond_dim: int | None = None,
+        banded: int | None = None,
+        dropout_kind: str = "torch",
     ) -> None:
         super().__init__()
         self.norm_first = norm_first
@@ -123,12 +185,12 @@ class SkipBlock(nn.Module):
         affine = cond_dim is None
         self.norm1 = nn.LayerNorm(d_model, elementwise_affine=affine)
         self.norm2 = nn.LayerNorm(d_model, elementwise_affine=affine)
-        self.attn = MultiHeadSelfAttention(d_model, n_heads, dropout)
+        self.attn = MultiHeadSelfAttention(d_model, n_heads, dropout, banded, dropout_kind)
         self.ff = nn.Sequential(
-            nn.Linear(d_model, d_ff), nn.GELU(), nn.Dropout(dropout), nn.Linear(d_ff, d_model)
+            nn.Linear(d_model, d_ff), nn.GELU(), make_dropout(dropout, dropout_kind), nn.Linear(d_ff, d_model)
         )
-        self.drop1 = nn.Dropout(dropout)
-        self.drop2 = nn.Dropout(dropout)
+        self.drop1 = make_dropout(dropout, dropout_kind)
+        self.drop2 = make_dropout(dropout, dropout_kind)
         if cond_dim is not None:
             self.ada = nn.Sequential(nn.SiLU(), nn.Linear(cond_dim, 6 * d_model))
             nn.init.zeros_(self.ada[1].weight)
@@ -177,11 +239,21 @@ class SkipTransformer(nn.Module):
         max_len: int = 2048,
         cond_dim: int | None = None,
         attn_window: int | None = None,
+        attention: str = "masked",
+        dropout_kind: str = "torch",
     ) -> None:
         super().__init__()
         if attn_window is not None and int(attn_window) < 0:
             raise ValueError(f"attn_window must be >= 0 or None, got {attn_window}")
+        if attention not in ATTENTION:
+            raise ValueError(f"attention must be one of {ATTENTION}, got {attention!r}")
+        if attention == "banded" and attn_window is None:
+            raise ValueError("attention='banded' needs an attn_window (the band's half-width)")
         self.attn_window = None if attn_window is None else int(attn_window)
+        self.attention = attention
+        if dropout_kind not in DROPOUTS:
+            raise ValueError(f"dropout_kind must be one of {DROPOUTS}, got {dropout_kind!r}")
+        banded = self.attn_window if attention == "banded" else None
         if positions not in POSITIONS:
             raise ValueError(f"positions must be one of {POSITIONS}, got {positions!r}")
         if n_enc < 1 or n_dec < 0 or n_dec > n_enc:
@@ -195,7 +267,7 @@ class SkipTransformer(nn.Module):
         self.norm_first = norm_first
 
         def block() -> SkipBlock:
-            return SkipBlock(d_model, n_heads, d_ff, dropout, norm_first, cond_dim)
+            return SkipBlock(d_model, n_heads, d_ff, dropout, norm_first, cond_dim, banded, dropout_kind)
 
         self.encoder = nn.ModuleList([block() for _ in range(n_enc)])
         self.decoder = nn.ModuleList([block() for _ in range(n_dec)])
@@ -204,7 +276,7 @@ class SkipTransformer(nn.Module):
         self.skip_sources: tuple[int, ...] = tuple(n_dec - 1 - i for i in range(n_dec))
         if positions == "learned":
             self.pos = nn.Parameter(torch.randn(max_len, d_model) * 0.02)
-        self.input_dropout = nn.Dropout(dropout)
+        self.input_dropout = make_dropout(dropout, dropout_kind)
         self.final_norm: nn.LayerNorm | None = None
         if norm_first:
             self.final_norm = nn.LayerNorm(d_model, elementwise_affine=cond_dim is None)
@@ -236,7 +308,7 @@ class SkipTransformer(nn.Module):
             h = h + self.pos[:L].to(h.dtype)
         h = self.input_dropout(h)
         band = None
-        if self.attn_window is not None:
+        if self.attn_window is not None and self.attention == "masked":
             pos = torch.arange(L, device=h.device)
             band = (pos[:, None] - pos[None, :]).abs() <= self.attn_window
 
