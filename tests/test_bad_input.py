@@ -39,6 +39,7 @@ class Case:
 
 
 HYDRA = {"violin-train-a": ("train_a", validate.check_train), "violin-train-m": ("train_m", validate.check_train),
+         "violin-train-t": ("train_t", validate.check_train),
          "violin-evaluate": ("evaluate", validate.check_evaluate), "violin-generate": ("generate", validate.check_generate),
          "violin-transcribe": ("transcribe", validate.check_transcribe)}  # fmt: skip
 GEN = ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}/gen", "guide=none")
@@ -70,6 +71,11 @@ CASES: list[Case] = [
     Case("violin-train-m", ("model.compute_ard=true", "model.a_checkpoint={m_ckpt}"), "an M checkpoint given as A", "is an M (motion generator) checkpoint, not an A checkpoint"),
     Case("violin-train-m", ("ckpt_path={crafted}",), "a crafted resume checkpoint", "was refused"),
     Case("violin-train-m", ("model.val_sampler_steps=0",), "no validation sampling steps", "model.val_sampler_steps must be >= 1, got 0"),
+    Case("violin-train-t", ("model.attention=sparse",), "an unknown way to compute the attention", "model.attention must be one of masked, banded; got 'sparse'"),
+    Case("violin-train-t", ("model.dropout_kind=fast",), "an unknown dropout", "model.dropout_kind must be one of torch, bytes; got 'fast'"),
+    Case("violin-train-t", ("model.attention=banded", "model.attn_window=null"), "banded attention without a band", "model.attention=banded needs model.attn_window"),
+    Case("violin-train-t", ("data.renderings=-1",), "a negative number of renderings", "data.renderings must be >= 0, got -1"),
+    Case("violin-train-t", ("data.plain_share=1.5",), "a share of the takes' own audio above 1", "data.plain_share must be <= 1, got 1.5"),
     # evaluate
     Case("violin-evaluate", (*EVAL, "n_windows=-1"), "a negative window count", "n_windows must be >= 1, got -1"),
     Case("violin-evaluate", (*EVAL, "steps=0"), "no sampling steps", "steps must be >= 1, got 0"),

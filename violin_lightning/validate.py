@@ -132,8 +132,13 @@ def check_model(model: DictConfig, task: str) -> None:
         _number("model.lambda_ard", model.lambda_ard, low=0)  # "model.lambda_ard must be >= 0"
         _number("model.val_sampler_steps", model.get("val_sampler_steps", 50), integer=True, low=1,
                 high=model.timesteps)  # fmt: skip
-    if task == "a":
+    if task in ("a", "t"):
         _number("model.attn_window", model.get("attn_window"), integer=True, low=0, allow_none=True)
+        # the trunk's options (models/components/skip_transformer.py, dropout.py), named as the config names them
+        _choice("model.attention", model.get("attention", "masked"), ("masked", "banded"))
+        _choice("model.dropout_kind", model.get("dropout_kind", "torch"), ("torch", "bytes"))
+        if model.get("attention", "masked") == "banded" and model.get("attn_window") is None:
+            raise InputError("model.attention=banded needs model.attn_window (the band's half-width in frames)")
 
 
 def check_train(cfg: DictConfig) -> None:

@@ -9,6 +9,10 @@ dropout: 0.1
 positions: sinusoidal
 # Local attention: each frame attends to the frames within this many of it (null: the whole window).
 attn_window: null
+# How the local attention is computed, masked (a band mask) or banded (the band's keys only), and how
+# dropout masks are drawn, torch or bytes (the rate quantised to 1/256): models/components/skip_transformer.py.
+attention: masked
+dropout_kind: torch
 # Append each left fingertip's coordinates along and across every string (semitones, metres).
 string_features: false
 # Add gated kernels at the candidate pitches (each fingertip's stop on each string, the open strings)

@@ -56,6 +56,7 @@ from violin_lightning import skeleton
 from violin_lightning.metrics.classes import TranscriptionMeasures
 from violin_lightning.metrics.scorer import updated
 from violin_lightning.models.components.compute import compile_trunk
+from violin_lightning.models.components.dropout import make_dropout
 from violin_lightning.models.components.hparams import optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
@@ -79,7 +80,7 @@ VELOCITY_STD_FLOOR = 1e-3
 #: The type of each of A's hyperparameters (:func:`plain_hparams`), in the order of its arguments.
 _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
-    max_len=int, attn_window=optional(int), pitch_min=int, pitch_max=int, fps=float, input_rows=list,
+    max_len=int, attn_window=optional(int), attention=str, dropout_kind=str, pitch_min=int, pitch_max=int, fps=float, input_rows=list,
     use_velocity_features=bool, string_features=bool, pitch_candidates=bool, candidate_sigma=float,
     gate_velocity=bool, onset_weight=float, frame_weight=float, midi_velocity_weight=float,
     onset_pos_weight=float, onset_threshold=float, frame_threshold=float, lr=float, weight_decay=float,
@@ -161,6 +162,8 @@ class AudioGeneratorModule(L.LightningModule):
             "none"; ``max_len`` bounds the window length in frames for learned positions.
         attn_window: local attention, each frame attends to the frames within this many frames of
             it (None: the whole window); see :class:`SkipTransformer`.
+        attention, dropout_kind: how the local attention is computed (``masked`` or ``banded``) and
+            how dropout masks are drawn (``torch`` or ``bytes``); see :class:`SkipTransformer`.
         pitch_min, pitch_max: MIDI pitch range of the rolls, inclusive (P = pitch_max - pitch_min + 1).
         fps: motion frame rate (frames/s) the rolls are rasterised at.
         input_rows: rows of the 77-row model tensor A reads (default :data:`skeleton.A_INPUT_ROWS`).
@@ -198,6 +201,8 @@ class AudioGeneratorModule(L.LightningModule):
         positions: str = "sinusoidal",
         max_len: int = 2048,
         attn_window: int | None = None,
+        attention: str = "masked",
+        dropout_kind: str = "torch",
         pitch_min: int = 55,
         pitch_max: int = 102,
         fps: float = 60.0,
@@ -268,11 +273,13 @@ class AudioGeneratorModule(L.LightningModule):
         """The input projection (Linear -> GELU -> Linear), the trunk, the roll head (at the priors) and the candidate gates (in this
         order: seeded initialisation and the ``state_dict`` keys depend on it)."""
         d = hp["d_model"]
-        self.input_proj = nn.Sequential(nn.Linear(d_in, d), nn.GELU(), nn.Dropout(hp["dropout"]), nn.Linear(d, d))
+        drop = make_dropout(hp["dropout"], hp["dropout_kind"])
+        self.input_proj = nn.Sequential(nn.Linear(d_in, d), nn.GELU(), drop, nn.Linear(d, d))
         self.transformer = SkipTransformer(
             d, hp["n_heads"], hp["d_ff"], n_enc=hp["n_enc"], n_dec=hp["n_dec"], dropout=hp["dropout"],
             norm_first=hp["norm_first"], positions=hp["positions"], max_len=hp["max_len"], cond_dim=None,
-            attn_window=hp["attn_window"],
+            attn_window=hp["attn_window"], attention=hp["attention"],
+            dropout_kind=hp["dropout_kind"],
         )  # fmt: skip
         self.head = nn.Linear(d, 3 * self.n_pitches)
         with torch.no_grad():

@@ -9,6 +9,8 @@
 # That A still read 85-89 % of unseen frames' pitch (errors ±1 semitone): it learned pitch bin by
 # bin. The pitch candidates (gated kernels at each fingertip's stop on each string) leave it only
 # the choice of fingertip and string: validation note F1 0.898 after 800 steps (0.887 after 600).
+# The band is computed over its keys alone and the dropout masks are drawn as bytes (attention: banded,
+# dropout_kind: bytes): the same network in about half the step time on 2 CPU cores (docs/benchmarks.md).
 model:
   d_model: 64
   n_heads: 4
@@ -19,6 +21,8 @@ model:
   lr: 2.0e-3
   warmup_steps: 100
   attn_window: 1
+  attention: banded
+  dropout_kind: bytes
   string_features: true
   pitch_candidates: true
 trainer:
