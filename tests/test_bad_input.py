@@ -70,6 +70,9 @@ CASES: list[Case] = [
     Case("violin-train-m", ("model.compute_ard=true", "model.a_checkpoint={tmp}/none.ckpt"), "an A that does not exist", "does not exist; train A first"),
     Case("violin-train-m", ("model.compute_ard=true", "model.a_checkpoint={m_ckpt}"), "an M checkpoint given as A", "is an M (motion generator) checkpoint, not an A checkpoint"),
     Case("violin-train-m", ("ckpt_path={crafted}",), "a crafted resume checkpoint", "was refused"),
+    Case("violin-train-m", ("ckpt_path={a_ckpt}",), "an A checkpoint to resume M from", "is an A (audio generator) checkpoint; violin-train-m resumes an M checkpoint"),
+    Case("violin-train-a", ("test=maybe",), "a flag that is not a boolean", "test must be true or false, got 'maybe'"),
+    Case("violin-train-a", ("trainer.devices=3",), "a global batch that 3 processes cannot share", "trainer.devices=3 x trainer.num_nodes=1 x trainer.accumulate_grad_batches=1 = 3 does not divide it"),
     Case("violin-train-m", ("model.val_sampler_steps=0",), "no validation sampling steps", "model.val_sampler_steps must be >= 1, got 0"),
     Case("violin-train-t", ("model.attention=sparse",), "an unknown way to compute the attention", "model.attention must be one of masked, banded; got 'sparse'"),
     Case("violin-train-t", ("model.dropout_kind=fast",), "an unknown dropout", "model.dropout_kind must be one of torch, bytes; got 'fast'"),
@@ -84,6 +87,7 @@ CASES: list[Case] = [
     Case("violin-evaluate", (*EVAL, "sampler=ddpm", "steps=5000"), "more DDPM steps than M's timesteps", "was trained with; sampler=ddpm respaces them to steps (steps=40: the full chain)"),
     Case("violin-evaluate", (*EVAL, "sampler=foo"), "an unknown sampler", "sampler must be one of ddim, ddpm; got 'foo'"),
     Case("violin-evaluate", (*EVAL, "eta=-1"), "a negative eta", "eta must be >= 0, got -1"),
+    Case("violin-evaluate", (*EVAL, "eta=2"), "an eta above DDPM's variance", "eta must be <= 1, got 2"),
     Case("violin-evaluate", (*EVAL, "smooth=-1"), "a negative post-filter width", "smooth must be >= 0, got -1"),
     Case("violin-evaluate", (*EVAL, "seeds=[]"), "no seeds", "seeds must hold at least one seed"),
     Case("violin-evaluate", (*EVAL, "device=foo"), "an unknown device", "device: device 'foo' is not a device name"),
@@ -95,6 +99,7 @@ CASES: list[Case] = [
     Case("violin-evaluate", ("ckpt={m_ckpt}", "judge_a_ckpt={crafted}"), "a crafted judge checkpoint", "was refused"),
     Case("violin-evaluate", ("ckpt={m_ckpt}", "a_ckpt={a_ckpt}"), "an M trained on other data (16 mel bins, the data 128)", "was trained with n_mels=16 but the data has n_mels=128"),
     Case("violin-evaluate", ("ckpt={m_ckpt}", "data.window=24", "data.n_mels=16"), "no A for the ARD column", "the ARD column needs A"),
+    Case("violin-evaluate", (*EVAL, "steps=10", "data.data_dir={tmp}/typo"), "a mistyped data folder", "holds no takes; evaluation never synthesises data"),
     # generate
     Case("violin-generate", ("ckpt={m_ckpt}",), "no audio file", "audio=... is required"),
     Case("violin-generate", ("audio={tmp}/missing.wav", "ckpt={m_ckpt}"), "an audio file that does not exist", "audio: audio file"),
@@ -107,6 +112,12 @@ CASES: list[Case] = [
     Case("violin-generate", (*GEN, "steps=5000"), "more DDIM steps than M's timesteps", "steps=5000 is outside 1..40, the diffusion timesteps M checkpoint"),
     Case("violin-generate", (*GEN, "sampler=ddpm", "steps=41"), "more DDPM steps than M's timesteps", "was trained with; sampler=ddpm respaces them to steps (steps=40: the full chain)"),
     Case("violin-generate", (*GEN, "eta=-3"), "a negative eta", "eta must be >= 0, got -3"),
+    Case("violin-generate", (*GEN, "eta=2"), "an eta above DDPM's variance", "eta must be <= 1, got 2"),
+    Case("violin-generate", (*GEN, "video=maybe"), "a flag that is not a boolean", "video must be true or false, got 'maybe'"),
+    Case("violin-generate", (*GEN, "overwrite=please"), "an overwrite that is not a boolean", "overwrite must be true or false, got 'please'"),
+    Case("violin-generate", (*GEN, "device=mps"), "a device this machine lacks (MPS)", "Apple's MPS is not available"),
+    Case("violin-generate", (*GEN, "window=100000"), "a window longer than M was trained on", "window=100000 is longer than the 24 frames M checkpoint"),
+    Case("violin-generate", ("audio={low_rate}", *GEN[1:]), "audio sampled at 8 kHz", "is sampled at 8000 Hz; at least 16000 Hz is needed"),
     Case("violin-generate", (*GEN, "camera=foo"), "an unknown camera", "camera must be one of"),
     Case("violin-generate", (*GEN, "mode=foo"), "an unknown long-form mode", "mode must be one of autoregressive, inpaint"),
     Case("violin-generate", (*GEN, "overlap=0.7"), "an overlap over half a window", "overlap must be <= 0.5, got 0.7"),
@@ -123,6 +134,8 @@ CASES: list[Case] = [
     Case("violin-generate", (*GEN, "a_ckpt={crafted}"), "a crafted A checkpoint", "was refused"),
     Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={file}/sub", "guide=none"), "an output folder under a file", "cannot be created"),
     Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}", "guide=none"), "an output folder that is not empty", "exists and is not empty"),
+    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out={tmp}", "guide=none", "overwrite=true"), "overwrite=true on the folder that holds the audio", "overwrite=true would replace"),
+    Case("violin-generate", ("audio={audio}", "ckpt={m_ckpt}", "out=", "guide=none", "overwrite=true"), "an empty output folder name", "out must name the output folder, got ''"),
     # transcribe
     Case("violin-transcribe", (), "no audio file", "audio=... is required"),
     Case("violin-transcribe", ("audio={tmp}/missing.wav", *TRX[1:]), "an audio file that does not exist", "audio: audio file"),
@@ -132,6 +145,10 @@ CASES: list[Case] = [
     Case("violin-transcribe", ("audio={audio}", "out={tmp}/notes.mid", "t_ckpt={m_ckpt}"), "an M checkpoint given as T", "is an M (motion generator) checkpoint, not a T checkpoint"),
     Case("violin-transcribe", ("audio={audio}", "out={tmp}/notes.mid", "t_ckpt={crafted}"), "a crafted T checkpoint", "was refused"),
     Case("violin-transcribe", (*TRX, "window=0"), "an empty window", "window must be >= 1, got 0"),
+    Case("violin-transcribe", (*TRX, "window=100000"), "a window longer than T was trained on", "window=100000 is longer than the"),
+    Case("violin-transcribe", (*TRX, "overwrite=please"), "an overwrite that is not a boolean", "overwrite must be true or false, got 'please'"),
+    Case("violin-transcribe", ("audio={audio}", "t_ckpt={t_ckpt}", "out="), "an empty output file name", "out must name the output MIDI file, got ''"),
+    Case("violin-transcribe", ("audio={low_rate}", *TRX[1:]), "audio sampled at 8 kHz", "is sampled at 8000 Hz; at least 16000 Hz is needed"),
     Case("violin-transcribe", (*TRX[:2], "source=tracker", "fps=0"), "a zero tracker frame rate", "fps must be > 0, got 0"),
     Case("violin-transcribe", ("audio={audio}", "t_ckpt={t_ckpt}", "out={tmp}/notes.wav"), "an output that is not a MIDI file", "must end in .mid or .midi"),
     Case("violin-transcribe", ("audio={audio}", "t_ckpt={t_ckpt}", "out={tmp}"), "an output that is a folder", "is a folder; name the MIDI file to write"),
@@ -144,6 +161,11 @@ CASES: list[Case] = [
     Case("violin-prepare", ("--data-dir", "{tmp}/missing"), "a data folder that does not exist", "does not exist or is not a folder"),
     Case("violin-prepare", ("--data-dir", "{tmp}", "--val-fraction", "0.6", "--test-fraction", "0.5"), "split fractions that leave no training data", "must be < 1"),
     Case("violin-prepare", ("--data-dir", "{tmp}/partial"), "a take folder without meta.json", "has motion.npz but no meta.json"),
+    Case("violin-prepare", ("--data-dir", "{tmp}", "--n-mels", "5000"), "more mel bands than the spectrum resolves", "--n-mels 5000: "),
+    # import
+    Case("violin-import", ("{recording}", "--out", "{file}"), "an output folder that is a file", "--out: "),
+    Case("violin-import", ("{recording}", "--out", "{tmp}/imported", "--max-gap-frames", "-1"), "a negative gap length", "--max-gap-frames must be >= 0, got -1"),
+    Case("violin-import", ("{recording}", "--out", "{tmp}/imported", "--fps", "0"), "a zero frame rate", "--fps must be >= 1, got 0"),
     # synth
     Case("violin-synth", ("{tmp}/synth", "--pieces", "0"), "no pieces", "--pieces must be >= 1, got 0"),
     Case("violin-synth", ("{tmp}/synth", "--fps", "0"), "a zero frame rate", "--fps must be >= 1, got 0"),
@@ -173,9 +195,12 @@ def env(tmp_path_factory, m_ckpt, a_ckpt, t_ckpt):  # noqa: F811 - the imported 
     np.savez(tmp / "partial" / "motion.npz", joints=np.zeros((2, 73, 3)))
     audio = write_audio(tmp / "in.wav", 0.5)
     short = write_audio(tmp / "short.wav", 0.05)
+    low_rate = write_audio(tmp / "low_rate.wav", 0.5, sr=8000)
     (tmp / "exists.mid").write_bytes(b"")
+    (tmp / "take.trc").write_text("")  # a recording by its name: the options are refused before it is read
     return {"tmp": tmp, "marker": marker, "crafted": crafted, "m_ckpt": m_ckpt, "a_ckpt": a_ckpt, "t_ckpt": t_ckpt,
-            "audio": audio, "short": short, "midi": tmp / "exists.mid", "file": tmp / "not_audio.txt"}  # fmt: skip
+            "audio": audio, "short": short, "low_rate": low_rate, "midi": tmp / "exists.mid",
+            "file": tmp / "not_audio.txt", "recording": tmp / "take.trc"}  # fmt: skip
 
 
 def _fill(args: tuple[str, ...], env: dict) -> list[str]:
@@ -195,6 +220,10 @@ def _run_in_process(case: Case, env: dict) -> str:
             _run_after_checks(case.command, cfg)
         elif case.command == "violin-prepare":
             from violin_lightning.data.cache import main
+
+            _argparse_exit(main(args))
+        elif case.command == "violin-import":
+            from violin_lightning.data.importers.cli import main
 
             _argparse_exit(main(args))
         else:
@@ -225,7 +254,8 @@ def _run_after_checks(command: str, cfg) -> None:
 
 
 @pytest.mark.parametrize("case", CASES, ids=[f"{c.command[7:]}: {c.what}" for c in CASES])
-def test_bad_input_is_refused_with_one_clear_message(case, env, capsys):
+def test_bad_input_is_refused_with_one_clear_message(case, env, capsys, monkeypatch):
+    monkeypatch.setattr(torch.backends.mps, "is_available", lambda: False)  # the MPS row, on a Mac too
     before = sorted(p.name for p in env["tmp"].iterdir())
     msg = _run_in_process(case, env)
     if msg in ("2", "1"):  # an argparse command: the message is on stderr
@@ -318,6 +348,28 @@ def test_console_scripts_print_one_line_and_exit_2(command, args, expect, tmp_pa
     assert list(tmp_path.iterdir()) == []
 
 
+def test_training_on_a_take_the_cache_cannot_prepare_is_one_line_and_leaves_no_run(tmp_path):
+    """A corrupt motion.npz in recorded takes: violin-prepare's one line naming the take, exit 2, and the
+    run folder (which holds no checkpoint yet) removed."""
+    import json
+
+    take = tmp_path / "takes" / "p0_piece"
+    take.mkdir(parents=True)
+    (take / "motion.npz").write_bytes(b"not a zip file")
+    write_audio(take / "audio.wav", 1.0, sr=24000, stereo=False)
+    (take / "score.mid").write_bytes(b"")
+    (take / "meta.json").write_text(json.dumps({"performer": "p0", "piece": "piece", "fps": 30, "sample_rate": 24000}))
+    out = _script("violin-train-a", ["experiment=smoke", f"paths.root_dir={tmp_path}", "data=takes",
+                                     f"data.data_dir={tmp_path / 'takes'}"], tmp_path)  # fmt: skip
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("violin-train-a: error: ")]
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert "Traceback" not in out.stderr and len(errors) == 1 and lines[-1] == errors[0], out.stderr[-2000:]
+    assert "p0_piece" in errors[0] and "the run folder" in errors[0] and "was removed" in errors[0], errors
+    runs = tmp_path / "runs"
+    assert not runs.exists() or not any(p for p in runs.rglob("*") if p.is_file() and p.suffix != ".log"), list(runs.rglob("*"))
+
+
 def test_unusual_but_valid_audio_works_with_a_warning(m_ckpt, tmp_path, monkeypatch):  # noqa: F811
     """8-bit, 96 kHz stereo and silent audio generate motion; the user hears of what is unusual. A
     WAV whose header claims more samples than it holds is read with a warning that says so."""
@@ -343,6 +395,77 @@ def test_unusual_but_valid_audio_works_with_a_warning(m_ckpt, tmp_path, monkeypa
         generate.generate(long, m_ckpt, tmp_path / "out-truncated", steps=2, video=False, progress=False)
 
 
+def test_recordings_outside_the_trained_ranges_are_fixed_or_reported_with_a_warning():
+    """check_recording: anti-phase stereo is read from one channel, a DC offset is removed, a level
+    beyond the trained ones is scaled to -6 dBFS, clipping is reported; audio inside the ranges is the
+    same array, with no warning."""
+    import warnings
+
+    from violin_lightning.data.features import REFERENCE_PEAK, check_recording
+
+    sr = 24000
+    t = np.arange(sr) / sr
+    y = (0.3 * np.sin(2 * np.pi * 440 * t)).astype(np.float32)
+    for fine in (y, np.stack([y, 0.5 * y], 1), (0.05 * y).astype(np.float32)):  # 0.05 x: -36.5 dBFS, still trained
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert check_recording(fine, sr, "f.wav") is fine
+    with pytest.warns(UserWarning, match="channels cancel when mixed to mono") as w:
+        out = check_recording(np.stack([y, -y], 1), sr, "f.wav")
+    assert len(w) == 1 and out.shape == y.shape and np.array_equal(out, y)
+    with pytest.warns(UserWarning, match=r"a DC offset of \+0\.300 .*removed"):
+        out = check_recording(y + 0.3, sr, "f.wav")
+    assert abs(float(out.mean())) < 1e-6 and np.allclose(out, y, atol=1e-6)
+    with pytest.warns(UserWarning, match=r"peak is \+43\.5 dBFS, above full scale; scaled to -6 dBFS") as w:
+        out = check_recording(500 * y, sr, "f.wav")
+    assert len(w) == 1  # a float file beyond full scale is hot, not clipped
+    assert float(np.abs(out).max()) == pytest.approx(REFERENCE_PEAK, rel=1e-6)
+    with pytest.warns(UserWarning, match="under the quietest level T trained on"):
+        out = check_recording((1e-3 * y).astype(np.float32), sr, "f.wav")  # -70 dBFS
+    assert float(np.abs(out).max()) == pytest.approx(REFERENCE_PEAK, rel=1e-6)
+    with pytest.warns(UserWarning, match=r"% of its samples sit flat at full scale \(clipped\)"):
+        check_recording(np.clip(8 * y, -1, 1), sr, "f.wav")
+    with pytest.raises(InputError, match="f.wav is sampled at 11025 Hz; at least 16000 Hz"):
+        check_recording(y, 11025, "f.wav")
+
+
+def test_a_guide_midi_that_does_not_fit_the_audio_is_a_warning(tmp_path):
+    """A MIDI file of another (longer) piece: the notes past the audio's end are dropped, and the user
+    is told how many, not only in the repairs of the guide."""
+    import pretty_midi
+
+    from violin_lightning.models.guidance import guide_for_audio
+
+    pm = pretty_midi.PrettyMIDI()
+    inst = pretty_midi.Instrument(program=40)
+    inst.notes = [pretty_midi.Note(80, 67 + i % 5, 0.5 * i, 0.5 * i + 0.4) for i in range(40)]  # 20 s of notes
+    pm.instruments.append(inst)
+    pm.write(str(tmp_path / "other.mid"))
+    with pytest.warns(UserWarning, match=r"only \d+ of its 40 notes can be played over the audio's 4\.0 s"):
+        guide, notes, _ = guide_for_audio("midi", None, 24000, None, 30.0, None, midi=tmp_path / "other.mid", n_frames=120)
+    assert 0 < len(notes) < 10
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the same file over audio as long as it: no warning
+        guide_for_audio("midi", None, 24000, None, 30.0, None, midi=tmp_path / "other.mid", n_frames=30 * 21)
+
+
+def test_a_reading_that_does_not_match_the_audio_is_named():
+    """Ten plucked notes: 10 read is fine, 52 (what T read from 8 kHz audio) or none is named; silence
+    read as silence is fine."""
+    from violin_lightning.models.guidance import reading_mismatch
+
+    sr = 24000
+    t = np.arange(sr // 2) / sr
+    pluck = np.sin(2 * np.pi * 440 * t) * np.exp(-t / 0.08)
+    y = np.concatenate([np.concatenate([pluck, np.zeros(sr // 4)]) for _ in range(10)]).astype(np.float32) * 0.3
+    assert reading_mismatch(10, y, sr) is None
+    assert "52 notes were read where the audio has" in reading_mismatch(52, y, sr)
+    assert "no note was read from audio that sounds" in reading_mismatch(0, y, sr)
+    assert reading_mismatch(0, np.zeros(sr, np.float32), sr) is None
+
+
 def render_table() -> str:
     """``docs/bad_input.md``: the matrix as a table (command, input, message)."""
     rows = [f"| `{c.command}` | {c.what} | `{' '.join(c.args)}` | {c.expect} |" for c in CASES]
@@ -358,6 +481,24 @@ def render_table() -> str:
         "| command | input | arguments | message (a part of it) |",
         "|---|---|---|---|",
         *rows,
+        "",
+        "## Recordings that are read, with a warning",
+        "",
+        "`violin-generate` and `violin-transcribe` pass a recording through",
+        "`violin_lightning.data.features.check_recording` before T or M hears it. Below 16 kHz it is refused (the",
+        "row above); inside the ranges the randomised renderings cover (`data/randomise.py`) it is left as it is;",
+        "outside them it is brought back, and each change is one warning line",
+        "(`test_recordings_outside_the_trained_ranges_are_fixed_or_reported_with_a_warning`); what the",
+        "transcription and a guide MIDI are checked against comes after:",
+        "",
+        "| the recording | what is done |",
+        "|---|---|",
+        "| a stereo pair in anti-phase (the mono mix under a tenth of the channels' RMS) | its louder channel is read alone |",
+        "| a DC offset beyond ±0.04 (twice the randomiser's) | removed |",
+        "| a peak above full scale (a float file), or under -42 dBFS (6 dB under the quietest rendering) | scaled to a peak of -6 dBFS |",
+        "| clipping: runs of 3 or more samples flat at a full-scale peak, on more than 0.1 % of the samples | reported (it cannot be undone) |",
+        "| T's or the tracker's reading: no note from audio that sounds, or over 3 times (under a third) the audio's onsets, with 10 notes of slack | named (`test_a_reading_that_does_not_match_the_audio_is_named`) |",
+        "| a guide MIDI of which under 90 % of the notes can be played over the audio | named, with the count (`test_a_guide_midi_that_does_not_fit_the_audio_is_a_warning`) |",
         "",
     ])  # fmt: skip
 

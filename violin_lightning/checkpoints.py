@@ -65,6 +65,12 @@ def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
         raise CheckpointError(f"device {device!r} is not a device name (auto, cpu, cuda, cuda:1, ...)") from err
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise CheckpointError(f"device {device!r} was asked for but CUDA is not available")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise CheckpointError(f"device {device!r} was asked for but this machine has {torch.cuda.device_count()} CUDA device(s)")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise CheckpointError(f"device {device!r} was asked for but Apple's MPS is not available on this machine")
+    if dev.type not in ("cpu", "cuda", "mps"):
+        raise CheckpointError(f"device {device!r} is not supported (auto, cpu, cuda, cuda:1, mps)")
     return dev
 
 
@@ -293,9 +299,14 @@ def _stored_data_settings(model, kind: str, window: int | None, hint: str = "") 
         if theirs is not None and abs(float(theirs) - float(hp[k])) > 1e-6:
             raise CheckpointError(f"{kind} checkpoint {where}: {kind} has {k}={hp[k]} but its data settings have {theirs}")
     feats = {k: found.get(k, cache.DEFAULT_FEATURES[k]) for k in ("sample_rate", "n_fft", "fmin", "fmax")}
-    win = int(window) if window else int(found.get("window") or 480)
+    trained = int(found.get("window") or 480)
+    win = int(window) if window else trained
     if win < 1:
         raise CheckpointError(f"window must be >= 1 frame, got {win}")
+    if win > trained:
+        # attention over a window costs its square, and the model has never seen a longer one
+        raise CheckpointError(f"window={win} is longer than the {trained} frames {kind} checkpoint {where} was trained on "
+                              f"(from {source}); long audio is read window by window, so leave window unset or at most {trained}")  # fmt: skip
     return feats, win, source
 
 

@@ -158,6 +158,9 @@ def _test_data(cfg: DictConfig, loaded: dict, trainer=None):
     from torch.utils.data import Subset
 
     dm = hydra.utils.instantiate(cfg.data)
+    if not dm.has_takes():  # evaluation scores the data it is given and never synthesises any
+        raise InputError(f"data.data_dir: {dm.data_dir} holds no takes; evaluation never synthesises data: point "
+                         "data.data_dir at the takes M was trained on (make data, or the training run's data folder)")  # fmt: skip
     dm.prepare_data()
     dm.setup("test")
     for m in loaded.values():

@@ -22,7 +22,7 @@ from violin_lightning.models.guidance import guide_for_audio, snap_to_guide
 from violin_lightning.models.longform import SamplerSettings, generate_long, notes_from_motion_long
 from violin_lightning.models.rigid import fit_skeleton
 from violin_lightning.models.smoothing import smooth_motion
-from violin_lightning.utils import atomic_output_dir
+from violin_lightning.utils import atomic_output_dir, check_output_dir
 
 #: Peak amplitude below which the input counts as silent.
 SILENCE_PEAK = 1e-4
@@ -67,6 +67,7 @@ def generate(
     validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed,
                                     guide, guide_mode, guide_rows, skeleton, blend, smooth, inpaint_join)  # fmt: skip
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
+    check_output_dir(out_dir, overwrite)
     t0 = time.perf_counter()
     audio, sr, m, spec, (a, how), t = _load_inputs(audio_path, ckpt, device, window, guide_mode, a_ckpt, guide, t_ckpt, performer)
     timings["load"] = time.perf_counter() - t0
@@ -126,9 +127,10 @@ def _load_inputs(audio_path: Path, ckpt: Path, device: str, window, guide_mode: 
     """``(audio, sr, M, data spec, (A, how A was found), T)``: the audio file, the M checkpoint with
     its data settings, the A that replays the motion and, for ``guide="t"``, the transcriber; a window,
     guide mode or performer that M does not have is an :class:`InputError`."""
-    from violin_lightning.data.features import read_audio
+    from violin_lightning.data.features import check_recording, read_audio
 
     audio, sr = read_audio(audio_path)
+    audio = check_recording(audio, sr, f"audio file {audio_path}")
     m = checkpoints.load_m(ckpt, checkpoints.resolve_device(device))
     spec = checkpoints.data_spec(m, window)
     validate.check_window(spec.window, spec.n_prev, f"M checkpoint {ckpt}")

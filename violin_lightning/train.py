@@ -80,6 +80,28 @@ def _fit_or_stop(trainer, fn: str, *args, **kwargs) -> None:
         raise faults.Terminated(what) from None
 
 
+def _data_errors() -> tuple[type[Exception], ...]:
+    """The errors of preparing the data (a corrupt take, audio shorter than its motion, a frame rate the
+    takes do not have, too few pieces for the splits): bad input, named by the take."""
+    from violin_lightning.data.cache import PrepareError
+    from violin_lightning.data.take import TakeError
+
+    return PrepareError, TakeError
+
+
+def _remove_run_without_checkpoints(run_dir: Path, runs_dir: Path) -> Path | None:
+    """Remove the run folder of a run that failed before its first checkpoint: only a folder inside
+    ``runs_dir`` (where every run gets its own), holding no checkpoint and not holding the current
+    folder. Its path, or None when it was kept."""
+    import shutil
+
+    run, root, here = run_dir.resolve(), runs_dir.resolve(), Path.cwd().resolve()
+    if not run.is_dir() or root not in run.parents or run == here or run in here.parents or any(run.rglob("*.ckpt")):
+        return None
+    shutil.rmtree(run, ignore_errors=True)
+    return run_dir
+
+
 def _job(cfg: DictConfig) -> float | None:
     prog = f"violin-train-{cfg.task_name}"
     try:
@@ -89,6 +111,12 @@ def _job(cfg: DictConfig) -> float | None:
         if not cli.single_run():  # in a sweep the bad job fails alone
             raise
         cli.say_error(prog, err)
+        raise SystemExit(2) from None
+    except _data_errors() as err:  # a take the cache cannot prepare: violin-prepare's one line
+        if not cli.single_run():
+            raise
+        gone = _remove_run_without_checkpoints(Path(cfg.paths.output_dir), Path(cfg.paths.runs_dir))
+        cli.say_error(prog, " ".join(str(err).split()) + (f" (the run folder {gone} was removed)" if gone else ""))
         raise SystemExit(2) from None
     except faults.Terminated as err:
         cli.say_error(prog, err)

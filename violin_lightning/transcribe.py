@@ -48,7 +48,7 @@ def transcribe(audio_path, out, source: str = "t", t_ckpt=None, *, window: int |
     Returns ``out``, ``notes [N, 4]`` (onset_s, offset_s, pitch, velocity: the notes written),
     ``n_notes``, ``duration_s``, ``fps``, ``source``, ``message``, ``repairs`` (what the tidying and the
     score validator changed) and ``timings`` (s per stage). Bad input raises :class:`InputError`."""
-    from violin_lightning.data.features import read_audio
+    from violin_lightning.data.features import check_recording, read_audio
     from violin_lightning.models.guidance import guide_for_audio
 
     say = (lambda msg: None) if quiet else _say
@@ -58,6 +58,7 @@ def transcribe(audio_path, out, source: str = "t", t_ckpt=None, *, window: int |
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     audio, sr = read_audio(audio_path)
+    audio = check_recording(audio, sr, f"audio file {audio_path}")
     duration = audio.shape[0] / sr
     t, mel, W = None, None, None
     if source == "t":

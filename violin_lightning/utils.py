@@ -117,6 +117,26 @@ def hparams_for_logging(cfg: DictConfig) -> dict:
     return out
 
 
+def check_output_dir(out_dir: Path, overwrite: bool = False) -> None:
+    """``out_dir`` can be written by :func:`atomic_output_dir`: it is not a file, and an existing non-empty
+    folder is replaced only with ``overwrite``, and never when it is or holds the current folder. An
+    :class:`InputError` otherwise (checked before any work, so nothing is computed for nothing)."""
+    from violin_lightning.errors import InputError
+
+    out_dir = Path(out_dir)
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise InputError(f"output path {out_dir} exists and is not a folder")
+    if any(out_dir.iterdir()):
+        if not overwrite:
+            raise InputError(f"output folder {out_dir} exists and is not empty; choose another out=... or overwrite=true")
+        here, target = Path.cwd().resolve(), out_dir.resolve()
+        if here == target or target in here.parents:
+            raise InputError(f"output folder {out_dir} holds the current folder ({here}); overwrite=true would replace "
+                             "it: choose another out=...")  # fmt: skip
+
+
 @contextlib.contextmanager
 def atomic_output_dir(out_dir: Path, overwrite: bool = False):
     """Write a folder atomically: yields a temporary sibling folder, renamed to ``out_dir`` when the
@@ -128,11 +148,7 @@ def atomic_output_dir(out_dir: Path, overwrite: bool = False):
     from violin_lightning.errors import InputError
 
     out_dir = Path(out_dir)
-    if out_dir.exists():
-        if not out_dir.is_dir():
-            raise InputError(f"output path {out_dir} exists and is not a folder")
-        if any(out_dir.iterdir()) and not overwrite:
-            raise InputError(f"output folder {out_dir} exists and is not empty; choose another out=... or overwrite=true")
+    check_output_dir(out_dir, overwrite)
     try:
         out_dir.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))

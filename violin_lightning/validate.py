@@ -10,6 +10,7 @@ is wrong; the console scripts turn it into one line on stderr and exit code 2
     check_transcribe(cfg) violin-transcribe
     check_eval_transcription(cfg)  make eval-transcription
     check_prepare(args)   violin-prepare
+    check_import(args)    violin-import
     check_synth(args)     violin-synth
 """
 
@@ -39,6 +40,12 @@ def _number(name: str, v: Any, *, integer: bool = False, low: float | None = Non
         raise InputError(f"{name} must be {'>' if low_open else '>='} {low:g}, got {v!r}")
     if high is not None and (v >= high if high_open else v > high):
         raise InputError(f"{name} must be {'<' if high_open else '<='} {high:g}, got {v!r}")
+
+
+def _bool(name: str, v: Any) -> None:
+    """``v`` must be a boolean (``true`` or ``false`` on the command line), not a string or a number."""
+    if not isinstance(v, bool):
+        raise InputError(f"{name} must be true or false, got {v!r}")
 
 
 def _choice(name: str, v: Any, choices: tuple) -> None:
@@ -148,13 +155,21 @@ def check_train(cfg: DictConfig) -> None:
     check_data(cfg.data)
     check_model(cfg.model, task)
     _number("trainer.max_steps", cfg.trainer.max_steps, integer=True, low=1)
+    _ranks(cfg.trainer, cfg.data)
     vci = cfg.trainer.get("val_check_interval")
     if isinstance(vci, int):
         _number("trainer.val_check_interval", vci, integer=True, low=1)
+    _bool("test", cfg.get("test", False))
     if cfg.get("ckpt_path"):
         from violin_lightning import checkpoints
 
-        checkpoints.read_resume_checkpoint(_file("ckpt_path", cfg.ckpt_path, "checkpoint"), "ckpt_path")
+        path = _file("ckpt_path", cfg.ckpt_path, "checkpoint")
+        found = checkpoints.checkpoint_kind(checkpoints.read_resume_checkpoint(path, "ckpt_path"))
+        want = {"a": "A", "m": "M", "t": "T"}.get(task)
+        if want and found != want:
+            names = {"A": "an A (audio generator)", "M": "an M (motion generator)", "T": "a T (transcriber)", None: "not a model"}
+            raise InputError(f"ckpt_path: {path} is {names[found]} checkpoint; violin-train-{task} resumes "
+                             f"{names[want].split(' (')[0]} checkpoint (its run's checkpoints/last.ckpt)")  # fmt: skip
     if task == "m":
         two = (cfg.get("callbacks") or {}).get("two_phase") or {}
         needs_a = bool(cfg.model.compute_ard) or float(cfg.model.lambda_ard) > 0
@@ -170,6 +185,23 @@ def check_train(cfg: DictConfig) -> None:
             _number("callbacks.two_phase.switch_step", two.switch_step, integer=True, low=0)
 
 
+def _ranks(trainer: DictConfig, data: DictConfig) -> None:
+    """When the processes can be counted before any starts (``trainer.devices`` an integer): the global
+    batch divides over them and the accumulation, as the data module would require in every process
+    once they have started (:class:`~violin_lightning.data.datamodule.Partition`)."""
+    devices, nodes = trainer.get("devices", 1), trainer.get("num_nodes", 1)
+    acc = trainer.get("accumulate_grad_batches", 1)
+    if isinstance(devices, bool) or not isinstance(devices, int) or devices < 1:
+        return  # "auto", -1 or a list: counted by Lightning
+    _number("trainer.num_nodes", nodes, integer=True, low=1)
+    _number("trainer.accumulate_grad_batches", acc, integer=True, low=1)
+    parts = devices * nodes * acc
+    if data.batch_size % parts:
+        raise InputError(f"data.batch_size={data.batch_size} is the global batch and must divide over the ranks and the "
+                         f"gradient accumulation: trainer.devices={devices} x trainer.num_nodes={nodes} x "
+                         f"trainer.accumulate_grad_batches={acc} = {parts} does not divide it")  # fmt: skip
+
+
 # --- evaluation and generation ------------------------------------------------------------------
 
 
@@ -178,7 +210,7 @@ def _sampling(cfg: DictConfig, timesteps: int | None = None) -> None:
 
     _choice("sampler", cfg.sampler, SAMPLERS)
     _number("steps", cfg.steps, integer=True, low=1, high=timesteps)
-    _number("eta", cfg.eta, low=0)
+    _number("eta", cfg.eta, low=0, high=1)
     _number("seed", cfg.get("seed", 0), integer=True, low=0)
 
 
@@ -276,7 +308,7 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
 
     _choice("sampler", sampler, SAMPLERS)
     _number("steps", steps, integer=True, low=1)
-    _number("eta", eta, low=0)
+    _number("eta", eta, low=0, high=1)  # DDIM: 0 deterministic, 1 DDPM's variance; above 1 the step's noise outgrows it
     _number("seed", seed, integer=True, low=0)
     _choice("mode", mode, MODES)
     _number("overlap", overlap, low=0, low_open=True, high=0.5)
@@ -319,10 +351,37 @@ def check_generate(cfg: DictConfig) -> None:
                              "or generate with guide=tracker (no training) or guide=none (unguided)")  # fmt: skip
         _checkpoint("t_ckpt", cfg.t_ckpt, "T")
     _device("device", cfg.device)
-    out = Path(str(cfg.out))
+    for key in ("overwrite", "video", "postfilter"):
+        _bool(key, cfg.get(key, False))
+    out = _out_path("out", cfg.out, "folder")
     _writable_dir("out", out)
-    if out.is_dir() and any(out.iterdir()) and not cfg.get("overwrite"):
-        raise InputError(f"out: output folder {out} exists and is not empty; choose another out=... or overwrite=true")
+    if out.is_dir() and any(out.iterdir()):
+        if not cfg.overwrite:
+            raise InputError(f"out: output folder {out} exists and is not empty; choose another out=... or overwrite=true")
+        _not_replacing("out", out, {"the current folder": Path.cwd(), "the audio file": cfg.audio,
+                                    "the M checkpoint": cfg.ckpt, "the A checkpoint": cfg.get("a_ckpt"),
+                                    "the T checkpoint": cfg.get("t_ckpt") if cfg.guide == "t" else None,
+                                    "the guide MIDI": cfg.get("guide_midi") if cfg.guide == "midi" else None})  # fmt: skip
+
+
+def _out_path(name: str, out: Any, what: str) -> Path:
+    """``out`` as a path; an empty one (which would name the current folder) is refused."""
+    if out is None or not str(out).strip():
+        raise InputError(f"{name} must name the output {what}, got {'' if out is None else str(out)!r}")
+    return Path(str(out))
+
+
+def _not_replacing(name: str, out: Path, inputs: dict) -> None:
+    """``overwrite=true`` replaces ``out`` whole: refused when ``out`` is, or holds, one of ``inputs``
+    (``{what: path or None}``), the current folder among them."""
+    target = out.resolve()
+    for what, path in inputs.items():
+        if path is None or not str(path):
+            continue
+        q = Path(str(path)).resolve()
+        if q == target or target in q.parents:
+            raise InputError(f"{name}: overwrite=true would replace {out}, which holds {what} ({path}); "
+                             "choose another out=...")  # fmt: skip
 
 
 def check_transcribe_options(source: Any, window: Any, fps: Any) -> None:
@@ -336,7 +395,7 @@ def check_transcribe_options(source: Any, window: Any, fps: Any) -> None:
 def check_midi_out(name: str, path: Any, overwrite: bool = False) -> None:
     """``path`` is a MIDI file to write: it ends in ``.mid`` or ``.midi``, it is not a folder, its folder
     can be created, and it does not exist unless ``overwrite``."""
-    p = Path(str(path))
+    p = _out_path(name, path, "MIDI file")
     if p.is_dir():
         raise InputError(f"{name}: {p} is a folder; name the MIDI file to write")
     if p.suffix.lower() not in (".mid", ".midi"):
@@ -364,7 +423,11 @@ def check_transcribe(cfg: DictConfig) -> None:
                              "or transcribe with source=tracker (no training)")  # fmt: skip
         _checkpoint("t_ckpt", cfg.t_ckpt, "T")
     _device("device", cfg.device)
-    check_midi_out("out", cfg.out, bool(cfg.get("overwrite")))
+    for key in ("overwrite", "progress"):
+        _bool(key, cfg.get(key, False))
+    check_midi_out("out", cfg.out, cfg.overwrite)
+    if Path(str(cfg.out)).resolve() == Path(str(cfg.audio)).resolve():
+        raise InputError(f"out: {cfg.out} is the audio file; choose another out=...")
 
 
 #: The transcribers of ``make eval-transcription``'s table, in its column order.
@@ -391,6 +454,8 @@ def check_eval_transcription(cfg: DictConfig) -> None:
             raise InputError(f"ckpt: M checkpoint {cfg.ckpt} does not exist; train M with `make demo`, or score the "
                              "transcriptions alone with motion=false")  # fmt: skip
         _checkpoint("ckpt", cfg.ckpt, "M")
+    for key in ("motion", "progress"):
+        _bool(key, cfg.get(key, False))
     _number("steps", cfg.steps, integer=True, low=1)
     _number("takes", cfg.get("takes"), integer=True, low=1, allow_none=True)
     _number("held_out_draws", cfg.held_out_draws, integer=True, low=0)
@@ -454,6 +519,56 @@ def check_prepare(args: Any) -> None:
         raise InputError(f"--val-fraction + --test-fraction must be < 1, got {args.val_fraction + args.test_fraction:g}")
     if args.split_file:
         _file("--split-file", args.split_file, "split file")
+    _mel_filters("--n-mels", args.n_mels, args.sample_rate, args.fps, args.n_fft, args.fmin, args.fmax)
+
+
+def _mel_filters(name: str, n_mels: int, sample_rate: int, fps: float, n_fft: int | None, fmin: float,
+                 fmax: float | None) -> None:  # fmt: skip
+    """Every one of the ``n_mels`` mel filters must cover an STFT bin: more bands than the spectrum
+    resolves leave empty (all-zero, so constant) feature rows."""
+    import warnings
+
+    import librosa
+    import numpy as np
+
+    from violin_lightning.data.features import default_n_fft, feature_sample_rate
+
+    try:
+        rate = feature_sample_rate(sample_rate, fps, sample_rate)
+    except ValueError as err:
+        raise InputError(f"--sample-rate: {err}") from None
+    nfft = int(n_fft) if n_fft else default_n_fft(rate // int(fps))
+
+    def empty(n: int) -> int:
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # librosa's own "empty filters" warning: counted here instead
+            basis = librosa.filters.mel(sr=rate, n_fft=nfft, n_mels=n, fmin=fmin, fmax=fmax)
+        return int((basis.max(axis=1) <= 0).sum())
+
+    bad = empty(int(n_mels))
+    if bad:
+        lo, hi = 1, int(n_mels)  # the most bands with none empty: empty() grows with n
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            lo, hi = (mid, hi) if empty(mid) == 0 else (lo, mid - 1)
+        raise InputError(f"{name} {n_mels}: {bad} of the mel filters would be empty at {rate} Hz with n_fft {nfft} "
+                         f"({nfft // 2 + 1} frequency bins); at most {lo} bands here")  # fmt: skip
+
+
+def check_import(args: Any) -> None:
+    """``violin-import``: the output folder and the numeric options (the recordings themselves are
+    checked as they are read)."""
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {out} is a file; name the folder the takes are written to")
+    _writable_dir("--out", out)
+    _number("--fps", args.fps, integer=True, low=1)
+    _number("--max-gap-frames", args.max_gap_frames, integer=True, low=0)
+    _number("--lowpass-hz", args.lowpass_hz, low=0)
+    _number("--max-residual-mm", args.max_residual_mm, low=0, low_open=True, allow_none=True)
+    _number("--max-offset-s", args.max_offset_s, low=0)
+    for k in ("offset_midi", "drift_midi_ppm", "offset_mocap", "drift_mocap_ppm"):
+        _number(f"--{k.replace('_', '-')}", getattr(args, k), allow_none=True)
 
 
 def check_synth(args: Any) -> None:

@@ -472,7 +472,7 @@ class ViolinDataModule(L.LightningDataModule):
 
     def prepare_data(self) -> None:
         """One process per node: synthesise the dataset if configured and missing, build the cache."""
-        if self.synthesize is not None and not self._has_takes():
+        if self.synthesize is not None and not self.has_takes():
             from violin_lightning.data import synthetic
 
             kw = dict(self.synthesize)
@@ -718,7 +718,8 @@ class ViolinDataModule(L.LightningDataModule):
         """:meth:`full_take` of every test take (memory-mapped, nothing is loaded yet)."""
         return [self.full_take(n) for n in self.split_take_names("test")]
 
-    def _has_takes(self) -> bool:
+    def has_takes(self) -> bool:
+        """Whether ``data_dir`` holds any take (a ``<take>/meta.json`` outside hidden folders)."""
         if not self.data_dir.is_dir():
             return False
         return any(p for p in self.data_dir.rglob("meta.json") if not p.parent.name.startswith("."))

@@ -223,6 +223,70 @@ def read_audio(path: os.PathLike | str) -> tuple[np.ndarray, int]:
     return y, int(sr)
 
 
+#: The lowest sample rate a recording is read at: the mel's upper bands are empty below it, and the
+#: randomised renderings T trains on span 16-96 kHz (:data:`violin_lightning.data.randomise.RANGES`).
+MIN_RECORDING_RATE = 16000
+#: A recording's peak is brought to this (about -6 dBFS, the randomiser's reference) when it lies outside
+#: the levels T trained on.
+REFERENCE_PEAK = 0.5
+
+
+def check_recording(audio: np.ndarray, sr: int, what: str) -> np.ndarray:
+    """A user's recording (``audio`` ``[S]`` or ``[S, C]`` at ``sr`` Hz, as :func:`read_audio` returns it)
+    made fit for T and M to read, or an :class:`~violin_lightning.errors.InputError` naming ``what``.
+
+    - A rate below :data:`MIN_RECORDING_RATE` is refused.
+    - A stereo pair in anti-phase (the mono mix cancels: its RMS under a tenth of the channels') is read
+      from its louder channel.
+    - A DC offset beyond twice the randomiser's range (``dc_offset``) is removed; a peak above full
+      scale, or under the randomiser's lowest level by 6 dB, is scaled to :data:`REFERENCE_PEAK`.
+    - Clipping (runs of 3 or more samples flat at a full-scale peak, on more than 0.1 % of the samples)
+      is only reported: it cannot be undone.
+
+    Each change or report is a ``UserWarning``. Audio inside the trained ranges is returned unchanged
+    (the same array)."""
+    import warnings
+
+    from violin_lightning.data.randomise import RANGES
+    from violin_lightning.errors import InputError
+
+    if sr < MIN_RECORDING_RATE:
+        raise InputError(f"{what} is sampled at {sr} Hz; at least {MIN_RECORDING_RATE} Hz is needed (below it the "
+                         "mel's upper bands are empty, and T was trained on 16-96 kHz): use the original recording")  # fmt: skip
+    y = audio
+    if y.ndim == 2 and y.shape[1] > 1:
+        ch = np.sqrt(np.mean(np.square(y, dtype=np.float64), axis=0))
+        mix = float(np.sqrt(np.mean(np.square(y.mean(axis=1), dtype=np.float64))))
+        if ch.max() > 1e-4 and mix < 0.1 * ch.mean():
+            k = int(np.argmax(ch))
+            warnings.warn(f"{what}: its {y.shape[1]} channels cancel when mixed to mono (anti-phase: the mix is "
+                          f"{20 * np.log10(max(mix, 1e-12) / ch.mean()):.0f} dB under the channels); reading channel "
+                          f"{k + 1} alone", stacklevel=2)  # fmt: skip
+            y = y[:, k]
+    # clipping: runs of 3 or more samples flat at a peak at full scale, as a converter or a limiter leaves them
+    peak = float(np.abs(y).max())
+    at = np.abs(y) >= peak * (1 - 1e-4) if 0.99 <= peak <= 1.0 + 1e-6 else np.zeros(y.shape, bool)
+    at = at.any(axis=1) if at.ndim == 2 else at
+    share = float((at[2:] & at[1:-1] & at[:-2]).mean()) if at.size > 2 else 0.0
+    if share > 1e-3:
+        warnings.warn(f"{what}: {100 * share:.1f} % of its samples sit flat at full scale (clipped); T reads clipped "
+                      "audio less well, and clipping cannot be undone", stacklevel=2)  # fmt: skip
+    mono = y.mean(axis=1) if y.ndim == 2 else y
+    dc_max = 2 * max(abs(v) for v in RANGES["chain"]["dc_offset"])
+    dc = float(np.mean(mono, dtype=np.float64))
+    if abs(dc) > dc_max:
+        warnings.warn(f"{what}: a DC offset of {dc:+.3f} (T trained on at most ±{dc_max / 2:g}); removed", stacklevel=2)
+        y = (y - y.mean(axis=0, dtype=np.float64)).astype(np.float32)
+    peak = float(np.abs(y).max())
+    lowest = REFERENCE_PEAK * 10 ** ((RANGES["chain"]["gain_db"][0] - 6.0) / 20)
+    if peak > 1.0 or 1e-4 <= peak < lowest:
+        how = "above full scale" if peak > 1.0 else f"under the quietest level T trained on ({20 * np.log10(lowest):.0f} dBFS)"
+        warnings.warn(f"{what}: its peak is {20 * np.log10(peak):+.1f} dBFS, {how}; scaled to "
+                      f"{20 * np.log10(REFERENCE_PEAK):.0f} dBFS", stacklevel=2)  # fmt: skip
+        y = (y * (REFERENCE_PEAK / peak)).astype(np.float32)
+    return y
+
+
 def wav_declared_seconds(path: os.PathLike | str) -> float | None:
     """The length a WAV file's header declares (its ``data`` chunk size over the frame size), or None
     for a file that is not a RIFF/WAVE file or has no readable ``fmt``/``data`` chunks. Decoders read

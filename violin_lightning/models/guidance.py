@@ -218,6 +218,25 @@ def notes_from_audio(source: str, audio: np.ndarray, sr: int, fps: float, n_fram
     return notes, how
 
 
+def reading_mismatch(n_notes: int, audio: np.ndarray, sr: int) -> str | None:
+    """Why ``n_notes`` read from ``audio`` (``[S]`` or ``[S, C]`` at ``sr`` Hz) look wrong, or None: no
+    note in audio that sounds (RMS above -50 dBFS), or over three times as many notes, or under a third,
+    as the audio has onsets (librosa's onset detector), with 10 notes of slack for legato and ornaments."""
+    import librosa
+
+    y = np.asarray(audio, np.float32)
+    y = y.mean(axis=1) if y.ndim == 2 else y
+    rms = float(np.sqrt(np.mean(np.square(y, dtype=np.float64)))) if y.size else 0.0
+    if rms < 10 ** (-50 / 20):
+        return None
+    onsets = len(librosa.onset.onset_detect(y=y, sr=sr, units="time"))
+    if n_notes == 0:
+        return f"no note was read from audio that sounds ({20 * np.log10(rms):.0f} dBFS RMS, {onsets} onsets)"
+    if n_notes > 3 * onsets + 10 or 3 * n_notes + 10 < onsets:
+        return f"{n_notes} notes were read where the audio has {onsets} onsets"
+    return None
+
+
 def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray | None, fps: float, window: int | None,
                     transcriber=None, seed: int = 0, midi=None, progress: bool = False, n_frames: int | None = None):  # fmt: skip
     """The guide of a whole piece for long-form generation: ``(Guide or None, notes [N, 4], message)``, the
@@ -232,8 +251,19 @@ def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray | N
     if source == "none":
         return None, np.zeros((0, 4)), "unguided (guide=none)"
     notes, how = notes_from_audio(source, audio, sr, fps, F, mel, window, transcriber, midi, progress)
+    if source in ("t", "tracker") and audio is not None and (why := reading_mismatch(len(notes), audio, sr)):
+        import warnings
+
+        warnings.warn(f"{how}: {why}; the recording may be outside what it was trained on (docs/transcription.md)",
+                      stacklevel=2)  # fmt: skip
     guide = guide_from_notes(notes, F, fps, seed=seed, tidy=source != "midi") if len(notes) else None
     if guide is None:
         return None, notes, f"the transcription by {how} holds no playable note: generating unguided motion"
     fixed = f"; repaired: {guide.repairs}" if guide.repairs else ""
+    if source == "midi" and len(guide.notes) < 0.9 * len(notes):
+        import warnings
+
+        warnings.warn(f"guide_midi: {midi}: only {len(guide.notes)} of its {len(notes)} notes can be played over the "
+                      f"audio's {F / fps:.1f} s ({guide.repairs}); is it the MIDI of this recording, aligned to it?",
+                      stacklevel=2)  # fmt: skip
     return guide, guide.notes, f"guided by {'the transcription of ' if source != 'midi' else ''}{how}: {len(guide.notes)} notes{fixed}"

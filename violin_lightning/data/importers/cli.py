@@ -123,6 +123,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"violin-import: error: {e}", file=sys.stderr)
         return 2
     single = len(files) == 1
+    from violin_lightning import validate
+    from violin_lightning.errors import InputError
+
+    try:
+        validate.check_import(args)
+    except InputError as e:
+        print(f"violin-import: error: {e}", file=sys.stderr)
+        return 2
     for opt in ("audio", "midi", "name", "instruments"):
         if getattr(args, opt) is not None and not single:
             print(f"violin-import: error: --{opt} names one file but {len(files)} recordings were given", file=sys.stderr)
