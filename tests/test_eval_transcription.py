@@ -82,7 +82,9 @@ def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take
     r = et.evaluate_transcription(cfg)
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.startswith("eval-transcription: ")]
-    assert any(ln.startswith("eval-transcription: no FluidSynth soundfont found") for ln in lines)
+    # no soundfont, or (on a machine without it) no fluidsynth command at all: one line either way
+    skipped = ("eval-transcription: no FluidSynth soundfont found", "eval-transcription: no fluidsynth command")
+    assert sum(ln.startswith(skipped) for ln in lines) == 1, lines
     assert any(ln.startswith("eval-transcription: basic-pitch is not importable") for ln in lines)
     assert r["conditions"] == ["NumPy synthesiser (training timbre)", "randomiser, held-out seeds"]
     assert r["sources"] == ["t", "tracker"]
