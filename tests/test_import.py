@@ -396,3 +396,53 @@ def test_find_recordings_one_per_name(tmp_path, capsys):
     assert "a.trc skipped" in capsys.readouterr().err
     with pytest.raises(RecordingError, match="no recordings"):
         find_recordings([tmp_path / "empty"] if (tmp_path / "empty").mkdir() is None else [])
+
+
+def test_a_marker_file_cut_short_is_read_with_a_warning_that_names_both_lengths(tmp_path):
+    """A C3D cut to 85 % of its bytes (ezc3d reads the frames that are left and reports them as the
+    whole) and a TRC cut at a row boundary: the header's frame count against the frames found."""
+    import warnings
+
+    from violin_lightning.data.importers.errors import RecordingWarning
+    from violin_lightning.data.importers.markers import read_c3d, read_trc, write_c3d, write_trc
+
+    pts = np.random.default_rng(0).normal(size=(200, 5, 3))
+    labels = [f"m{i}" for i in range(5)]
+    full_c3d, full_trc = write_c3d(tmp_path / "a.c3d", labels, pts, 100.0), write_trc(tmp_path / "a.trc", labels, pts, 100.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert read_c3d(full_c3d).points.shape[0] == 200 and read_trc(full_trc, up="+z").points.shape[0] == 200
+    data = full_c3d.read_bytes()
+    (tmp_path / "cut.c3d").write_bytes(data[: int(len(data) * 0.85)])
+    with pytest.warns(RecordingWarning, match=r"C3D header declares 200 frames but the file holds 1\d\d "):
+        n = read_c3d(tmp_path / "cut.c3d").points.shape[0]
+    assert 150 < n < 200
+    lines = full_trc.read_text().splitlines(keepends=True)
+    (tmp_path / "cut.trc").write_text("".join(lines[:-30]))
+    with pytest.warns(RecordingWarning, match=r"TRC header declares 200 frames but the file holds 170 \(1\.70 of 2\.00 s"):
+        assert read_trc(tmp_path / "cut.trc", up="+z").points.shape[0] == 170
+
+
+def test_an_instrument_marker_missing_in_every_frame(recording, tmp_path):
+    """The bow's frog marker missing throughout leaves three stick markers almost on a line: the bow's
+    roll is not determined, an error that says so. The violin's scroll marker missing throughout leaves
+    four markers spread over its body: fitted, with a warning that bounds the rotation error."""
+    from violin_lightning.data.importers.errors import RecordingWarning
+
+    md = mk.read_c3d(recording["c3d"])
+
+    def without(label):
+        P = md.points.copy()
+        P[:, md.labels.index(label)] = np.nan
+        mk.write_c3d(recording["c3d"], list(md.labels), P, md.fps)
+
+    without("BFRG")
+    msg = _import_error(recording, tmp_path, use_static=False)
+    assert "bow: marker(s) BFRG are missing in every frame" in msg and "lie almost on a line" in msg, msg
+    deg = float(msg.split("to ")[1].split(" degrees")[0])
+    assert deg == 24  # 1 mm / sqrt(λ_min) of the three stick markers' template: 23.7°
+    without("VSCR")
+    with pytest.warns(RecordingWarning, match=r"violin: marker\(s\) VSCR are missing in every frame; its pose is fitted on "
+                                              r"VUBG, VUBE, VLBE, VEND, which fix its rotation to about \d\.\d degrees per mm"):
+        res = import_recording(recording["c3d"], tmp_path / "out_v", ImportOptions(use_static=False))
+    assert res.take_dir.is_dir()

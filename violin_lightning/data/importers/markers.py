@@ -24,12 +24,14 @@ from __future__ import annotations
 import io
 import os
 import re
+import struct
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from violin_lightning.data.importers.errors import RecordingError
+from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
 
 #: Length units a file or a map may declare, in metres.
 UNITS: dict[str, float] = {"mm": 1e-3, "millimeters": 1e-3, "millimetres": 1e-3, "cm": 1e-2, "m": 1.0,
@@ -197,6 +199,9 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
         raise RecordingError(path, "C3D has no point rate (POINT:RATE)")
     unit, units_from = _resolve(_first_str(_param(params, "POINT", "UNITS")), units, path, "units", "units")
     up_axis, up_from = _resolve(_first_str(_param(params, "POINT", "Y_SCREEN")), up, path, "up axis", "up")
+    declared = _c3d_declared_frames(path)
+    if declared is not None and declared > pts.shape[2]:
+        _truncated(path, "C3D", declared, pts.shape[2], fps)
     xyz = np.transpose(pts[:3], (2, 1, 0))  # [F, M, 3]
     # A point that is exactly (0, 0, 0) in every coordinate is how some systems write "missing".
     res = c["data"]["meta_points"].get("residuals") if isinstance(c["data"]["meta_points"], dict) else None
@@ -223,6 +228,35 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
         timecode=timecode, timecode_rate=float(np.ravel(tc_rate)[0]) if tc_rate is not None and np.size(tc_rate) else 30.0,
         timecode_subframe=float(np.ravel(tc_sub)[0]) if tc_sub is not None and np.size(tc_sub) else 0.0,
     )  # fmt: skip
+
+
+def _c3d_declared_frames(path: Path) -> int | None:
+    """The frame count a C3D file's own header declares (words 4 and 5: first and last frame), read from
+    its bytes: ezc3d reports the frames it could read, so a file cut short looks complete through it.
+    None where the header cannot tell (a last frame at the 16-bit limit, an unknown byte order)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+            block = head[0]
+            f.seek(max(block - 1, 0) * 512)
+            param = f.read(4)
+    except OSError:
+        return None
+    if len(head) < 10 or len(param) < 4:
+        return None
+    order = {84: "<", 85: "<", 86: ">"}.get(param[3])  # Intel, DEC (little-endian integers), MIPS
+    if order is None:
+        return None
+    first, last = struct.unpack(order + "HH", head[6:10])
+    if last >= 65535 or last < first:
+        return None
+    return last - first + 1
+
+
+def _truncated(path: Path, kind: str, declared: int, found: int, fps: float) -> None:
+    warnings.warn(RecordingWarning(
+        f"{path}: its {kind} header declares {declared} frames but the file holds {found} "
+        f"({found / fps:.2f} of {declared / fps:.2f} s; a truncated file?); importing the frames it holds"))  # fmt: skip
 
 
 def write_c3d(
@@ -332,6 +366,12 @@ def read_trc(path: os.PathLike | str, units: str | None = None, up: str | None =
         m = re.search(r"row (\d+)", str(e))
         where = f" at line {start + int(m.group(1))}" if m else ""
         raise RecordingError(path, f"unreadable number{where} ({e})") from e
+    try:
+        declared = int(float(head.get("NumFrames", "nan")))
+    except ValueError:
+        declared = None
+    if declared is not None and declared > len(arr):
+        _truncated(path, "TRC", declared, len(arr), fps)
     xyz = arr[:, 2:].reshape(len(arr), n_markers, 3)
     unit, units_from = _resolve(head.get("Units") or None, units, path, "units", "units")
     up_axis, up_from = _resolve(None, up, path, "up axis", "up")

@@ -274,6 +274,34 @@ def _solve_joints_on_grid(mmap: MarkerMap, pts: dict[str, np.ndarray], F: int, p
     return joints
 
 
+#: A rigid object whose markers left after some are missing throughout fix its rotation about their
+#: weakest axis worse than this, per millimetre of marker noise, cannot be fitted (degrees).
+MAX_DEGREES_PER_MM = 5.0
+
+
+def _check_markers_seen(obj: str, labels: list[str], X: np.ndarray, template: np.ndarray, path: Path) -> None:
+    """Markers of a rigid object missing in every frame: the object is fitted on the others, with a
+    warning that bounds the rotation error they leave (``1 mm / sqrt(lambda_min)``, the weakest axis of
+    their template's inertia about its centroid); an error when that is over :data:`MAX_DEGREES_PER_MM`
+    (the bow's three stick markers without the frog's lie almost on a line: its roll is not fixed)."""
+    seen = ~np.isnan(X).any(-1).all(0)
+    if seen.all() or seen.sum() < pr.MIN_RIGID_MARKERS:
+        return  # all there, or too few: the fit's own error names it
+    q = template[seen] - template[seen].mean(0)
+    cov = q.T @ q
+    inertia = np.trace(cov) * np.eye(3) - cov
+    lam = float(np.linalg.eigvalsh(inertia)[0])
+    deg = float(np.degrees(1e-3 / np.sqrt(max(lam, 1e-12))))
+    missing = ", ".join(lab for lab, k in zip(labels, seen) if not k)
+    kept = ", ".join(lab for lab, k in zip(labels, seen) if k)
+    if deg > MAX_DEGREES_PER_MM:
+        raise RecordingError(path, f"{obj}: marker(s) {missing} are missing in every frame, and the others ({kept}) "
+                             f"lie almost on a line: they fix its rotation about that line to {deg:.0f} degrees per mm of "
+                             "marker noise, so its pose cannot be fitted; check the labels, or add the marker")  # fmt: skip
+    warnings.warn(RecordingWarning(f"{path}: {obj}: marker(s) {missing} are missing in every frame; its pose is fitted "
+                                   f"on {kept}, which fix its rotation to about {deg:.1f} degrees per mm of marker noise"))  # fmt: skip
+
+
 def _fit_rigid_object(
     obj: str, labels: list[str], pts: dict[str, np.ndarray], template: np.ndarray, threshold: float, path: Path
 ) -> tuple[np.ndarray, dict, dict[str, np.ndarray]]:
@@ -282,6 +310,7 @@ def _fit_rigid_object(
     markers that do not move rigidly in more than :data:`~.processing.NONRIGID_FRACTION` of the
     fitted frames, is an error."""
     X = np.stack([pts[lab] for lab in labels], 1)
+    _check_markers_seen(obj, labels, X, template, path)
     pose, rms, n_used = pr.rigid_fit(X, template)
     fitted = n_used >= pr.MIN_RIGID_MARKERS
     if not fitted.any():
