@@ -286,7 +286,7 @@ def test_error_undeclared_unit(recording, tmp_path):
     assert str(recording["trc"]) in msg and "units" in msg and "--units" in msg
     # Declared on the command line (or in the map), it imports.
     res = import_recording(recording["trc"], tmp_path / "out", ImportOptions(up="+y", units="mm"))
-    assert res.report["marker_file"]["units"] == "mm (default)"
+    assert res.report["marker_file"]["units"] == "mm (given)"  # --units: given (a map's units: would be "default")
     # The up axis of a TRC is never in the file: without --up or a map's `up:` it is an error too.
     msg = _import_error(recording, tmp_path, fmt="trc", units="mm", out="out2")
     assert "up axis" in msg and "--up" in msg
@@ -446,3 +446,18 @@ def test_an_instrument_marker_missing_in_every_frame(recording, tmp_path):
                                               r"VUBG, VUBE, VLBE, VEND, which fix its rotation to about \d\.\d degrees per mm"):
         res = import_recording(recording["c3d"], tmp_path / "out_v", ImportOptions(use_static=False))
     assert res.take_dir.is_dir()
+
+
+def test_metres_written_as_millimetres_get_the_units_named_and_units_overrides_the_file(recording, tmp_path):
+    """A C3D whose numbers are metres but whose POINT:UNITS says mm: the rigid fit fails, and the message
+    suggests --units m (not a larger residual threshold); --units m then imports it at its true size."""
+    md = mk.read_c3d(recording["c3d"])
+    mk.write_c3d(recording["c3d"], list(md.labels), md.points, md.fps)  # the same writer for both imports
+    ref = import_recording(recording["c3d"], tmp_path / "out_ref", ImportOptions(use_static=False))
+    mk.write_c3d(recording["c3d"], list(md.labels), md.points / 1000.0, md.fps)  # the file's numbers: metres, "mm"
+    msg = _import_error(recording, tmp_path, use_static=False)
+    assert "do not move rigidly" in msg and "the file is in metres, not millimetres? try --units m" in msg, msg
+    res = import_recording(recording["c3d"], tmp_path / "out_m", ImportOptions(use_static=False, units="m"))
+    assert res.report["marker_file"]["units"] == "m (given, over the file's mm)"
+    a, b = Take.load(res.take_dir).joints, Take.load(ref.take_dir).joints
+    np.testing.assert_allclose(a, b, atol=1e-6)

@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--performer", default=None, help="performer name (default: the sidecar's, or the C3D subject)")
     ap.add_argument("--piece", default=None, help="piece name (default: the sidecar's, or the file name)")
     ap.add_argument("--name", default=None, help="take folder name (one recording only; default the file's stem)")
-    ap.add_argument("--units", default=None, help="length unit for files that do not declare one: mm, cm, m")
+    ap.add_argument("--units", default=None, help="length unit: mm, cm, m (over the file's own declaration, which is read otherwise)")
     ap.add_argument("--up", default=None, help="up axis for files that do not declare one: +z, +y, -y, ...")
     ap.add_argument("--fps", type=int, default=60, help="frame rate of the take (default 60, the data config's)")
     ap.add_argument(

@@ -133,7 +133,11 @@ def from_world(points: np.ndarray, unit: str, up: str, path) -> np.ndarray:
     return (np.asarray(points, np.float64) @ R) / unit_scale(unit, path)
 
 
-def _resolve(declared: str | None, default: str | None, path, what: str, option: str) -> tuple[str, str]:
+def _resolve(declared: str | None, default: str | None, path, what: str, option: str,
+             force: bool = False) -> tuple[str, str]:  # fmt: skip
+    """The file's declaration, else ``default``; ``force``: ``default`` wins over the file's."""
+    if force and default:
+        return default, f"given, over the file's {declared}" if declared and declared != default else "given"
     if declared:
         return declared, "file"
     if default:
@@ -166,8 +170,10 @@ def _first_str(v) -> str | None:
     return v or None
 
 
-def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None = None) -> MarkerData:
-    """Read a C3D file's points (see the module doc for units, axes and missing markers)."""
+def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None = None,
+             force_units: bool = False) -> MarkerData:  # fmt: skip
+    """Read a C3D file's points (see the module doc for units, axes and missing markers); ``force_units``:
+    ``units`` over the unit the file declares (a file written in metres that says millimetres)."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, "marker file does not exist")
@@ -197,7 +203,7 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
     fps = float(c["header"]["points"]["frame_rate"] or (_param(params, "POINT", "RATE") or [0])[0])
     if not fps > 0:
         raise RecordingError(path, "C3D has no point rate (POINT:RATE)")
-    unit, units_from = _resolve(_first_str(_param(params, "POINT", "UNITS")), units, path, "units", "units")
+    unit, units_from = _resolve(_first_str(_param(params, "POINT", "UNITS")), units, path, "units", "units", force_units)
     up_axis, up_from = _resolve(_first_str(_param(params, "POINT", "Y_SCREEN")), up, path, "up axis", "up")
     declared = _c3d_declared_frames(path)
     if declared is not None and declared > pts.shape[2]:
@@ -307,8 +313,10 @@ def write_c3d(
 # --- TRC ------------------------------------------------------------------------------------------
 
 
-def read_trc(path: os.PathLike | str, units: str | None = None, up: str | None = None) -> MarkerData:
-    """Read a TRC file (OpenSim / Motive text markers; see the module doc)."""
+def read_trc(path: os.PathLike | str, units: str | None = None, up: str | None = None,
+             force_units: bool = False) -> MarkerData:  # fmt: skip
+    """Read a TRC file (OpenSim / Motive text markers; see the module doc; ``force_units`` as for
+    :func:`read_c3d`)."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, "marker file does not exist")
@@ -373,7 +381,7 @@ def read_trc(path: os.PathLike | str, units: str | None = None, up: str | None =
     if declared is not None and declared > len(arr):
         _truncated(path, "TRC", declared, len(arr), fps)
     xyz = arr[:, 2:].reshape(len(arr), n_markers, 3)
-    unit, units_from = _resolve(head.get("Units") or None, units, path, "units", "units")
+    unit, units_from = _resolve(head.get("Units") or None, units, path, "units", "units", force_units)
     up_axis, up_from = _resolve(None, up, path, "up axis", "up")
     first = int(arr[0, 0]) if np.isfinite(arr[0, 0]) else 1
     return MarkerData(
@@ -409,14 +417,15 @@ def write_trc(path: os.PathLike | str, labels: list[str], points: np.ndarray, fp
 # --- either ---------------------------------------------------------------------------------------
 
 
-def read_markers(path: os.PathLike | str, units: str | None = None, up: str | None = None) -> MarkerData:
+def read_markers(path: os.PathLike | str, units: str | None = None, up: str | None = None,
+                 force_units: bool = False) -> MarkerData:  # fmt: skip
     """:func:`read_c3d` or :func:`read_trc` by the file's suffix."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".c3d":
-        return read_c3d(path, units, up)
+        return read_c3d(path, units, up, force_units)
     if suffix == ".trc":
-        return read_trc(path, units, up)
+        return read_trc(path, units, up, force_units)
     raise RecordingError(path, f"unknown marker file type {suffix!r} (known: .c3d, .trc)")
 
 

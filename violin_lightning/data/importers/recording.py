@@ -58,7 +58,7 @@ class ImportOptions:
     performer: str | None = None
     piece: str | None = None
     name: str | None = None  # the take's folder name (default: the marker file's stem)
-    units: str | None = None  # for files that do not declare them (overrides the map's)
+    units: str | None = None  # overrides the file's declared unit and the map's
     up: str | None = None
     fps: int = 60
     max_gap_frames: int = 12
@@ -274,6 +274,20 @@ def _solve_joints_on_grid(mmap: MarkerMap, pts: dict[str, np.ndarray], F: int, p
     return joints
 
 
+def _units_hint(X: np.ndarray, template: np.ndarray, threshold: float) -> str | None:
+    """Where the markers fit their template once scaled by a unit's factor (a file in metres read as
+    millimetres, ...): the advice to give, else None."""
+    for factor, what in ((1000.0, "read as 1000 times too small: the file is in metres, not millimetres? try --units m"),
+                         (0.001, "read as 1000 times too large: the file is in millimetres? try --units mm"),
+                         (10.0, "read as 10 times too small: the file is in centimetres? try --units cm"),
+                         (0.1, "read as 10 times too large: try --units mm")):  # fmt: skip
+        _, rms, n = pr.rigid_fit(X * factor, template)
+        ok = n >= pr.MIN_RIGID_MARKERS
+        if ok.any() and float(np.median(rms[ok])) <= threshold:
+            return f"they fit it when {what} (--units wins over the unit the file declares)"
+    return None
+
+
 #: A rigid object whose markers left after some are missing throughout fix its rotation about their
 #: weakest axis worse than this, per millimetre of marker noise, cannot be fitted (degrees).
 MAX_DEGREES_PER_MM = 5.0
@@ -323,12 +337,13 @@ def _fit_rigid_object(
     over = fitted & (rms > threshold)
     if over.sum() > pr.NONRIGID_FRACTION * fitted.sum():
         worst = _worst_marker(X, pose, template, labels)
+        hint = _units_hint(X, template, threshold)
         raise RecordingError(
             path,
             f"{obj}: markers {', '.join(labels)} do not move rigidly with the template: RMS residual median "
             f"{np.nanmedian(rms[fitted]) * 1e3:.1f} mm, over the {threshold * 1e3:.1f} mm threshold in "
-            f"{100.0 * over.sum() / fitted.sum():.0f}% of the frames (largest misfit: {worst}); check the labels "
-            "and the template, or raise --max-residual-mm",
+            f"{100.0 * over.sum() / fitted.sum():.0f}% of the frames (largest misfit: {worst}); "
+            + (hint or "check the labels and the template, or raise --max-residual-mm"),
         )
     pose[over] = np.nan
     residuals = {f"{obj}_rms_mm": (rms * 1e3).astype(np.float32), f"{obj}_markers": n_used.astype(np.int8)}
@@ -657,7 +672,7 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
     md, bvh_data, bmap = _read_mocap(markers_path, opts, units, up)
     performer, piece = _performer_and_piece(markers_path, opts, side, md)
     static_path = _static_path(markers_path, opts)
-    static = read_markers(static_path, units, up) if static_path else None
+    static = read_markers(static_path, units, up, force_units=opts.units is not None) if static_path else None
     templates, tpl_rep = rigid_templates(mmap, static)
     mmap.check_labels(md.labels, md.path, rigid_only=is_bvh)
     audio, sr = read_audio(audio_path)
@@ -752,13 +767,13 @@ def _read_mocap(markers_path: Path, opts: ImportOptions, units: str, up: str):
     """``(markers, bvh, bvh_map)``: the marker file, or for a BVH the instruments' markers, the BVH
     and its map (None for a marker recording)."""
     if markers_path.suffix.lower() != ".bvh":
-        return read_markers(markers_path, units, up), None, None
+        return read_markers(markers_path, units, up, force_units=opts.units is not None), None, None
     from violin_lightning.data.importers import bvh as bvh_mod
 
     bmap = bvh_mod.BvhMap.load(opts.bvh_map)
     bvh_data = bvh_mod.read_bvh(markers_path, bmap)
     inst = _instruments_path(markers_path, opts)
-    return read_markers(inst, units, up), bvh_data, bmap
+    return read_markers(inst, units, up, force_units=opts.units is not None), bvh_data, bmap
 
 
 def _performer_and_piece(markers_path: Path, opts: ImportOptions, side: dict, md: MarkerData) -> tuple[str, str]:
