@@ -39,7 +39,10 @@ def train(cfg: DictConfig) -> dict:
                                       plugins=[faults.AtomicCheckpointIO()])  # fmt: skip
 
     # ckpt_path passed the safe loader in check_train; Lightning loads it with weights_only=True too.
-    _fit_or_stop(trainer, "fit", model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
+    try:
+        _fit_or_stop(trainer, "fit", model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
+    except _data_errors() as err:  # a take the cache cannot prepare: bad input, as violin-prepare says it
+        raise InputError(" ".join(str(err).split())) from None
     metrics = {k: v for k, v in trainer.callback_metrics.items()}
 
     ckpt_cb = faults.model_checkpoint(trainer)
@@ -110,13 +113,8 @@ def _job(cfg: DictConfig) -> float | None:
     except InputError as err:
         if not cli.single_run():  # in a sweep the bad job fails alone
             raise
-        cli.say_error(prog, err)
-        raise SystemExit(2) from None
-    except _data_errors() as err:  # a take the cache cannot prepare: violin-prepare's one line
-        if not cli.single_run():
-            raise
         gone = _remove_run_without_checkpoints(Path(cfg.paths.output_dir), Path(cfg.paths.runs_dir))
-        cli.say_error(prog, " ".join(str(err).split()) + (f" (the run folder {gone} was removed)" if gone else ""))
+        cli.say_error(prog, f"{err}" + (f" (the run folder {gone} was removed)" if gone else ""))
         raise SystemExit(2) from None
     except faults.Terminated as err:
         cli.say_error(prog, err)
