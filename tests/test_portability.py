@@ -45,13 +45,15 @@ def _variations() -> dict[str, dict[str, str]]:
 
 @pytest.mark.parametrize("variation", sorted(_variations()))
 def test_the_pins_hold_under_another_numeric_path(variation):
-    env = {k: v for k, v in os.environ.items() if k != "VIOLIN_RECORD_PINS"} | _variations()[variation]
+    variation_env = _variations()[variation]
+    env = {k: v for k, v in os.environ.items() if k != "VIOLIN_RECORD_PINS"} | variation_env
     probe = ("import torch; from numpy._core._multiarray_umath import __cpu_features__ as f; "
              "print(torch.backends.cpu.get_cpu_capability(), torch.get_num_threads(), *sorted(k for k, v in f.items() if v))")
     seen = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=300).stdout.split()
-    if "ATEN_CPU_CAPABILITY" in env:  # the variation is in force in the subprocess
+    # the variation is in force in the subprocess (its own settings: the suite itself may run under another)
+    if "ATEN_CPU_CAPABILITY" in variation_env:
         assert seen[:2] == ["DEFAULT", "1"], seen
-    for feature in env.get("NPY_DISABLE_CPU_FEATURES", "").split():
+    for feature in variation_env.get("NPY_DISABLE_CPU_FEATURES", "").split():
         assert feature not in seen[2:], seen
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-o", "addopts=", *PINNED],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)  # fmt: skip
