@@ -154,10 +154,10 @@ def atomic_output_dir(out_dir: Path, overwrite: bool = False):
         tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
     except OSError as err:
         raise InputError(f"output folder {out_dir} cannot be created ({err.strerror or err})") from None
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary folder
-    try:
+    try:  # from here on the partial folder is removed whatever stops the block, a SIGTERM included
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the result is an ordinary folder
         try:
             yield tmp
         except OSError as err:  # a full disk, a folder that vanished: what was written is removed below
