@@ -62,6 +62,10 @@ def _file(name: str, path: Any, what: str) -> Path:
     return p
 
 
+#: A checkpoint's kind in words (``checkpoints.checkpoint_kind``), for the messages that name it.
+_KINDS = {"A": "an A (audio generator)", "M": "an M (motion generator)", "T": "a T (transcriber)", None: "not a model"}
+
+
 def _checkpoint(name: str, path: Any, kind: str) -> Path:
     """The file exists, the safe loader accepts it, and it is an ``kind`` ("A" or "M") checkpoint."""
     from violin_lightning import checkpoints
@@ -69,9 +73,7 @@ def _checkpoint(name: str, path: Any, kind: str) -> Path:
     p = _file(name, path, f"{kind} checkpoint")
     found = checkpoints.checkpoint_kind(checkpoints.read_checkpoint(p, f"{kind} checkpoint ({name})"))
     if found != kind:
-        what = {"A": "an A (audio generator)", "M": "an M (motion generator)", "T": "a T (transcriber)", None: "not a model"}
-        want = {"A": "an A", "M": "an M", "T": "a T"}[kind]
-        raise InputError(f"{name}: {p} is {what[found]} checkpoint, not {want} checkpoint")
+        raise InputError(f"{name}: {p} is {_KINDS[found]} checkpoint, not {_KINDS[kind].split(' (')[0]} checkpoint")
     return p
 
 
@@ -167,9 +169,8 @@ def check_train(cfg: DictConfig) -> None:
         found = checkpoints.checkpoint_kind(checkpoints.read_resume_checkpoint(path, "ckpt_path"))
         want = {"a": "A", "m": "M", "t": "T"}.get(task)
         if want and found != want:
-            names = {"A": "an A (audio generator)", "M": "an M (motion generator)", "T": "a T (transcriber)", None: "not a model"}
-            raise InputError(f"ckpt_path: {path} is {names[found]} checkpoint; violin-train-{task} resumes "
-                             f"{names[want].split(' (')[0]} checkpoint (its run's checkpoints/last.ckpt)")  # fmt: skip
+            raise InputError(f"ckpt_path: {path} is {_KINDS[found]} checkpoint; violin-train-{task} resumes "
+                             f"{_KINDS[want].split(' (')[0]} checkpoint (its run's checkpoints/last.ckpt)")  # fmt: skip
     if task == "m":
         two = (cfg.get("callbacks") or {}).get("two_phase") or {}
         needs_a = bool(cfg.model.compute_ard) or float(cfg.model.lambda_ard) > 0

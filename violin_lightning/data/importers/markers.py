@@ -262,7 +262,7 @@ def _c3d_declared_frames(path: Path) -> int | None:
 def _truncated(path: Path, kind: str, declared: int, found: int, fps: float) -> None:
     warnings.warn(RecordingWarning(
         f"{path}: its {kind} header declares {declared} frames but the file holds {found} "
-        f"({found / fps:.2f} of {declared / fps:.2f} s; a truncated file?); importing the frames it holds"))  # fmt: skip
+        f"({found / fps:.2f} of {declared / fps:.2f} s; a truncated file?); importing the frames it holds"), stacklevel=3)  # fmt: skip
 
 
 def write_c3d(

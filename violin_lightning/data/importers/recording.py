@@ -313,7 +313,7 @@ def _check_markers_seen(obj: str, labels: list[str], X: np.ndarray, template: np
                              f"lie almost on a line: they fix its rotation about that line to {deg:.0f} degrees per mm of "
                              "marker noise, so its pose cannot be fitted; check the labels, or add the marker")  # fmt: skip
     warnings.warn(RecordingWarning(f"{path}: {obj}: marker(s) {missing} are missing in every frame; its pose is fitted "
-                                   f"on {kept}, which fix its rotation to about {deg:.1f} degrees per mm of marker noise"))  # fmt: skip
+                                   f"on {kept}, which fix its rotation to about {deg:.1f} degrees per mm of marker noise"), stacklevel=2)  # fmt: skip
 
 
 def _fit_rigid_object(
