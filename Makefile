@@ -42,7 +42,7 @@ $(STAMP): pyproject.toml $(LOCK)
 setup: $(STAMP) ## Create .venv and install the package (editable, with dev tools); no-op when up to date
 
 demo: setup ## The whole experiment at demo scale on the synthetic violinist (data, A, judge A, M, λ arms, table)
-	$(PY) -m violin_lightning.demo $(ARGS)
+	$(PY) -m violin_lightning.commands.demo $(ARGS)
 
 data: setup ## Synthesise the default dataset of takes into data/synthetic
 	$(VENV)/bin/violin-synth data/synthetic $(ARGS)
@@ -64,10 +64,10 @@ train-m: setup ## Train M (audio -> motion) on the demo experiment; links runs/m
 	$(VENV)/bin/violin-train-m experiment=$(EXPERIMENT) $(ARGS)
 
 ablate: setup ## λ_ARD ablation: phase-2 arms branched from one phase-1 checkpoint, one table
-	$(PY) -m violin_lightning.ablate experiment=$(EXPERIMENT) $(ARGS)
+	$(PY) -m violin_lightning.commands.ablate experiment=$(EXPERIMENT) $(ARGS)
 
 study: setup ## Guided generation in depth (hours on 2 cores; after make demo): seeds, compute scaling, every lever
-	$(PY) -m violin_lightning.study --experiment $(EXPERIMENT) $(ARGS)
+	$(PY) -m violin_lightning.commands.study --experiment $(EXPERIMENT) $(ARGS)
 
 evaluate: setup ## Evaluate an M checkpoint on the test split (Table 1 layout): CKPT=...
 	$(VENV)/bin/violin-evaluate experiment=$(EXPERIMENT) ckpt=$(CKPT) $(ARGS)
@@ -81,7 +81,7 @@ transcribe: setup ## The notes of an audio file as MIDI, read by T: AUDIO=path.w
 	$(VENV)/bin/violin-transcribe audio="$(AUDIO)" $(ARGS)
 
 eval-transcription: setup ## T, the tracker and basic-pitch on timbres, rooms and mixes T never heard, and the guided motion (after make demo; hours on 2 cores, ARGS="motion=false" ~35 min)
-	$(PY) -m violin_lightning.eval_transcription experiment=$(EXPERIMENT) $(ARGS)
+	$(PY) -m violin_lightning.commands.eval_transcription experiment=$(EXPERIMENT) $(ARGS)
 
 basic-pitch: setup ## Optional: install basic-pitch (ONNX, no TensorFlow) for make eval-transcription's basic-pitch columns
 	$(VENV)/bin/pip install -q --no-deps basic-pitch==0.4.0
@@ -107,7 +107,7 @@ format: setup ## Apply ruff's fixes and formatting
 	$(VENV)/bin/ruff format .
 
 gpu-check: setup ## The paper config's first steps at full size on a GPU: ms/step, samples/s, peak memory, MFU (< 5 min)
-	$(PY) -m violin_lightning.gpu_check $(ARGS)
+	$(PY) -m violin_lightning.commands.gpu_check $(ARGS)
 
 lock: ## Re-resolve constraints.txt, the locked versions, in a fresh venv from pyproject.toml (then run make test)
 	rm -rf .venv-lock && $(PYTHON) -m venv .venv-lock

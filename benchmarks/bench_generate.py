@@ -2,7 +2,7 @@
 
 Synthesises a piece (``score.melody.generate_melody`` performed by ``synthetic.synthesize_take``, NumPy
 violin audio) of ``--seconds`` at M's fps, writes its audio to a WAV, and runs
-:func:`violin_lightning.generate.generate` for each mode (autoregressive, inpaint) and each DDIM step
+:func:`violin_lightning.commands.generate.generate` for each mode (autoregressive, inpaint) and each DDIM step
 count (default 50 and 10). Reports per run: sampling seconds and RTF (sampling time / audio time),
 end-to-end seconds and RTF (load, features, sampling, npz/BVH export and round trip, replay; the
 preview video only where ``--video``), the raw seam jerk ratio (jerk of third differences crossing a
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from violin_lightning import checkpoints
-    from violin_lightning.generate import generate
+    from violin_lightning.commands.generate import generate
 
     spec = checkpoints.data_spec(checkpoints.load_m(args.ckpt))
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_generate-"))

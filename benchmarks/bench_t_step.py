@@ -37,7 +37,7 @@ def _module_and_batch(overrides: list[str], attention: str, dropout_kind: str):
     import hydra
     from hydra import compose, initialize_config_dir
 
-    from violin_lightning.train import CONFIG_PATH
+    from violin_lightning.config import CONFIG_PATH
 
     with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
         cfg = compose("train_t", overrides=["experiment=demo", "paths.output_dir=.", *overrides,

@@ -7,9 +7,9 @@ paper's widths fit 2 cores), one table line:
   loss (M: ``compute_losses`` in phase 1; A: its training step's loss), ``backward``, the Trainer's
   gradient clipping, the module's own optimizer and warm-up schedule (``configure_optimizers``);
 * **GFLOP/step** of one forward and backward (``torch.utils.flop_counter``, with the CPU attention
-  kernel counted: :func:`violin_lightning.gpu_check.step_flops`), the **achieved GFLOP/s** and its
+  kernel counted: :func:`violin_lightning.commands.gpu_check.step_flops`), the **achieved GFLOP/s** and its
   share of the **matmul peak**: a 2048 × 2048 fp32 matmul timed in the same run
-  (:func:`violin_lightning.gpu_check.matmul_peak`);
+  (:func:`violin_lightning.commands.gpu_check.matmul_peak`);
 * **the Trainer's overhead**: ``Trainer.fit`` with the experiment's trainer config, callbacks (EMA,
   two-phase, checkpoints, the pre-emption and non-finite guards, progress bar, LR monitor), metrics and
   TensorBoard logging, over the same module and the same batch, validation off
@@ -64,7 +64,7 @@ class _SameBatch(torch.utils.data.Dataset):
 
 
 def plain_loop(task: str, module, batch: dict, steps: int, clip: float | None, tries: int, max_other: float) -> Timing:
-    from violin_lightning.gpu_check import loss_fn
+    from violin_lightning.commands.gpu_check import loss_fn
 
     module.train()
     loss_of = loss_fn(task, module)
@@ -125,7 +125,7 @@ def torch_profile(task: str, module, batch: dict, top: int = 12) -> str:
     """``torch.profiler``'s top operators (self CPU time) of two plain training steps."""
     from torch.profiler import ProfilerActivity, profile
 
-    from violin_lightning.gpu_check import loss_fn
+    from violin_lightning.commands.gpu_check import loss_fn
 
     loss_of = loss_fn(task, module)
     with profile(activities=[ProfilerActivity.CPU]) as prof:
@@ -137,7 +137,7 @@ def torch_profile(task: str, module, batch: dict, top: int = 12) -> str:
 
 def bench_case(case: str, batch_size: int, steps: int, tries: int, max_other: float, peak: float, root: Path,
                profile: bool) -> dict:
-    from violin_lightning.gpu_check import build, compose_task, loss_fn, random_batch, step_flops
+    from violin_lightning.commands.gpu_check import build, compose_task, loss_fn, random_batch, step_flops
 
     task, exp = case.split(":")
     out = root / case.replace(":", "_")
@@ -202,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
 
-    from violin_lightning.gpu_check import matmul_peak
+    from violin_lightning.commands.gpu_check import matmul_peak
 
     t0 = time.time()
     box: dict = {}

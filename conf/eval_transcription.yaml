@@ -1,6 +1,6 @@
 # The robustness table of transcription (docs/transcription.md): whole test takes rendered in conditions T
 # never trained on, read by T, the pitch tracker and basic-pitch, and played by the guided motion.
-#   python -m violin_lightning.eval_transcription experiment=demo [t_ckpt=...]   (make eval-transcription)
+#   python -m violin_lightning.commands.eval_transcription experiment=demo [t_ckpt=...]   (make eval-transcription)
 defaults:
   - task: eval_transcription
   - data: synthetic

@@ -11,6 +11,16 @@ defaults:
   - _self_
 
 seed: 0
+# windows: Table 1, every test window sampled alone (M's test_step). takes: the whole-take protocol, each test take
+# generated long-form as violin-generate makes it and read by the oracle (violin_lightning/whole_takes.py); ckpt is
+# then one M checkpoint, and takes sets the rows and the long-form joins.
+protocol: windows
+takes:
+  guides: [t, tracker, none, midi]   # one row per guide source (t: read by T; none: the paper's unguided M)
+  mode: autoregressive               # or inpaint
+  blend: null                        # null: conf/generate.yaml's
+  overlap: null
+  inpaint_join: null
 # M checkpoint(s) to evaluate: a path, or a mapping {row name: path, or {ckpt: path, guide: {source, mode,
 # rows}}} (a guided row; ckpt: mean with guide mode snap is the mean pose snapped onto the guide).
 ckpt: ${paths.runs_dir}/m/latest.ckpt

@@ -22,9 +22,9 @@ from hydra import compose, initialize_config_dir
 
 from violin_lightning import checkpoints
 from violin_lightning.arms import guidance_for
+from violin_lightning.config import CONFIG_PATH
 from violin_lightning.data import guide as guide_mod
 from violin_lightning.metrics.notes import note_f1, oracle_window_measures, rolls_to_notes
-from violin_lightning.train import CONFIG_PATH
 
 
 def probe(dm, split: str, source: str, t=None) -> dict[str, float]:

@@ -16,10 +16,10 @@ from violin_lightning.models.audio_generator import (
     AudioGeneratorModule,
     LayoutMismatchError,
     data_layout,
-    first_differences,
     pianoroll_image,
     sonify_notes,
 )
+from violin_lightning.models.components.ddp import first_differences
 
 FPS = 30.0
 PMIN, PMAX = 55, 102

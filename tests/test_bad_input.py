@@ -20,9 +20,9 @@ import pytest
 import soundfile as sf
 import torch
 
-from tests.test_generate import a_ckpt, m_ckpt, write_audio  # noqa: F401 - fixtures
-from tests.test_transcribe import t_ckpt  # noqa: F401 - fixture
-from violin_lightning import cli, validate
+from tests.tiny_models import write_audio
+from violin_lightning import validate
+from violin_lightning.commands import cli
 from violin_lightning.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -185,7 +185,7 @@ class Evil:
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory, m_ckpt, a_ckpt, t_ckpt):  # noqa: F811 - the imported fixtures
+def env(tmp_path_factory, m_ckpt, a_ckpt, t_ckpt):
     tmp = tmp_path_factory.mktemp("bad input")
     marker = tmp / "PWNED"
     crafted = tmp / "crafted.ckpt"
@@ -219,15 +219,15 @@ def _run_in_process(case: Case, env: dict) -> str:
             cli.checked(check, cfg)
             _run_after_checks(case.command, cfg)
         elif case.command == "violin-prepare":
-            from violin_lightning.data.cache import main
+            from violin_lightning.commands.prepare import main
 
             _argparse_exit(main(args))
         elif case.command == "violin-import":
-            from violin_lightning.data.importers.cli import main
+            from violin_lightning.commands.import_recordings import main
 
             _argparse_exit(main(args))
         else:
-            from violin_lightning.data.synthetic import main
+            from violin_lightning.commands.synth import main
 
             _argparse_exit(main(args))
     return str(info.value)
@@ -240,15 +240,15 @@ def _argparse_exit(code: int) -> None:
 
 def _run_after_checks(command: str, cfg) -> None:
     if command == "violin-generate":
-        from violin_lightning import generate
+        from violin_lightning.commands import generate
 
         generate._run(cfg)
     elif command == "violin-evaluate":
-        from violin_lightning import evaluate
+        from violin_lightning.commands import evaluate
 
         evaluate.evaluate(cfg)
     elif command == "violin-transcribe":
-        from violin_lightning import transcribe
+        from violin_lightning.commands import transcribe
 
         transcribe._run(cfg)
 
@@ -267,7 +267,7 @@ def test_bad_input_is_refused_with_one_clear_message(case, env, capsys, monkeypa
     assert not env["marker"].exists()
 
 
-def test_check_compatible_names_both_performer_counts(m_ckpt):  # noqa: F811
+def test_check_compatible_names_both_performer_counts(m_ckpt):
     from violin_lightning import checkpoints
 
     class Data:
@@ -320,7 +320,7 @@ def test_a_crafted_checkpoint_never_runs_in_any_loader(env, tmp_path):
         ("violin-evaluate", [f"ckpt={env['m_ckpt']}", f"judge_a_ckpt={c}", f"paths.root_dir={tmp_path}"]),
         ("violin-train-a", ["experiment=smoke", f"paths.root_dir={tmp_path}", f"ckpt_path={c}"]),
         ("violin-train-m", ["experiment=smoke", f"paths.root_dir={tmp_path}", f"ckpt_path={c}"]),
-        (str(ROOT / "scripts" / "compare_a.py"), ["--a", c, "--judge", c, "experiment=smoke", f"paths.root_dir={tmp_path}"]),
+        ("violin-evaluate", [f"ckpt={c}", "protocol=takes", f"paths.root_dir={tmp_path}"]),
     ]  # fmt: skip
     for command, args in runs:
         out = _script(command, args, tmp_path)
@@ -370,10 +370,10 @@ def test_training_on_a_take_the_cache_cannot_prepare_is_one_line_and_leaves_no_r
     assert not runs.exists() or not any(p for p in runs.rglob("*") if p.is_file() and p.suffix != ".log"), list(runs.rglob("*"))
 
 
-def test_unusual_but_valid_audio_works_with_a_warning(m_ckpt, tmp_path, monkeypatch):  # noqa: F811
+def test_unusual_but_valid_audio_works_with_a_warning(m_ckpt, tmp_path, monkeypatch):
     """8-bit, 96 kHz stereo and silent audio generate motion; the user hears of what is unusual. A
     WAV whose header claims more samples than it holds is read with a warning that says so."""
-    from violin_lightning import generate
+    from violin_lightning.commands import generate
 
     monkeypatch.setattr("shutil.which", lambda name: None)
     t = np.arange(int(0.6 * 96000)) / 96000

@@ -346,18 +346,20 @@ def test_bad_missing_directory_and_empty_dataset(tmp_path):
 
 
 def test_parallel_equals_serial_and_cli(tmp_path, capsys):
+    from violin_lightning.commands.prepare import main
+
     make_dataset(tmp_path / "data", n_performers=1, n_pieces=3, n_frames=120)
     with pytest.raises(SystemExit) as e:
-        C.main(["--help"])
+        main(["--help"])
     assert e.value.code == 0 and "--data-dir" in capsys.readouterr().out
-    rc = C.main(["--data-dir", str(tmp_path / "data"), "--cache-dir", str(tmp_path / "c2"), "--workers", "2", "--no-progress"])
+    rc = main(["--data-dir", str(tmp_path / "data"), "--cache-dir", str(tmp_path / "c2"), "--workers", "2", "--no-progress"])
     assert rc == 0 and "3 takes" in capsys.readouterr().out
     m2 = C.load_manifest(tmp_path / "data", tmp_path / "c2")
     m1 = _prep(tmp_path / "data", tmp_path / "c1")
     for a, b in zip(m1.takes, m2.takes):
         for k in C.ARRAYS:
             np.testing.assert_array_equal(np.load(Path(a.entry) / f"{k}.npy"), np.load(Path(b.entry) / f"{k}.npy"))
-    assert C.main(["--data-dir", str(tmp_path / "missing")]) == 2  # bad input: exit 2, one line
+    assert main(["--data-dir", str(tmp_path / "missing")]) == 2  # bad input: exit 2, one line
     assert "does not exist" in capsys.readouterr().err
 
 

@@ -56,7 +56,7 @@ def _ablate(root: Path, *more: str) -> tuple[Path, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS")}
     # This checkout's package in every process (the console scripts, the submitit jobs), whatever is installed.
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
-    out = subprocess.run([sys.executable, "-m", "violin_lightning.ablate", "experiment=smoke", f"paths.root_dir={root}",
+    out = subprocess.run([sys.executable, "-m", "violin_lightning.commands.ablate", "experiment=smoke", f"paths.root_dir={root}",
                           "--no-guided", *more], cwd=ROOT, capture_output=True, text=True, env=env, timeout=1500)  # fmt: skip
     log = out.stdout + out.stderr
     assert out.returncode == 0, log[-3000:]
@@ -67,7 +67,7 @@ def _ablate(root: Path, *more: str) -> tuple[Path, str]:
 def test_make_ablate_through_submitit_local_gives_the_plain_runs_table(tmp_path):
     """The λ arms and the evaluation as submitit jobs (separate processes, the SLURM code path on one
     machine) give the table of the plain local run: the same rows, the same numbers."""
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     train(compose_config("train_a", tmp_path, [f"paths.output_dir={tmp_path}/run_a"]))
     plain, _ = _ablate(tmp_path, "--retrain-phase1")
@@ -188,7 +188,7 @@ def test_training_m_compiled_writes_eager_keys_and_matches_the_eager_run(tmp_pat
     eager run's after the same 4 steps (inductor reorders float sums: 1e-4 relative)."""
     import torch
 
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     ov = ["model.compute_ard=false", "model.lambda_ard=0"]
     train(compose_config("train_m", tmp_path, [f"paths.output_dir={tmp_path}/eager", *ov]))

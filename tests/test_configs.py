@@ -114,7 +114,7 @@ def test_missing_optimized_metric_is_reported(caplog):
 def test_recorded_takes_are_never_synthesised(tmp_path, experiment):
     """``data=takes`` with any experiment (which all set ``data.synthesize.*``): the data module
     ignores the synthesis settings, and an empty data folder is an error naming it; nothing is made."""
-    from violin_lightning.data.cache import PrepareError
+    from violin_lightning.errors import PrepareError
 
     empty = tmp_path / "my takes"
     empty.mkdir()

@@ -29,7 +29,7 @@ from tests.test_motion_diffusion import ToyDataModule, collate, make_m, toy_batc
 from violin_lightning.data.datamodule import EvalShardSampler, Partition, ViolinDataModule
 from violin_lightning.errors import InputError
 from violin_lightning.models.components.rolls import roll_losses
-from violin_lightning.models.motion_diffusion import GlobalBatchDraws
+from violin_lightning.models.motion.losses import GlobalBatchDraws
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -285,7 +285,7 @@ def test_evaluate_s_per_window_is_a_ranks_seconds_over_its_windows(dm):
 class _AllReduce:
     """A simulated all-reduce over ranks run one after the other: a first pass records each rank's
     counts in call order, then ``counts(rank)`` returns the sums over the ranks divided by the world
-    size, as :func:`violin_lightning.models.audio_generator.ddp_counts` does."""
+    size, as :func:`violin_lightning.models.components.ddp.ddp_counts` does."""
 
     def __init__(self, world: int) -> None:
         self.world, self.seen = world, {r: [] for r in range(world)}
@@ -452,8 +452,8 @@ def test_ddp_m_equals_one_process(tmp_path):
     rank 0 and one on rank 1, and only the first sampled (``val_sample_batches: 1``), so rank 1 scores
     no window and must still take part in the metrics' syncs."""
     _gloo()
-    over = ["model.compute_ard=false", "+model.contact_weight=1.0", "+model.bow_contact_weight=1.0",
-            "+model.guide_conditioning=true", "+model.guide_jitter=2", "+data.eval_batch_size=5"]  # fmt: skip
+    over = ["model.compute_ard=false", "model.contact_weight=1.0", "model.bow_contact_weight=1.0",
+            "model.guide_conditioning=true", "model.guide_jitter=2", "+data.eval_batch_size=5"]  # fmt: skip
     _train("m", 1, tmp_path, tmp_path / "one", over)
     _train("m", 2, tmp_path, tmp_path / "two", over)
     _compare(tmp_path / "one", tmp_path / "two", lr=1e-4)
@@ -520,7 +520,7 @@ def test_violin_evaluate_on_two_processes_equals_one(tmp_path):
     [3-5], [9-10] on rank 1) in every one of the 10 test runs, one table is printed and written, and it
     equals one process's table (its seeds and group tables too) in every column but s/window."""
     _gloo()
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     for task in ("a", "m", "t"):
         train(compose_config(f"train_{task}", tmp_path, [f"paths.output_dir={tmp_path}/run_{task}"]))

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from violin_lightning.checkpoints import state_dict_digest
-from violin_lightning.demo import DIGESTS, table_digest, write_digests
+from violin_lightning.commands.demo import DIGESTS, table_digest, write_digests
 
 
 def _ckpt(path, w: torch.Tensor, run_dir: str):

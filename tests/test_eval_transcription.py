@@ -12,9 +12,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import compose_config
-from tests.test_generate import m_ckpt  # noqa: F401 - the fixture
-from tests.test_transcribe import t_ckpt  # noqa: F401 - the fixture
-from violin_lightning import eval_transcription as et
+from violin_lightning.commands import eval_transcription as et
 
 HAVE_FLUIDSYNTH = bool(shutil.which("fluidsynth")) and bool(et.find_soundfonts())
 
@@ -63,12 +61,12 @@ def test_the_scores_are_the_f1s_computed_by_hand():
     assert et.score_notes(ref, offsets_ignored)["note_f1"] == pytest.approx(4 / 9)
 
 
-def _cfg(tmp_path, smoke_dataset, t_ckpt, *extra):  # noqa: F811
+def _cfg(tmp_path, smoke_dataset, t_ckpt, *extra):
     return compose_config("eval_transcription", tmp_path, [f"paths.data_dir={smoke_dataset}", f"t_ckpt={t_ckpt}",
                                                            f"out={tmp_path}/table", "progress=false", *extra])  # fmt: skip
 
 
-def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take(smoke_dataset, t_ckpt, m_ckpt, tmp_path,  # noqa: F811
+def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take(smoke_dataset, t_ckpt, m_ckpt, tmp_path,
                                                                                  monkeypatch, capsys):  # fmt: skip
     from violin_lightning.data.features import notes_array
     from violin_lightning.data.guide import guide_from_notes
@@ -112,7 +110,7 @@ def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take
 
 
 @pytest.mark.skipif(not HAVE_FLUIDSYNTH, reason="needs the fluidsynth command and a soundfont")
-def test_the_fluidsynth_rows_on_every_soundfont_and_the_room_on_the_base_one(smoke_dataset, t_ckpt, tmp_path):  # noqa: F811
+def test_the_fluidsynth_rows_on_every_soundfont_and_the_room_on_the_base_one(smoke_dataset, t_ckpt, tmp_path):
     cfg = _cfg(tmp_path, smoke_dataset, t_ckpt, "motion=false", "takes=1", "sources=[t]", "rooms=[1.5]", "room_distances=[distant]",
                "noise_snr_db=[]", "accompaniment_snr_db=[]", "held_out_draws=0")  # fmt: skip
     r = et.evaluate_transcription(cfg)

@@ -23,8 +23,9 @@ import pytest
 import torch
 
 from tests.conftest import compose_config
-from tests.test_generate import a_ckpt, m_ckpt, write_audio  # noqa: F401 - fixtures
-from violin_lightning import checkpoints, cli, faults, validate
+from tests.tiny_models import write_audio
+from violin_lightning import checkpoints, faults, validate
+from violin_lightning.commands import cli
 from violin_lightning.errors import CheckpointError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -104,7 +105,7 @@ def assert_same_state(a: Path, b: Path) -> None:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> Path:
     """An uninterrupted smoke M run of STEPS steps (its data is shared by every run in this module)."""
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     root = tmp_path_factory.mktemp("faults")
     train(_cfg(root, "full"))
@@ -112,7 +113,7 @@ def reference(tmp_path_factory) -> Path:
 
 
 def _job_exit(cfg, capsys) -> tuple[int, list[str]]:
-    from violin_lightning.train import _job
+    from violin_lightning.commands.train import _job
 
     capsys.readouterr()
     with pytest.raises(SystemExit) as info:
@@ -146,7 +147,7 @@ def test_sigterm_writes_last_ckpt_at_the_step_and_the_resume_is_exact(reference,
     """SIGTERM during step 3 (of 6): the step finishes, last.ckpt holds step 3 (not a periodic
     checkpoint step), the command exits 143 with one line naming it; resuming from it ends bit-identical
     to the uninterrupted run."""
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     root = reference
     code, err = _job_exit(_cfg(root, "term", "+callbacks.kill._target_=tests.test_faults.SignalAt", "+callbacks.kill.step=2"),
@@ -169,7 +170,7 @@ def test_last_ckpt_holds_the_last_step_off_the_interval_and_the_run_extends_exac
     it keeps the live weights beside the EMA ones, so that extending it to 6 steps ends bit-identical to
     the uninterrupted 6-step run. Without FinalCheckpoint (``callbacks.final=null``) Lightning leaves
     last.ckpt at step 4: the case the callback exists for."""
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     root, out = reference, f"five_{final}"
     train(_cfg(root, out, "trainer.max_steps=5", *([] if final else ["callbacks.final=null"])))
@@ -194,7 +195,7 @@ class SignalInValidation(L.Callback):
 def test_sigterm_during_validation_stops_at_once_and_loses_nothing_here(reference, capsys):
     """SIGTERM in the validation after step 4: the run stops without finishing it; the newest checkpoint
     is step 4's (validation and checkpoints share their interval), and the resume ends bit-identical."""
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     root = reference
     code, err = _job_exit(_cfg(root, "term_val", "+callbacks.kill._target_=tests.test_faults.SignalInValidation",
@@ -231,7 +232,7 @@ def test_sigterm_from_outside_stops_the_command_and_the_resume_is_exact(referenc
     assert_same_state(last, _ckpt_dir(root, "full") / "last.ckpt")
 
 
-def test_generate_removes_its_partial_folder_on_sigterm(m_ckpt, tmp_path):  # noqa: F811
+def test_generate_removes_its_partial_folder_on_sigterm(m_ckpt, tmp_path):
     """violin-generate stopped while it samples: exit 143, one error line naming the output folder, and
     neither the folder nor its .partial sibling is left."""
     audio = write_audio(tmp_path / "long.wav", 60.0, stereo=False)
@@ -252,10 +253,10 @@ def test_generate_removes_its_partial_folder_on_sigterm(m_ckpt, tmp_path):  # no
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.wav", "run"]
 
 
-def test_evaluate_removes_its_partial_tables_on_sigterm(m_ckpt, a_ckpt, smoke_dataset, tmp_path, monkeypatch, capsys):  # noqa: F811
+def test_evaluate_removes_its_partial_tables_on_sigterm(m_ckpt, a_ckpt, smoke_dataset, tmp_path, monkeypatch, capsys):
     """SIGTERM arrives after the first of violin-evaluate's tables is written: exit 143, one line, and
     none of this run's table files is left (a file that was there before stays)."""
-    from violin_lightning import evaluate
+    from violin_lightning.commands import evaluate
     from violin_lightning.metrics import table
 
     real = table.write_table
@@ -339,7 +340,7 @@ def test_nan_loss_stops_naming_the_step_the_term_and_the_takes(reference, monkey
 def test_nan_loss_skip_leaves_the_weights_and_goes_on(reference, monkeypatch):
     """action=skip: the poisoned step 3 changes no weight, the run goes on to the last step, and the
     weights train again after it."""
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     root = reference
     cfg = _cfg(root, "skip", "+callbacks.poison._target_=tests.test_faults.PoisonAt", "+callbacks.poison.step=3",

@@ -5,25 +5,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import lightning as L
 import numpy as np
 import pytest
 import soundfile as sf
 import torch
-from torch.utils.data import DataLoader
 
+from tests.tiny_models import FEATURES, FPS, N_MELS, N_PREV, WINDOW, write_audio
 from violin_lightning import checkpoints, export, geometry, render
-from violin_lightning import generate as gen
 from violin_lightning import skeleton as sk
+from violin_lightning.commands import generate as gen
 from violin_lightning.data import features
 from violin_lightning.metrics.seams import seam_jerk, smooth_seams
-from violin_lightning.models import longform
-from violin_lightning.models.audio_generator import CHECKPOINT_KEY, AudioGeneratorModule
-from violin_lightning.models.motion_diffusion import MotionDiffusionModule
-
-FPS, WINDOW, N_MELS, N_PREV = 30.0, 24, 16, 4
-FEATURES = {"sample_rate": 24000, "n_fft": 512, "fmin": 50.0, "fmax": None}
-
+from violin_lightning.models.motion import longform
 
 # ------------------------------------------------------------------------------ stand-in sampler
 
@@ -221,76 +214,6 @@ def test_seam_jerk_against_hand_computed_values():
 
 
 # ------------------------------------------------------------------------------ a real tiny M
-
-
-class _Toy(L.LightningDataModule):
-    def __init__(self) -> None:
-        super().__init__()
-        # The data settings every checkpoint carries (``datamodule_hyper_parameters``).
-        self.save_hyperparameters({"fps": FPS, "window": WINDOW, "n_mels": N_MELS} | FEATURES)
-        rng = np.random.default_rng(0)
-        rest = rng.normal(0, 0.2, (sk.N_ROWS, 3))
-        items = []
-        for i in range(4):
-            tt = np.arange(-N_PREV, WINDOW)[:, None, None] / FPS
-            x = rest + 0.03 * np.sin(2 * np.pi * (1 + i) * tt + rng.uniform(0, 6, (1, sk.N_ROWS, 3)))
-            items.append({
-                "motion": torch.tensor(x[N_PREV:], dtype=torch.float32),
-                "prev": torch.tensor(x[:N_PREV], dtype=torch.float32),
-                "prev_mask": torch.ones(N_PREV, dtype=torch.bool),
-                "mel": torch.tensor(rng.normal(-6, 2, (WINDOW, N_MELS)), dtype=torch.float32),
-                "midi": torch.zeros(WINDOW, 3, 48),
-                "performer": torch.tensor(i % 2),
-                "mask": torch.ones(WINDOW, dtype=torch.bool),
-                "take": torch.tensor(i),
-            })  # fmt: skip
-        self.items = items
-        m = torch.cat([it["motion"] for it in items]).numpy()
-        mel = torch.cat([it["mel"] for it in items]).numpy()
-        self.stats = {"motion_mean": m.mean(0), "motion_std": m.std(0) + 1e-3, "mel_mean": mel.mean(0),
-                      "mel_std": mel.std(0)}  # fmt: skip
-        self.fps, self.pitch_min, self.pitch_max, self.n_prev, self.n_mels, self.n_performers = FPS, 55, 102, 4, N_MELS, 2
-
-    def train_dataloader(self):
-        return DataLoader(self.items, batch_size=2, collate_fn=lambda b: {k: torch.stack([x[k] for x in b]) for k in b[0]})
-
-
-@pytest.fixture(scope="module")
-def m_ckpt(tmp_path_factory) -> Path:
-    """A real M trained 2 steps, saved by the Trainer in a run layout: <run>/checkpoints/last.ckpt, with
-    the data module's settings in it."""
-    torch.manual_seed(0)
-    run = tmp_path_factory.mktemp("run m")
-    m = MotionDiffusionModule(
-        d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, n_performers=2, n_prev=N_PREV, n_mels=N_MELS,
-        fps=FPS, timesteps=40, warmup_steps=1, lr=5e-2, compute_ard=False, oracle_measures=False,
-    )  # fmt: skip
-    tr = L.Trainer(accelerator="cpu", devices=1, max_steps=2, logger=False, enable_checkpointing=False,
-                   enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)  # fmt: skip
-    tr.fit(m, datamodule=_Toy())
-    path = run / "checkpoints" / "last.ckpt"
-    path.parent.mkdir()
-    tr.save_checkpoint(path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def a_ckpt(tmp_path_factory) -> Path:
-    torch.manual_seed(1)
-    a = AudioGeneratorModule(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, fps=FPS,
-                             use_velocity_features=False, log_media=False, warmup_steps=1)  # fmt: skip
-    st = _Toy().stats
-    a.set_input_stats(st["motion_mean"], st["motion_std"])
-    path = tmp_path_factory.mktemp("a") / "a.ckpt"
-    torch.save({"state_dict": a.state_dict(), CHECKPOINT_KEY: a.describe()}, path)
-    return path
-
-
-def write_audio(path: Path, seconds: float, sr: int = 44100, stereo: bool = True, amp: float = 0.2) -> Path:
-    t = np.arange(int(round(seconds * sr))) / sr
-    y = amp * np.sin(2 * np.pi * 440 * t) * (0.6 + 0.4 * np.sin(2 * np.pi * 1.3 * t))
-    sf.write(str(path), np.stack([y, 0.5 * y], 1) if stereo else y, sr)
-    return path
 
 
 def test_model_spec_and_mel_follow_the_training_config(m_ckpt, tmp_path):

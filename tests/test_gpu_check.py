@@ -14,7 +14,7 @@ def test_step_flops_count_linear_layers_and_cpu_attention_by_the_formula():
     """One ``nn.MultiheadAttention`` forward + backward on the CPU: the four projections
     (3 × 2·B·L·d·d each: forward, and two backward matmuls) and the attention itself (QKᵀ and AV:
     4·B·L²·d forward, 2.5× that backward, the formula of the CUDA kernels) — the CPU kernel is counted."""
-    from violin_lightning.gpu_check import step_flops
+    from violin_lightning.commands.gpu_check import step_flops
 
     B, L, d = 2, 100, 64
     mha = torch.nn.MultiheadAttention(d, 4, batch_first=True)
@@ -26,7 +26,7 @@ def test_step_flops_count_linear_layers_and_cpu_attention_by_the_formula():
 
 
 def test_matmul_peak_is_the_flop_rate_of_a_matmul():
-    from violin_lightning.gpu_check import matmul_peak
+    from violin_lightning.commands.gpu_check import matmul_peak
 
     peak = matmul_peak("cpu", n=256, repeats=2)
     assert 1e8 < peak < 1e13  # between 0.1 GFLOP/s and 10 TFLOP/s on any CPU
@@ -34,7 +34,7 @@ def test_matmul_peak_is_the_flop_rate_of_a_matmul():
 
 @pytest.mark.timeout(300)
 def test_paper_config_runs_a_few_steps_on_cpu():
-    from violin_lightning.gpu_check import check
+    from violin_lightning.commands.gpu_check import check
 
     res = check(steps=1, batch=1, device="cpu", precision="32-true", overrides=["data.window=8"])
     assert [r["phase"] for r in res] == [1, 2]

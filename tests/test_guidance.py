@@ -8,30 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_generate import FPS, N_MELS, WINDOW, m_ckpt, write_audio  # noqa: F401 - the fixture
+from tests.tiny_models import FPS, N_MELS, WINDOW, fixed_transcriber, write_audio
 from violin_lightning import checkpoints, geometry
 from violin_lightning import skeleton as sk
 from violin_lightning.data.guide import guide_from_notes, stream
 from violin_lightning.errors import InputError
-from violin_lightning.models import longform
 from violin_lightning.models.guidance import Guidance, guide_for_audio, snap_to_guide
-from violin_lightning.models.transcriber import TranscriberModule
+from violin_lightning.models.motion import longform, losses
 from violin_lightning.seeding import window_generators
 
 NOTES = np.array([[0.1, 0.4, 69, 80], [0.4, 0.7, 71, 90]])
-
-
-def fixed_transcriber(pitch: int | None = 69) -> TranscriberModule:
-    """A T that hears one note of ``pitch`` from its window's start whatever the audio (None: silence)."""
-    t = TranscriberModule(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, n_mels=N_MELS, fps=FPS)
-    t.mel_normalizer.set_stats(np.zeros(N_MELS, np.float32), np.ones(N_MELS, np.float32))
-    with torch.no_grad():
-        t.head.weight.zero_()
-        b = t.head.bias.view(3, -1)
-        b.fill_(-10.0)
-        if pitch is not None:
-            b[:2, pitch - 55] = 10.0
-    return t.eval()
 
 
 def _batch(n: int = 3, seed: int = 0) -> dict:
@@ -41,7 +27,7 @@ def _batch(n: int = 3, seed: int = 0) -> dict:
             "midi": torch.rand(n, WINDOW, 3, 48, generator=g).round()}  # fmt: skip
 
 
-def test_the_constraint_holds_the_guides_rows_exactly(m_ckpt):  # noqa: F811
+def test_the_constraint_holds_the_guides_rows_exactly(m_ckpt):
     m = checkpoints.load_m(m_ckpt)
     g = guide_from_notes(NOTES, WINDOW, FPS)
     guidance = Guidance(source="midi", fps=FPS)
@@ -73,7 +59,7 @@ def test_the_snap_lands_every_fingertip_and_carries_the_right_hand_with_the_bow(
     np.testing.assert_allclose(np.linalg.norm(y[:, palm[0]] - y[:, palm[1]], axis=-1), d_before, atol=1e-12)  # the palm is rigid
 
 
-def test_generation_reads_the_audio_never_the_true_midi(m_ckpt):  # noqa: F811
+def test_generation_reads_the_audio_never_the_true_midi(m_ckpt):
     """With T as the source, shuffling the windows' MIDI leaves the notes, the constraint and the
     generated motion bit-identical; with the true MIDI as the source it does not."""
     m = checkpoints.load_m(m_ckpt)
@@ -93,7 +79,7 @@ def test_generation_reads_the_audio_never_the_true_midi(m_ckpt):  # noqa: F811
     assert not all(np.array_equal(a, b) for a, b in zip(truth.window_notes(batch), truth.window_notes(shuffled)))
 
 
-def test_a_transcription_without_notes_gives_unguided_motion_and_says_so(m_ckpt, tmp_path):  # noqa: F811
+def test_a_transcription_without_notes_gives_unguided_motion_and_says_so(m_ckpt, tmp_path):
     mel = np.random.default_rng(0).normal(-6, 1, (90, N_MELS)).astype(np.float32)
     guide, notes, msg = guide_for_audio("t", np.zeros(100), 8000, mel, FPS, WINDOW, fixed_transcriber(None))
     assert guide is None and len(notes) == 0 and "holds no playable note: generating unguided motion" in msg
@@ -101,10 +87,10 @@ def test_a_transcription_without_notes_gives_unguided_motion_and_says_so(m_ckpt,
     assert guide is not None and guide.n_frames == 90 and len(notes) >= 1 and "guided by the transcription of T" in msg
 
 
-def test_generate_with_a_transcriber_writes_the_transcription(m_ckpt, tmp_path, monkeypatch):  # noqa: F811
+def test_generate_with_a_transcriber_writes_the_transcription(m_ckpt, tmp_path, monkeypatch):
     import pretty_midi
 
-    from violin_lightning import generate
+    from violin_lightning.commands import generate
 
     monkeypatch.setattr("shutil.which", lambda name: None)
     t_path = tmp_path / "t.ckpt"
@@ -123,7 +109,7 @@ def test_generate_with_a_transcriber_writes_the_transcription(m_ckpt, tmp_path, 
         np.testing.assert_allclose(x[:, list(sk.FINGERTIPS_LEFT)], g.fingertips, atol=2e-4)  # the guide's fingertips
 
 
-def test_a_guide_of_the_wrong_length_is_refused(m_ckpt):  # noqa: F811
+def test_a_guide_of_the_wrong_length_is_refused(m_ckpt):
     m = checkpoints.load_m(m_ckpt)
     g = guide_from_notes(NOTES, 50, FPS)
     with pytest.raises(InputError, match="the guide has 50 frames but the audio has 60"):
@@ -132,7 +118,7 @@ def test_a_guide_of_the_wrong_length_is_refused(m_ckpt):  # noqa: F811
 
 
 def test_contact_losses_against_hand_computed_distances():
-    from violin_lightning.models.motion_diffusion import CONTACT_SCALE_M, PRESS_HEIGHT_M, contact_losses
+    from violin_lightning.models.motion.losses import CONTACT_SCALE_M, PRESS_HEIGHT_M, contact_losses
 
     B, F = 1, 4
     x = torch.zeros(B, F, sk.N_ROWS, 3, dtype=torch.float64)
@@ -151,11 +137,11 @@ def test_contact_losses_against_hand_computed_distances():
     assert float(out["loss_bow_contact"]) == pytest.approx((0.02 / CONTACT_SCALE_M) ** 2)
 
 
-def test_an_m_trained_with_the_guide_as_input_uses_it(m_ckpt):  # noqa: F811
+def test_an_m_trained_with_the_guide_as_input_uses_it(m_ckpt):
     """The guide stream starts at zero (the unguided M); after it is trained, a guide changes the
     sample, the classifier-free weight scales the change, and the training guide is dropped for a
     share of the windows."""
-    from violin_lightning.models.motion_diffusion import MotionDiffusionModule
+    from violin_lightning.models.motion.module import MotionDiffusionModule
 
     torch.manual_seed(0)
     m = MotionDiffusionModule(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, n_performers=2, n_mels=N_MELS,
@@ -173,13 +159,13 @@ def test_an_m_trained_with_the_guide_as_input_uses_it(m_ckpt):  # noqa: F811
     strong = m.sample(mel, perf, guide=g, guidance_weight=3.0, **kw)
     assert (guided - plain).abs().max() > 1e-4 and (strong - guided).abs().max() > 1e-4
     batch = {"guide": torch.ones(64, WINDOW, 18)}
-    tg = m.training_guide(batch, torch.Generator().manual_seed(0))
+    tg = losses.training_guide(m, batch, torch.Generator().manual_seed(0))
     kept = tg[:, 0, -1]
     assert tg.shape == (64, WINDOW, 19) and 0.3 < float(kept.mean()) < 0.7 and set(kept.tolist()) <= {0.0, 1.0}
 
 
 def test_m_records_which_guide_it_was_trained_with():
-    from violin_lightning.models.motion_diffusion import GUIDE_REF_KEY, MotionDiffusionModule
+    from violin_lightning.models.motion.module import GUIDE_REF_KEY, MotionDiffusionModule
 
     kw = dict(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, n_performers=2, n_mels=N_MELS, fps=FPS, timesteps=10)
     for extra, expect in (({}, "none"), ({"guide_conditioning": True, "guide_jitter": 2}, "jittered by up to 2 frames, as a condition"),

@@ -17,13 +17,13 @@ from violin_lightning import skeleton as sk
 from violin_lightning.data import cache
 from violin_lightning.data.importers import markers as mk
 from violin_lightning.data.importers import synthetic_markers as sm
-from violin_lightning.data.importers.errors import RecordingError
 from violin_lightning.data.importers.marker_map import MarkerMap
 from violin_lightning.data.importers.recording import ImportOptions, import_recording
 from violin_lightning.data.importers.roundtrip import compare, joint_valid_mask
 from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.data.take import Take
+from violin_lightning.errors import RecordingError
 
 pytest.importorskip("ezc3d")
 
@@ -318,7 +318,7 @@ def test_error_trc_with_a_ragged_row(recording, tmp_path):
 
 
 def test_cli_imports_a_folder_and_reports_errors(tmp_path, take20, capsys):
-    from violin_lightning.data.importers.cli import main
+    from violin_lightning.commands.import_recordings import main
 
     with pytest.raises(SystemExit) as e:
         main(["--help"])
@@ -387,7 +387,7 @@ def test_copy_kind_and_a_bvh_map_given_as_marker_map(tmp_path, take20):
 
 
 def test_find_recordings_one_per_name(tmp_path, capsys):
-    from violin_lightning.data.importers.cli import find_recordings
+    from violin_lightning.commands.import_recordings import find_recordings
 
     for name in ("a.c3d", "a.trc", "a_static.c3d", "b.trc", "c.bvh", "c_instruments.c3d", "notes.txt"):
         (tmp_path / name).write_text("")
@@ -403,8 +403,8 @@ def test_a_marker_file_cut_short_is_read_with_a_warning_that_names_both_lengths(
     whole) and a TRC cut at a row boundary: the header's frame count against the frames found."""
     import warnings
 
-    from violin_lightning.data.importers.errors import RecordingWarning
     from violin_lightning.data.importers.markers import read_c3d, read_trc, write_c3d, write_trc
+    from violin_lightning.errors import RecordingWarning
 
     pts = np.random.default_rng(0).normal(size=(200, 5, 3))
     labels = [f"m{i}" for i in range(5)]
@@ -427,7 +427,7 @@ def test_an_instrument_marker_missing_in_every_frame(recording, tmp_path):
     """The bow's frog marker missing throughout leaves three stick markers almost on a line: the bow's
     roll is not determined, an error that says so. The violin's scroll marker missing throughout leaves
     four markers spread over its body: fitted, with a warning that bounds the rotation error."""
-    from violin_lightning.data.importers.errors import RecordingWarning
+    from violin_lightning.errors import RecordingWarning
 
     md = mk.read_c3d(recording["c3d"])
 

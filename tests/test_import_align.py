@@ -17,11 +17,11 @@ from tests._pins import RECORD, assert_pinned, mismatches
 from violin_lightning import export
 from violin_lightning import skeleton as sk
 from violin_lightning.data.importers import synthetic_markers as sm
-from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
 from violin_lightning.data.importers.recording import ImportOptions, import_recording
 from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.synthetic import synthesize_take
 from violin_lightning.data.take import Take
+from violin_lightning.errors import RecordingError, RecordingWarning
 
 pytest.importorskip("ezc3d")
 pytest.importorskip("bvhio")

@@ -33,9 +33,9 @@ def test_the_guide_block_is_what_this_test_runs():
 
 
 def test_guide_example_end_to_end(tmp_path, monkeypatch):
-    from violin_lightning.data.importers.cli import main as violin_import
-    from violin_lightning.data.synthetic import main as violin_synth
-    from violin_lightning.train import train
+    from violin_lightning.commands.import_recordings import main as violin_import
+    from violin_lightning.commands.synth import main as violin_synth
+    from violin_lightning.commands.train import train
 
     monkeypatch.chdir(tmp_path)
     out = {}

@@ -8,15 +8,15 @@ import pytest
 import torch
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
-from tests.test_generate import FPS, N_MELS, N_PREV, _Toy
+from tests.tiny_models import FPS, N_MELS, N_PREV, ToyData
 from violin_lightning.callbacks.media import PIANOROLL_TAG, SKELETON_TAG, MotionMediaCallback, skeleton_grid
 from violin_lightning.models.audio_generator import AudioGeneratorModule
-from violin_lightning.models.motion_diffusion import MotionDiffusionModule
+from violin_lightning.models.motion.module import MotionDiffusionModule
 
 event_accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
 
 
-class _ToyVal(_Toy):
+class ToyDataVal(ToyData):
     def val_dataloader(self):
         return self.train_dataloader()
 
@@ -35,7 +35,7 @@ def _fit(m, logger, cb, steps=2):
                    enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                    val_check_interval=1, check_val_every_n_epoch=None, limit_val_batches=1,
                    num_sanity_val_steps=1)  # fmt: skip
-    tr.fit(m, datamodule=_ToyVal())
+    tr.fit(m, datamodule=ToyDataVal())
     return tr
 
 
@@ -49,7 +49,7 @@ def test_logs_skeleton_and_pianoroll_every_n_val(tmp_path):
     m = _m()
     a = AudioGeneratorModule(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, fps=FPS,
                              use_velocity_features=False, log_media=False)  # fmt: skip
-    st = _Toy().stats
+    st = ToyData().stats
     a.set_input_stats(st["motion_mean"], st["motion_std"])
     m.set_audio_generator(a)
     logger = TensorBoardLogger(tmp_path, name="tb")
@@ -91,7 +91,7 @@ def test_module_stash_is_used(tmp_path):
 
 
 def test_skeleton_grid_rows_differ_for_different_motion():
-    st = _Toy().stats
+    st = ToyData().stats
     x = np.broadcast_to(st["motion_mean"], (5, 77, 3)).astype(np.float64)
     y = x.copy()
     y[:, 20:25] += 0.2  # move the left arm

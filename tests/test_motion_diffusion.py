@@ -13,8 +13,12 @@ from lightning.pytorch.callbacks import EMAWeightAveraging
 from torch.utils.data import DataLoader
 
 from violin_lightning import skeleton
-from violin_lightning.models.audio_generator import CHECKPOINT_KEY, AudioGeneratorModule, LayoutMismatchError
-from violin_lightning.models.motion_diffusion import A_REF_KEY, MotionDiffusionModule, file_sha256
+from violin_lightning.checkpoint_io import file_sha256
+from violin_lightning.errors import LayoutMismatchError
+from violin_lightning.models.audio_generator import CHECKPOINT_KEY, AudioGeneratorModule
+from violin_lightning.models.motion import losses
+from violin_lightning.models.motion.borrowed import A_REF_KEY
+from violin_lightning.models.motion.module import MotionDiffusionModule
 
 FPS, F, B, N_MELS, N_PREV, P = 30.0, 12, 2, 8, 4, 48
 
@@ -212,12 +216,12 @@ def test_ard_loss_formula_and_timestep_weighting(a_ckpt):
     pred = a.midi_from_motion(m.motion_normalizer.denormalize(x0_hat), mask=mask)
     d2 = ((pred - batch["midi"]) ** 2).sum(dim=(2, 3))
     ref = d2[mask].mean()
-    torch.testing.assert_close(m.ard_loss(x0_hat, batch["midi"], mask, t), ref)
+    torch.testing.assert_close(losses.ard_loss(m, x0_hat, batch["midi"], mask, t), ref)
     mw = make_m(a_ckpt, lambda_ard=2.0, ard_weighting="alpha_bar", ard_gamma=2.0)
     mw.load_audio_generator()
     ab = mw.diffusion.alphas_cumprod[t] ** 2
     ref_w = (d2 * ab[:, None])[mask].mean()
-    torch.testing.assert_close(mw.ard_loss(x0_hat, batch["midi"], mask, t), ref_w)
+    torch.testing.assert_close(losses.ard_loss(mw, x0_hat, batch["midi"], mask, t), ref_w)
     # The total is L_pose + λ · L_ARD.
     out = m.compute_losses(batch, t=t)
     torch.testing.assert_close(out["loss"], out["loss_pose"] + 2.0 * out["loss_ard"])
@@ -431,7 +435,7 @@ def test_prefix_and_performer_condition_the_output():
             if "ada" in n:
                 p.normal_(0, 0.1)
     batch = collate(toy_batches(2))
-    x0, mel, prev, _, mask = m._normalized_inputs(batch)
+    x0, mel, prev, _, mask = losses.normalized_inputs(m, batch)
     t = torch.tensor([10, 10])
     xt = torch.randn_like(x0)
     on = torch.ones(B, N_PREV, dtype=torch.bool)

@@ -13,7 +13,7 @@ from violin_lightning import skeleton
 from violin_lightning.checkpoints import RENAMED_HPARAMS, load_a, load_m, upgrade_hparams
 from violin_lightning.errors import CheckpointError
 from violin_lightning.models.audio_generator import CHECKPOINT_KEY, AudioGeneratorModule
-from violin_lightning.models.motion_diffusion import MotionDiffusionModule
+from violin_lightning.models.motion.module import MotionDiffusionModule
 
 FPS = 30.0
 N_MELS = 16

@@ -14,8 +14,8 @@ from violin_lightning.metrics.table import read_table
 
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory):
-    from violin_lightning.evaluate import evaluate
-    from violin_lightning.train import train
+    from violin_lightning.commands.evaluate import evaluate
+    from violin_lightning.commands.train import train
 
     root = tmp_path_factory.mktemp("pipeline")
     out = {}
@@ -94,21 +94,37 @@ def test_checkpoints_load_with_weights_only(pipeline):
         assert not any(k.startswith("_audio_generator") for k in state["state_dict"])
 
 
-def test_compare_a_script_scores_windows_and_whole_takes(pipeline, capsys):
-    """scripts/compare_a.py on the smoke data with A as its own judge: the two A's agree on every
-    note and frame, and the per-window and whole-take scores are F1 values."""
-    import importlib.util
+def test_whole_take_protocol_generates_each_test_take_and_reads_it(pipeline):
+    """``violin-evaluate protocol=takes``: each test take generated long-form; the ground truth reads itself exactly,
+    and M held to the take's own MIDI plays far more of its notes than M unguided."""
+    from hydra import compose, initialize_config_dir
+
+    from violin_lightning import validate
+    from violin_lightning.config import CONFIG_PATH
+    from violin_lightning.errors import InputError
+    from violin_lightning.whole_takes import COLUMNS, evaluate_takes
 
     root: Path = pipeline["root"]
-    spec = importlib.util.spec_from_file_location("compare_a", Path(__file__).parent.parent / "scripts" / "compare_a.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    a = str(root / "runs" / "a" / "latest.ckpt")
-    assert mod.main(["--a", a, "--judge", a, "experiment=smoke", f"paths.root_dir={root}"]) == 0
-    lines = dict(line.rsplit(None, 1) for line in capsys.readouterr().out.splitlines() if line[-1:].isdigit() and "  " in line)
-    vals = {k.strip(): float(v) for k, v in lines.items()}
-    assert vals["A vs judge A: note F1"] == 1.0 and vals["A vs judge A: frames identical"] == 1.0
-    assert vals["A note F1"] == vals["judge A note F1"] and vals["A note F1 (take)"] == vals["judge A note F1 (take)"]
-    for k in ("A note F1", "A onset F1", "oracle (GT motion) note F1", "A note F1 (take)", "oracle (GT motion) note F1 (take)"):
-        assert 0.0 <= vals[k] <= 1.0, k
-    assert vals["A ARD on GT motion"] > 0
+    cfg = compose_config("evaluate", root, [f"paths.output_dir={root}/takes", f"out={root}/takes/table", "protocol=takes",
+                                            f"ckpt={root}/runs/m/latest.ckpt", "takes.guides=[none,midi]"])  # fmt: skip
+    validate.check_evaluate(cfg)
+    with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
+        gen = compose("generate", overrides=["audio=unused"])
+    res = evaluate_takes(cfg, gen)
+    rows = {r["method"]: r for r in res["rows"]}
+    assert sorted(rows) == ["Ground truth", "M (unguided)", "M + guide (true MIDI)"]
+    gt = rows["Ground truth"]
+    assert gt["string acc"] == 1.0 and gt["semitone err"] == 0.0 and 0.5 < gt["note F1"] <= 1.0
+    assert rows["M + guide (true MIDI)"]["note F1"] > rows["M (unguided)"]["note F1"] + 0.3
+    table, protocol = read_table(Path(res["table"]).with_suffix(".csv"))
+    assert sorted(r["method"] for r in table) == sorted(rows) and list(table[0]) == COLUMNS
+    assert protocol["n_windows"] == "whole takes" and protocol["mode"] == "autoregressive"
+    from omegaconf import OmegaConf
+
+    for bad, msg in ((["seeds=[0,1]"], "one seed"), (["takes.guides=[none,piano]"], "takes.guides"),
+                     (["takes.mode=sideways"], "takes.mode"), (["takes.overlap=0"], "takes.overlap"), ([], "one M checkpoint")):  # fmt: skip
+        c = compose_config("evaluate", root, ["protocol=takes", f"ckpt={root}/runs/m/latest.ckpt", "takes.guides=[none]", *bad])
+        if not bad:  # a mapping of rows: the protocol scores one checkpoint
+            c.ckpt = OmegaConf.create({"a": f"{root}/runs/m/latest.ckpt"})
+        with pytest.raises(InputError, match=msg):
+            validate.check_evaluate(c)

@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from tests.conftest import compose_config
-from tests.test_generate import write_audio
+from tests.tiny_models import write_audio
 from violin_lightning.metrics.table import read_table
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -29,7 +29,7 @@ N_WINDOWS = 6
 def trained(tmp_path_factory) -> dict:
     """A (seed 0, runs/a/latest.ckpt), a judge A (seed 1, runs/a/judge.ckpt) and M trained with
     λ_ARD = 1 through A (its checkpoint records A's path and sha256)."""
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     root = tmp_path_factory.mktemp("results")
     train(compose_config("train_a", root, [f"paths.output_dir={root}/run_a"]))
@@ -41,7 +41,7 @@ def trained(tmp_path_factory) -> dict:
 
 def evaluate_rows(trained: dict, name: str, *more: str) -> tuple[dict, dict, Path]:
     """``violin-evaluate`` (in-process) on M: ``({method: row}, protocol, table stem)`` read back from the CSV."""
-    from violin_lightning.evaluate import evaluate
+    from violin_lightning.commands.evaluate import evaluate
 
     root = trained["root"]
     out = root / name / "table"
@@ -197,7 +197,7 @@ def test_generate_on_a_trained_m_uses_the_a_recorded_in_it(trained, tmp_path):
     import pretty_midi
 
     from violin_lightning import checkpoints, utils
-    from violin_lightning import generate as gen
+    from violin_lightning.commands import generate as gen
 
     m = checkpoints.load_m(trained["m"])
     recorded = Path(m.hparams["a_checkpoint"])

@@ -60,7 +60,7 @@ def test_pinned_rows_keep_their_values_and_sigma_zero_is_the_identity():
 def test_m_test_step_post_process_smooths_before_the_skeleton_and_keeps_the_guides_rows():
     from tests.test_motion_diffusion import toy_batches
     from violin_lightning import skeleton as sk
-    from violin_lightning.models.motion_diffusion import MotionDiffusionModule
+    from violin_lightning.models.motion.sampler import post_process
     from violin_lightning.models.rigid import fit_skeleton
 
     x = toy_batches(1)[0]["motion"][None].double()
@@ -68,7 +68,7 @@ def test_m_test_step_post_process_smooths_before_the_skeleton_and_keeps_the_guid
     mask = torch.ones(x.shape[:2], dtype=torch.bool)
     cmask = torch.zeros(*x.shape[:2], sk.N_ROWS, 1, dtype=torch.bool)
     cmask[:, :, list(sk.FINGERTIPS_LEFT)] = True
-    post = MotionDiffusionModule._post_process
+    post = post_process
     assert post(x, {"skeleton": "raw"}, mask, (cmask, x), None, None) is x  # off: the raw sample
     got = post(x, {"smooth": 1.5, "skeleton": "raw"}, mask, (cmask, x), None, None)
     torch.testing.assert_close(got, smooth_motion(x, 1.5, cmask, mask))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from violin_lightning import study
+from violin_lightning.commands import study
 
 # A stand-in for ``violin-train-m``: waits (up to 20 s) until every run of the batch has started, so it
 # proves that they ran at once, then writes its checkpoint and the threads it was given.
@@ -91,7 +91,7 @@ def test_a_failed_run_names_its_log(tmp_path, fake_train):
 
 
 def test_seed_spread_is_mean_and_population_std(tmp_path):
-    from violin_lightning.evaluate import COLUMNS, FLOAT_FORMAT
+    from violin_lightning.commands.evaluate import COLUMNS, FLOAT_FORMAT
     from violin_lightning.metrics.table import read_table, write_table
 
     vals = {0: 0.80, 1: 0.83, 2: 0.77}

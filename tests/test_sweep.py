@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parent.parent
 def test_optuna_sweep_survives_a_failed_trial(tmp_path: Path) -> None:
     sweep = tmp_path / "sweep"
     cmd = [
-        sys.executable, "-c", "from violin_lightning.train import main_m; main_m()", "-m",
+        sys.executable, "-c", "from violin_lightning.commands.train import main_m; main_m()", "-m",
         "experiment=smoke", "hparams_search=lambda_optuna", f"paths.root_dir={tmp_path}",
         f"hydra.sweep.dir={sweep}", "hydra.sweeper.n_trials=4",
         "hydra/sweeper/sampler=random",

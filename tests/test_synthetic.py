@@ -259,10 +259,12 @@ def test_make_dataset_and_cli(tmp_path, capsys):
     mtime = (paths[0] / "motion.npz").stat().st_mtime_ns
     syn.make_dataset(tmp_path / "d", n_performers=2, n_pieces=1, piece_seconds=4.0, seed=3, fps=30)
     assert (paths[0] / "motion.npz").stat().st_mtime_ns == mtime  # kept, not rewritten
+    from violin_lightning.commands.synth import main
+
     with pytest.raises(SystemExit) as e:
-        syn.main(["--help"])
+        main(["--help"])
     assert e.value.code == 0 and "violin-synth" in capsys.readouterr().out
-    assert syn.main([str(tmp_path / "e"), "--source", str(tmp_path / "nothing")]) == 2
+    assert main([str(tmp_path / "e"), "--source", str(tmp_path / "nothing")]) == 2
 
 
 def test_make_dataset_from_midi_folder(tmp_path):
@@ -286,3 +288,27 @@ def test_oracle_note_f1_on_corpus_parts(tmp_path_factory):
         t = syn.synthesize_take(excerpt(part, 30.0), i % 6, i, audio="silent")
         f1.append(note_f1(t.score.as_array(), ins.decode(t.model_tensor(), t.fps).notes))
     assert np.mean(f1) >= 0.98, f1
+
+
+def test_violin_synth_retimbre_copies_the_takes_with_fluidsynth_audio(tmp_path, capsys):
+    """``violin-synth DST --retimbre SRC``: the same motion, MIDI and piece, audio rendered by FluidSynth, a
+    suffixed name; ``--with-originals`` links the originals beside the copies; a folder without takes is refused."""
+    from violin_lightning.commands.synth import main
+    from violin_lightning.data.audio import fluidsynth_available
+
+    if not fluidsynth_available():
+        pytest.skip("needs the fluidsynth command and a GM soundfont")
+    (src,) = syn.make_dataset(tmp_path / "src", n_performers=1, n_pieces=1, piece_seconds=3.0, seed=1, fps=30)
+    assert main([str(tmp_path / "dst"), "--retimbre", str(tmp_path / "src"), "--with-originals"]) == 0
+    copy, orig = Take.load(tmp_path / "dst" / f"{src.name}_fs"), Take.load(src)
+    np.testing.assert_array_equal(copy.joints, orig.joints)
+    assert copy.piece == orig.piece and copy.extra["audio"] == "fluidsynth" and copy.sample_rate == orig.sample_rate
+    assert abs(len(copy.audio) - len(orig.audio)) <= orig.sample_rate // 10
+    assert not np.allclose(copy.audio[: len(orig.audio)], orig.audio[: len(copy.audio)])
+    assert (tmp_path / "dst" / src.name / "motion.npz").stat().st_ino == (src / "motion.npz").stat().st_ino
+    capsys.readouterr()
+    assert main([str(tmp_path / "e"), "--retimbre", str(tmp_path / "nothing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main([str(tmp_path / "e"), "--retimbre", str(tmp_path / "empty")]) == 2
+    assert "no takes" in capsys.readouterr().err and not (tmp_path / "e").exists()

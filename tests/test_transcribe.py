@@ -14,29 +14,13 @@ import pytest
 import soundfile as sf
 import torch
 
-from tests.test_generate import FEATURES, FPS, N_MELS, WINDOW, m_ckpt, write_audio  # noqa: F401 - the fixture
-from tests.test_guidance import fixed_transcriber
+from tests.tiny_models import FEATURES, FPS, N_MELS, WINDOW, fixed_transcriber, save_t, write_audio
 from violin_lightning import checkpoints
+from violin_lightning.commands.transcribe import transcribe
 from violin_lightning.data.features import notes_array
-from violin_lightning.models import longform
-from violin_lightning.transcribe import transcribe
+from violin_lightning.models.motion import longform
 
 BIN = Path(sys.executable).parent
-
-
-def save_t(t, path: Path, data: bool = True) -> Path:
-    """``t`` saved as a T checkpoint the way the Trainer saves one (with the data module's settings)."""
-    state = {"state_dict": t.state_dict(), "hyper_parameters": dict(t.hparams), "transcriber": {"fps": FPS}}
-    if data:
-        state["datamodule_hyper_parameters"] = {"fps": int(FPS), "n_mels": N_MELS, "window": WINDOW, **FEATURES}
-    torch.save(state, path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def t_ckpt(tmp_path_factory) -> Path:
-    """A small T that hears one note of pitch 69 from its window's start, whatever the audio."""
-    return save_t(fixed_transcriber(69), tmp_path_factory.mktemp("t") / "t.ckpt")
 
 
 def listening_transcriber(std: float = 2.0, bias: float = -3.0):
@@ -79,8 +63,8 @@ def test_the_tracker_writes_its_notes_tidied_as_the_guide_plays_them(tmp_path):
     assert note_f1(notes_array(take.midi), _midi_notes(tmp_path / "take.mid")) > 0.5
 
 
-def test_the_file_is_the_transcription_violin_generate_writes(t_ckpt, m_ckpt, tmp_path, monkeypatch):  # noqa: F811
-    from violin_lightning import generate
+def test_the_file_is_the_transcription_violin_generate_writes(t_ckpt, m_ckpt, tmp_path, monkeypatch):
+    from violin_lightning.commands import generate
 
     monkeypatch.setattr("shutil.which", lambda name: None)
     listening = save_t(listening_transcriber(), tmp_path / "listening.ckpt")

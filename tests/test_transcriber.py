@@ -15,7 +15,7 @@ from violin_lightning.metrics.notes import note_f1, rolls_to_notes
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    from violin_lightning.train import train
+    from violin_lightning.commands.train import train
 
     root = tmp_path_factory.mktemp("t")
     cfg = compose_config("train_t", root, [f"paths.output_dir={root}/run_t", "trainer.max_steps=6"])

@@ -1,6 +1,6 @@
 """Evaluation from Python: :func:`evaluate` (a composed ``evaluate`` config in, the table's rows out) and
 its steps: loading the models, the test data, each M row over its seeds (a ``trainer.test`` run), the
-protocol and the tables. ``violin-evaluate`` (:mod:`violin_lightning.evaluate`) is its command line;
+protocol and the tables. ``violin-evaluate`` (:mod:`violin_lightning.commands.evaluate`) is its command line;
 the table is described there.
 
 **DDP.** With a trainer of several ranks (``trainer=ddp``; on CPUs with ``trainer.accelerator=cpu

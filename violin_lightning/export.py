@@ -259,38 +259,11 @@ def forward_kinematics(
     return P
 
 
-def write_bvh(
-    path: os.PathLike | str,
-    joints_world: np.ndarray,
-    fps: float,
-    names: Sequence[str] = sk.JOINTS,
-    parents: Sequence[int] = sk.PARENT_INDEX,
-    rest: np.ndarray | None = None,
-) -> Path:
-    """Write world joint positions ``[F, J, 3]`` (metres; x right, y forward, z up) as a BVH file.
-
-    ``names``/``parents``: the hierarchy (``parents[i] = -1`` for the one root). ``rest [J, 3]``:
-    world rest positions for the bone directions (default :func:`default_rest`, else the first
-    frame). ``fps``: frames per second (``Frame Time = 1/fps``). Returns the path written.
-    """
-    names = [str(n) for n in names]
-    parents = [int(p) for p in parents]
-    if len(names) != len(parents):
-        raise ValueError(f"{len(names)} names but {len(parents)} parents")
-    if any(not n or any(ch.isspace() for ch in n) for n in names):
-        raise ValueError("BVH joint names must be non-empty and contain no whitespace")
-    if fps <= 0:
-        raise ValueError(f"fps must be > 0, got {fps}")
-    X = np.asarray(joints_world, dtype=np.float64) @ WORLD_TO_BVH.T
-    if rest is None:
-        rest = default_rest(names)
-    rest_b = None if rest is None else np.asarray(rest, dtype=np.float64) @ WORLD_TO_BVH.T
-    offsets, local, root_pos = solve_bvh(X, parents, rest_b)
-    angles = np.rad2deg(np.unwrap(euler_zxy(local), axis=0))  # [F, J, 3], z x y
-    order = _topological(parents)
-    ch = _children(parents)
-
+def _bvh_hierarchy(names: list[str], parents: list[int], offsets: np.ndarray, root: int) -> list[str]:
+    """The HIERARCHY section of a BVH file, depth-first from ``root`` (the order of the MOTION section's channels):
+    each joint's offset and channels, an End Site continuing each leaf's incoming bone."""
     lines: list[str] = ["HIERARCHY"]
+    ch = _children(parents)
 
     def emit(i: int, depth: int) -> None:
         ind = "\t" * depth
@@ -316,7 +289,36 @@ def write_bvh(
             lines.append(f"{ind}\t}}")
         lines.append(f"{ind}}}")
 
-    emit(order[0], 0)
+    emit(root, 0)
+    return lines
+
+
+def write_bvh(
+    path: os.PathLike | str, joints_world: np.ndarray, fps: float, names: Sequence[str] = sk.JOINTS,
+    parents: Sequence[int] = sk.PARENT_INDEX, rest: np.ndarray | None = None,
+) -> Path:  # fmt: skip
+    """Write world joint positions ``[F, J, 3]`` (metres; x right, y forward, z up) as a BVH file.
+
+    ``names``/``parents``: the hierarchy (``parents[i] = -1`` for the one root). ``rest [J, 3]``:
+    world rest positions for the bone directions (default :func:`default_rest`, else the first
+    frame). ``fps``: frames per second (``Frame Time = 1/fps``). Returns the path written.
+    """
+    names = [str(n) for n in names]
+    parents = [int(p) for p in parents]
+    if len(names) != len(parents):
+        raise ValueError(f"{len(names)} names but {len(parents)} parents")
+    if any(not n or any(ch.isspace() for ch in n) for n in names):
+        raise ValueError("BVH joint names must be non-empty and contain no whitespace")
+    if fps <= 0:
+        raise ValueError(f"fps must be > 0, got {fps}")
+    X = np.asarray(joints_world, dtype=np.float64) @ WORLD_TO_BVH.T
+    if rest is None:
+        rest = default_rest(names)
+    rest_b = None if rest is None else np.asarray(rest, dtype=np.float64) @ WORLD_TO_BVH.T
+    offsets, local, root_pos = solve_bvh(X, parents, rest_b)
+    angles = np.rad2deg(np.unwrap(euler_zxy(local), axis=0))  # [F, J, 3], z x y
+    order = _topological(parents)
+    lines = _bvh_hierarchy(names, parents, offsets, order[0])
     # Channel order in the MOTION section = depth-first order of the hierarchy (as emitted).
     Fr = X.shape[0]
     lines += ["MOTION", f"Frames: {Fr}", f"Frame Time: {1.0 / float(fps):.8f}"]

@@ -43,6 +43,7 @@ from lightning.pytorch.callbacks import Callback, Checkpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from violin_lightning import utils
+from violin_lightning.errors import CheckpointWriteError, NonFiniteLossError, Terminated
 
 log = logging.getLogger(__name__)
 
@@ -50,22 +51,6 @@ log = logging.getLogger(__name__)
 EXIT_SIGTERM = 128 + int(signal.SIGTERM)
 #: Exit code of a run stopped by a fault (a non-finite loss, a failed checkpoint write, a peer that died).
 EXIT_FAULT = 1
-
-
-class RunFault(RuntimeError):
-    """A run stopped by a fault that is not bad input; the message says what is kept."""
-
-
-class NonFiniteLossError(RunFault):
-    """A training step's loss was NaN or infinite."""
-
-
-class CheckpointWriteError(RunFault):
-    """A checkpoint could not be written (a full disk, a folder that vanished)."""
-
-
-class Terminated(BaseException):  # noqa: N818 - like KeyboardInterrupt, not an error of the program
-    """SIGTERM arrived. A ``BaseException``, so that ``except Exception`` handlers do not swallow it."""
 
 
 # ------------------------------------------------------------------------------------------- SIGTERM

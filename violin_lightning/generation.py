@@ -1,7 +1,7 @@
 """Generation from Python: :func:`generate` (audio file and M checkpoint in, the output folder out) and
 its steps: loading the inputs, sampling the long-form motion (the guide, the snap, the skeleton),
 writing ``motion.npz``/``transcription.mid``/``motion.bvh``, the preview and the replay.
-``violin-generate`` (:mod:`violin_lightning.generate`) is its command line; the outputs are described
+``violin-generate`` (:mod:`violin_lightning.commands.generate`) is its command line; the outputs are described
 there.
 """
 
@@ -19,7 +19,7 @@ from violin_lightning.data.guide import stream as guide_stream
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.seams import seam_jerk, smooth_seams
 from violin_lightning.models.guidance import guide_for_audio, snap_to_guide
-from violin_lightning.models.longform import SamplerSettings, generate_long, notes_from_motion_long
+from violin_lightning.models.motion.longform import SamplerSettings, generate_long, notes_from_motion_long
 from violin_lightning.models.rigid import fit_skeleton
 from violin_lightning.models.smoothing import smooth_motion
 from violin_lightning.utils import atomic_output_dir, check_output_dir
@@ -147,7 +147,7 @@ def _sample_motion(
     plan, guide_mode: str, guide_rows: str, skeleton: str, blend: float = 0.0, smooth: float = 0.0,
     inpaint_join: str = "impose",
 ):
-    """M's long-form motion for the whole mel (:func:`~violin_lightning.models.longform.generate_long`),
+    """M's long-form motion for the whole mel (:func:`~violin_lightning.models.motion.longform.generate_long`),
     constrained to or snapped onto the guide ``plan`` when there is one, then fitted to one skeleton
     (``skeleton``; the rows the guide set stay), after the optional post-filter (``smooth``, a Gaussian of that
     many frames, :func:`~violin_lightning.models.smoothing.smooth_motion`)."""

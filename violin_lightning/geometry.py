@@ -16,15 +16,12 @@ import warnings
 import numpy as np
 
 from violin_lightning import skeleton as sk
+from violin_lightning.errors import RotationError
 
 #: Rotations closer than this (max |R - polar(R)|) to orthonormal are accepted silently.
 ROT_TOL_SILENT = 1e-3
 #: Rotations up to this deviation are re-orthonormalised with a warning; beyond it they are refused.
 ROT_TOL_MAX = 0.05
-
-
-class RotationError(ValueError):
-    """A rotation that cannot be accepted (too far from orthonormal, or a reflection)."""
 
 
 def split_pose(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -403,17 +403,11 @@ def _shared_limits(
 
 
 def render_frames(
-    frames: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
-    path: os.PathLike | str,
-    cameras: Sequence[str | Camera] = ("side", "front"),
-    titles: Sequence[str] | None = None,
-    *,
-    heading: float | None = None,
-    cameras_as_columns: bool = False,
-    panel_height: float = 3.0,
-    dpi: int = 100,
+    frames: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], path: os.PathLike | str,
+    cameras: Sequence[str | Camera] = ("side", "front"), titles: Sequence[str] | None = None, *,
+    heading: float | None = None, cameras_as_columns: bool = False, panel_height: float = 3.0, dpi: int = 100,
     suptitle: str | None = None,
-) -> Path:
+) -> Path:  # fmt: skip
     """Write a PNG grid of ``frames`` (each ``(joints [73,3], bow [4,3], violin [4,3])``, world, metres).
 
     Rows are ``cameras`` and columns are frames (swapped with ``cameras_as_columns``). All panels show

@@ -55,8 +55,7 @@ def task_wrapper(fn: Callable[[DictConfig], dict]) -> Callable[[DictConfig], dic
     @functools.wraps(fn)
     def wrapped(cfg: DictConfig) -> dict:
         out_dir = cfg.paths.get("output_dir") if "paths" in cfg else None
-        from violin_lightning.errors import InputError
-        from violin_lightning.faults import RunFault
+        from violin_lightning.errors import InputError, RunFault
 
         try:
             return fn(cfg)

@@ -2,7 +2,7 @@
 model load, audio decode, sampling) by one function per command. Each raises
 :class:`~violin_lightning.errors.InputError` with one message that names the option or file and what
 is wrong; the console scripts turn it into one line on stderr and exit code 2
-(:mod:`violin_lightning.cli`).
+(:mod:`violin_lightning.commands.cli`).
 
     check_train(cfg)      violin-train-a, violin-train-m
     check_evaluate(cfg)   violin-evaluate
@@ -234,6 +234,10 @@ def check_evaluate(cfg: DictConfig) -> None:
     _choice("skeleton", cfg.get("skeleton", "raw"), SKELETONS)
     _number("smooth", cfg.get("smooth", 0.0), low=0)
     check_data(cfg.data)
+    _choice("protocol", cfg.get("protocol", "windows"), ("windows", "takes"))
+    if cfg.get("protocol", "windows") == "takes":
+        _check_takes(cfg, seeds)
+        return
     arms = resolve_arms(cfg.ckpt)
     for name, spec in arms.items():
         if spec["ckpt"] != "mean":
@@ -248,6 +252,33 @@ def check_evaluate(cfg: DictConfig) -> None:
     for key in ("a_ckpt", "judge_a_ckpt"):
         if cfg.get(key):
             _checkpoint(key, cfg[key], "A")
+    _writable_dir("out", Path(str(cfg.out)).parent)
+
+
+def _check_takes(cfg: DictConfig, seeds) -> None:
+    """``violin-evaluate protocol=takes``: one M checkpoint, one seed, the guide sources and the long-form joins."""
+    from violin_lightning.models.guidance import SOURCES
+    from violin_lightning.models.motion.longform import MODES
+    from violin_lightning.models.motion.sampler import CHAIN_JOINS
+
+    if len(seeds) != 1:
+        raise InputError(f"protocol=takes scores one seed, got seeds={list(seeds)}")
+    if not isinstance(cfg.ckpt, str):
+        raise InputError("protocol=takes evaluates one M checkpoint: pass ckpt=<path>, not a mapping of rows")
+    _checkpoint("ckpt", cfg.ckpt, "M")
+    opts = cfg.takes
+    guides = list(opts.guides) if OmegaConf.is_list(opts.guides) else [opts.guides]
+    if not guides:
+        raise InputError("takes.guides must name at least one guide source, got []")
+    for g in guides:
+        _choice("takes.guides", g, ("none", *SOURCES))
+    if "t" in guides:
+        _checkpoint("t_ckpt", cfg.t_ckpt, "T")
+    _choice("takes.mode", opts.mode, MODES)
+    _number("takes.blend", opts.blend, low=0, high=0.5, allow_none=True)
+    _number("takes.overlap", opts.overlap, low=0, low_open=True, high=0.5, allow_none=True)
+    if opts.inpaint_join is not None:
+        _choice("takes.inpaint_join", opts.inpaint_join, CHAIN_JOINS)
     _writable_dir("out", Path(str(cfg.out)).parent)
 
 
@@ -305,7 +336,7 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
     """The sampling, long-form and preview options of ``violin-generate`` (also checked when
     :func:`violin_lightning.generation.generate` is called from Python)."""
     from violin_lightning.models.diffusion import SAMPLERS
-    from violin_lightning.models.longform import MODES
+    from violin_lightning.models.motion.longform import MODES
 
     _choice("sampler", sampler, SAMPLERS)
     _number("steps", steps, integer=True, low=1)
@@ -324,7 +355,7 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
 
     _choice("skeleton", skeleton, SKELETONS)
     _number("smooth", smooth, low=0)
-    from violin_lightning.models.motion_diffusion import CHAIN_JOINS
+    from violin_lightning.models.motion.sampler import CHAIN_JOINS
 
     _choice("inpaint_join", inpaint_join, CHAIN_JOINS)
 
@@ -386,7 +417,7 @@ def _not_replacing(name: str, out: Path, inputs: dict) -> None:
 
 
 def check_transcribe_options(source: Any, window: Any, fps: Any) -> None:
-    """The options of ``violin-transcribe`` (also checked when :func:`violin_lightning.transcribe.transcribe`
+    """The options of ``violin-transcribe`` (also checked when :func:`violin_lightning.commands.transcribe.transcribe`
     is called from Python)."""
     _choice("source", source, ("t", "tracker"))
     _number("window", window, integer=True, low=1, allow_none=True)
@@ -436,7 +467,7 @@ TRANSCRIPTION_SOURCES = ("t", "tracker", "basic-pitch")
 
 
 def check_eval_transcription(cfg: DictConfig) -> None:
-    """``make eval-transcription`` (:mod:`violin_lightning.eval_transcription`): the transcribers, the
+    """``make eval-transcription`` (:mod:`violin_lightning.commands.eval_transcription`): the transcribers, the
     checkpoints, the conditions' settings, the data and the output folder."""
     from violin_lightning.data.randomise import DISTANCES, NOISE_KINDS, TIMBRES
     SOURCES = TRANSCRIPTION_SOURCES

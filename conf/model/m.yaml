@@ -1,5 +1,5 @@
 # M, the motion generator: an x0-predicting DDPM over violin-local motion.
-_target_: violin_lightning.models.motion_diffusion.MotionDiffusionModule
+_target_: violin_lightning.models.motion.module.MotionDiffusionModule
 d_model: 512
 n_heads: 8
 d_ff: 1024
@@ -16,7 +16,7 @@ timesteps: 1000
 schedule: cosine
 lambda_ard: 0.0
 # Beyond the paper (0 = off): smoothness losses on x0's first and second differences, and the bone-length
-# loss (models.motion_diffusion.bone_loss) and the foot-velocity loss (foot_velocity_loss, in the pelvis frame).
+# loss (models.motion.losses.bone_loss) and the foot-velocity loss (foot_velocity_loss, in the pelvis frame).
 motion_velocity_weight: 0.0
 acceleration_weight: 0.0
 bone_weight: 0.0

@@ -42,12 +42,10 @@ filled the same way (so every value is finite) but marked invalid (``valid`` Fal
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
 import shutil
-import sys
 import tempfile
 import time
 import warnings
@@ -62,7 +60,8 @@ from violin_lightning import geometry
 from violin_lightning import skeleton as sk
 from violin_lightning.data import features
 from violin_lightning.data import guide as guide_mod
-from violin_lightning.data.take import TAKE_FILES, Take, TakeError, find_takes, incomplete_takes
+from violin_lightning.data.take import TAKE_FILES, Take, find_takes, incomplete_takes
+from violin_lightning.errors import PrepareError, TakeError
 
 CACHE_VERSION = 2
 COMPLETE = "COMPLETE"
@@ -85,10 +84,6 @@ DEFAULT_FEATURES: dict = {
     "max_gap_frames": 15,
 }
 DEFAULT_SPLIT: dict = {"val_fraction": 0.15, "test_fraction": 0.15, "seed": 0, "split_file": None}
-
-
-class PrepareError(RuntimeError):
-    """A take that could not be prepared, or a cache that cannot be used; names the take/file."""
 
 
 # --- configuration --------------------------------------------------------------------------
@@ -361,25 +356,7 @@ def make_splits(
     """
     pieces = sorted({t["piece"] for t in takes})
     if split_file is not None:
-        path = Path(split_file)
-        try:
-            spec = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise PrepareError(f"split file {path}: unreadable ({e})") from e
-        if not isinstance(spec, dict) or set(spec) - set(SPLITS):
-            raise PrepareError(f"split file {path}: expected a JSON object with keys {SPLITS}")
-        out = {s: sorted(str(p) for p in spec.get(s, [])) for s in SPLITS}
-        seen: dict[str, str] = {}
-        for s in SPLITS:
-            for p in out[s]:
-                if p in seen:
-                    raise PrepareError(f"split file {path}: piece {p!r} is in both {seen[p]!r} and {s!r}")
-                seen[p] = s
-        missing = [p for p in pieces if p not in seen]
-        if missing:
-            raise PrepareError(f"split file {path}: pieces {missing} of the dataset are in no split")
-        return {s: [p for p in out[s] if p in set(pieces)] for s in SPLITS}
-
+        return _splits_from_file(Path(split_file), pieces)
     n = len(pieces)
     counts = {}
     for s, frac in (("test", test_fraction), ("val", val_fraction)):
@@ -409,6 +386,28 @@ def make_splits(
         if err < best_err - 1e-12:
             best, best_err = assign, err
     return {s: sorted(pieces[i] for i in best[s]) for s in SPLITS}
+
+
+def _splits_from_file(path: Path, pieces: list[str]) -> dict[str, list[str]]:
+    """The splits of a split file (JSON ``{"train": [...], "val": [...], "test": [...]}``) over ``pieces``: a
+    :class:`PrepareError` names the file when it is unreadable, a piece is in two splits or one is in none."""
+    try:
+        spec = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise PrepareError(f"split file {path}: unreadable ({e})") from e
+    if not isinstance(spec, dict) or set(spec) - set(SPLITS):
+        raise PrepareError(f"split file {path}: expected a JSON object with keys {SPLITS}")
+    out = {s: sorted(str(p) for p in spec.get(s, [])) for s in SPLITS}
+    seen: dict[str, str] = {}
+    for s in SPLITS:
+        for p in out[s]:
+            if p in seen:
+                raise PrepareError(f"split file {path}: piece {p!r} is in both {seen[p]!r} and {s!r}")
+            seen[p] = s
+    missing = [p for p in pieces if p not in seen]
+    if missing:
+        raise PrepareError(f"split file {path}: pieces {missing} of the dataset are in no split")
+    return {s: [p for p in out[s] if p in set(pieces)] for s in SPLITS}
 
 
 # --- stats -----------------------------------------------------------------------------------
@@ -794,54 +793,3 @@ def format_report(man: Manifest, status: dict[str, str] | None = None, build_s: 
     lines.append(summ)
     return "\n".join(lines)
 
-
-# --- CLI -------------------------------------------------------------------------------------
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``violin-prepare``: prepare the feature cache of a dataset."""
-    ap = argparse.ArgumentParser(prog="violin-prepare", description="Prepare the memory-mapped feature cache of a dataset of takes.")
-    ap.add_argument("--data-dir", required=True, help="directory holding take directories")
-    ap.add_argument("--cache-dir", default=None, help="cache directory (default: <data-dir>/.cache)")
-    ap.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
-    ap.add_argument("--fps", type=int, default=DEFAULT_FEATURES["fps"], help="motion frame rate the takes must have")
-    ap.add_argument("--sample-rate", type=int, default=DEFAULT_FEATURES["sample_rate"], help="audio rate for mel features (multiple of fps)")
-    ap.add_argument("--n-mels", type=int, default=DEFAULT_FEATURES["n_mels"])
-    ap.add_argument("--n-fft", type=int, default=None, help="STFT size (default: power of two >= 4 hops)")
-    ap.add_argument("--fmin", type=float, default=DEFAULT_FEATURES["fmin"], help="lowest mel frequency (Hz)")
-    ap.add_argument("--fmax", type=float, default=None, help="highest mel frequency (Hz, default sample_rate/2)")
-    ap.add_argument("--pitch-min", type=int, default=DEFAULT_FEATURES["pitch_min"])
-    ap.add_argument("--pitch-max", type=int, default=DEFAULT_FEATURES["pitch_max"])
-    ap.add_argument("--max-gap-frames", type=int, default=DEFAULT_FEATURES["max_gap_frames"], help="longest NaN run that is interpolated")
-    ap.add_argument("--val-fraction", type=float, default=DEFAULT_SPLIT["val_fraction"])
-    ap.add_argument("--test-fraction", type=float, default=DEFAULT_SPLIT["test_fraction"])
-    ap.add_argument("--split-file", default=None, help='JSON {"train": [pieces], "val": [...], "test": [...]}')
-    ap.add_argument("--seed", type=int, default=0, help="split seed")
-    ap.add_argument("--on-error", choices=("raise", "skip"), default="raise", help="a bad take stops (raise) or is left out (skip)")
-    ap.add_argument("--prune", action="store_true", help="remove cache entries no manifest refers to")
-    ap.add_argument("--no-progress", action="store_true")
-    a = ap.parse_args(argv)
-    from violin_lightning.errors import InputError
-    from violin_lightning.validate import check_prepare
-
-    try:
-        check_prepare(a)
-    except InputError as e:
-        print(f"violin-prepare: error: {e}", file=sys.stderr)
-        return 2
-    cache_dir = a.cache_dir or str(Path(a.data_dir) / ".cache")
-    fcfg = {
-        "fps": a.fps, "sample_rate": a.sample_rate, "n_mels": a.n_mels, "n_fft": a.n_fft, "fmin": a.fmin, "fmax": a.fmax,
-        "pitch_min": a.pitch_min, "pitch_max": a.pitch_max, "max_gap_frames": a.max_gap_frames,
-    }  # fmt: skip
-    scfg = {"val_fraction": a.val_fraction, "test_fraction": a.test_fraction, "seed": a.seed, "split_file": a.split_file}
-    try:
-        prepare(a.data_dir, cache_dir, fcfg, workers=a.workers, split=scfg, on_error=a.on_error, progress=not a.no_progress, prune=a.prune)
-    except (PrepareError, ValueError) as e:
-        print(f"violin-prepare: error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

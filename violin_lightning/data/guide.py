@@ -18,7 +18,7 @@ fingers, the vibrato-free stop points in the violin frame, the bow's inclination
 direction, bow changes and onsets, bow speed, bow-bridge distance and contact coordinate) and the
 planned trajectories (left fingertips, hand base, the bow's pose in the violin frame). Its
 :meth:`Guide.targets` turns these into the rows of the model tensor that M's sampler is constrained
-to (:meth:`~violin_lightning.models.motion_diffusion.MotionDiffusionModule.sample`), and
+to (:meth:`~violin_lightning.models.motion.module.MotionDiffusionModule.sample`), and
 :meth:`Guide.features` into a conditioning stream.
 """
 
@@ -152,6 +152,45 @@ def stream(guide: Guide | None, n_frames: int) -> np.ndarray:
     return out
 
 
+def _align_staggered_onsets(n: np.ndarray, f: float) -> int:
+    """Rule 1 of :func:`tidy_transcription`, in place on ``n`` (sorted by onset and pitch; ``f``: one frame, s):
+    a note that starts at most :data:`CHORD_ALIGN_S` after another of a different pitch that sounds on with it
+    starts with it. Returns how many onsets moved."""
+    moved = 0
+    for j in range(1, len(n)):
+        for i in range(j - 1, -1, -1):
+            if n[j, 0] - n[i, 0] > CHORD_ALIGN_S:
+                break
+            if n[i, 2] == n[j, 2] or n[j, 0] == n[i, 0]:
+                continue
+            overlap = min(n[i, 1], n[j, 1]) - n[j, 0]
+            if overlap > min(0.5 * min(n[i, 1] - n[i, 0], n[j, 1] - n[j, 0]), 2 * f):
+                n[j, 0] = n[i, 0]
+                moved += 1
+                break
+    return moved
+
+
+def _join_pieces(n: np.ndarray, f: float) -> np.ndarray:
+    """Rule 2 of :func:`tidy_transcription`, in place on ``n`` (sorted by onset and pitch; ``f``: one frame, s):
+    the pieces of one note are joined into the first. Returns the mask of the notes that are kept."""
+    keep = np.ones(len(n), bool)
+    gap_max, fragment, held_max = max(JOIN_GAP_S, 1.5 * f), max(FRAGMENT_S, 1.5 * f), max(HELD_GAP_S, 1.5 * f)
+    for p in np.unique(n[:, 2]):
+        idx = np.flatnonzero(n[:, 2] == p)
+        cur = idx[0]
+        for k in idx[1:]:
+            gap = n[k, 0] - n[cur, 1]
+            short = min(n[cur, 1] - n[cur, 0], n[k, 1] - n[k, 0]) <= fragment
+            across = np.any(keep & (n[:, 2] != p) & (n[:, 0] <= n[cur, 1] - f) & (n[:, 1] >= n[k, 0] + f))
+            if (gap <= gap_max and short) or (gap <= held_max and across):
+                n[cur, 1], n[cur, 3] = max(n[cur, 1], n[k, 1]), max(n[cur, 3], n[k, 3])
+                keep[k] = False
+            else:
+                cur = k
+    return keep
+
+
 def tidy_transcription(notes: np.ndarray, fps: float) -> tuple[np.ndarray, dict[str, int]]:
     """Undo two artefacts of frame-wise transcription before the fingering is planned; ``notes [N, 4]``
     (onset_s, offset_s, pitch, velocity) -> ``(notes, counts)``, sorted by onset and pitch.
@@ -180,33 +219,10 @@ def tidy_transcription(notes: np.ndarray, fps: float) -> tuple[np.ndarray, dict[
         return n, counts
     f = 1.0 / float(fps)
     n = n[np.lexsort((n[:, 2], n[:, 0]))]
-    for j in range(1, len(n)):
-        for i in range(j - 1, -1, -1):
-            if n[j, 0] - n[i, 0] > CHORD_ALIGN_S:
-                break
-            if n[i, 2] == n[j, 2] or n[j, 0] == n[i, 0]:
-                continue
-            overlap = min(n[i, 1], n[j, 1]) - n[j, 0]
-            if overlap > min(0.5 * min(n[i, 1] - n[i, 0], n[j, 1] - n[j, 0]), 2 * f):
-                n[j, 0] = n[i, 0]
-                counts["double-stop onsets aligned"] += 1
-                break
+    counts["double-stop onsets aligned"] = _align_staggered_onsets(n, f)
     n = n[np.lexsort((n[:, 2], n[:, 0]))]
-    keep = np.ones(len(n), bool)
-    gap_max, fragment, held_max = max(JOIN_GAP_S, 1.5 * f), max(FRAGMENT_S, 1.5 * f), max(HELD_GAP_S, 1.5 * f)
-    for p in np.unique(n[:, 2]):
-        idx = np.flatnonzero(n[:, 2] == p)
-        cur = idx[0]
-        for k in idx[1:]:
-            gap = n[k, 0] - n[cur, 1]
-            short = min(n[cur, 1] - n[cur, 0], n[k, 1] - n[k, 0]) <= fragment
-            across = np.any(keep & (n[:, 2] != p) & (n[:, 0] <= n[cur, 1] - f) & (n[:, 1] >= n[k, 0] + f))
-            if (gap <= gap_max and short) or (gap <= held_max and across):
-                n[cur, 1], n[cur, 3] = max(n[cur, 1], n[k, 1]), max(n[cur, 3], n[k, 3])
-                keep[k] = False
-                counts["note pieces joined"] += 1
-            else:
-                cur = k
+    keep = _join_pieces(n, f)
+    counts["note pieces joined"] = int((~keep).sum())
     n = n[keep]
     n = n[np.lexsort((n[:, 2], n[:, 0]))]
     drop = np.zeros(len(n), bool)
@@ -222,7 +238,8 @@ def tidy_transcription(notes: np.ndarray, fps: float) -> tuple[np.ndarray, dict[
 def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np.ndarray | None = None):
     """The notes inside the frames, as a validated :class:`Score`, and the repair counts."""
     from violin_lightning.data.score import Score
-    from violin_lightning.data.score.playable import ScoreError, ScoreWarning, validate_score
+    from violin_lightning.data.score.playable import validate_score
+    from violin_lightning.errors import ScoreError, ScoreWarning
 
     end = n_frames / fps
     n = np.asarray(notes, np.float64).reshape(-1, 4)

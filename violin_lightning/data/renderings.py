@@ -174,7 +174,7 @@ def prepare_renderings(man: cache_mod.Manifest, k: int, seed: int = 0, workers: 
 
 def load_renderings(man: cache_mod.Manifest, k: int, seed: int = 0) -> dict[str, Path]:
     """``{take name: rendering entry}`` of the training takes of ``man``, checked complete and of the
-    right shape. Raises :class:`~violin_lightning.data.cache.PrepareError` naming what is missing."""
+    right shape. Raises :class:`~violin_lightning.errors.PrepareError` naming what is missing."""
     path = manifest_path(man, k, seed)
     if not path.is_file():
         raise cache_mod.PrepareError(f"no randomised renderings ({k} per take, seed {seed}) for {man.data_dir} in "

@@ -34,6 +34,7 @@ import soundfile as sf
 from violin_lightning import geometry
 from violin_lightning import skeleton as sk
 from violin_lightning.data.score import Score
+from violin_lightning.errors import RotationError, TakeError, TakeWarning
 
 FORMAT_VERSION = 1
 MOTION_FILE = "motion.npz"
@@ -48,19 +49,6 @@ KNOWN_FPS = (24, 25, 30, 50, 60, 100, 120, 240)
 LENGTH_TOLERANCE_S = 0.1
 #: The MIDI may end this much later than the motion (plus ``LENGTH_TOLERANCE_S``): release tails.
 MIDI_TAIL_S = 1.0
-
-
-class TakeWarning(UserWarning):
-    """A take that loads but was repaired (e.g. rotations re-orthonormalised); names the file."""
-
-
-class TakeError(ValueError):
-    """A take that cannot be used. The message names the file and what is wrong."""
-
-    def __init__(self, path: os.PathLike | str, problem: str) -> None:
-        self.path = Path(path)
-        self.problem = problem
-        super().__init__(f"{self.path}: {problem}")
 
 
 @dataclass
@@ -248,33 +236,26 @@ class Take:
                 f"({n} frames at {fps} fps; tolerance {LENGTH_TOLERANCE_S} s)",
             )
 
-        midi_path = directory / MIDI_FILE
-        try:
-            midi = pretty_midi.PrettyMIDI(str(midi_path))
-        except Exception as e:  # mido raises OSError, EOFError, KeyError, ValueError ... on bad files
-            raise TakeError(midi_path, f"corrupt MIDI ({type(e).__name__}: {e})") from e
-        end = midi.get_end_time()
-        if end > dur_motion + LENGTH_TOLERANCE_S + MIDI_TAIL_S:
-            raise TakeError(
-                midi_path, f"MIDI ends at {end:.3f} s, after the motion ends ({dur_motion:.3f} s)"
-            )
-
+        midi = _read_midi(directory / MIDI_FILE, dur_motion)
         extra = meta.get("extra", {})
         return cls(
-            joints=joints,
-            violin=violin,
-            bow=bow,
-            audio=audio,
-            sample_rate=sample_rate,
-            midi=midi,
-            performer=performer,
-            piece=str(meta["piece"]),
-            fps=fps,
-            source=str(meta.get("source", "unknown")),
-            name=directory.name,
-            path=directory,
-            extra=dict(extra) if isinstance(extra, dict) else {},
-        )
+            joints=joints, violin=violin, bow=bow, audio=audio, sample_rate=sample_rate, midi=midi, performer=performer,
+            piece=str(meta["piece"]), fps=fps, source=str(meta.get("source", "unknown")), name=directory.name,
+            path=directory, extra=dict(extra) if isinstance(extra, dict) else {},
+        )  # fmt: skip
+
+
+def _read_midi(midi_path: Path, dur_motion: float) -> pretty_midi.PrettyMIDI:
+    """A take's ``score.mid``: a :class:`TakeError` when it is not a readable MIDI file or ends more than
+    ``LENGTH_TOLERANCE_S + MIDI_TAIL_S`` after the motion (``dur_motion`` s)."""
+    try:
+        midi = pretty_midi.PrettyMIDI(str(midi_path))
+    except Exception as e:  # mido raises OSError, EOFError, KeyError, ValueError ... on bad files
+        raise TakeError(midi_path, f"corrupt MIDI ({type(e).__name__}: {e})") from e
+    end = midi.get_end_time()
+    if end > dur_motion + LENGTH_TOLERANCE_S + MIDI_TAIL_S:
+        raise TakeError(midi_path, f"MIDI ends at {end:.3f} s, after the motion ends ({dur_motion:.3f} s)")
+    return midi
 
 
 def _read_meta(path: Path) -> dict:
@@ -393,7 +374,7 @@ def _checked_rotations(path: Path, name: str, pose: np.ndarray) -> np.ndarray:
         warnings.simplefilter("always")
         try:
             fixed = geometry.orthonormalize(R[frames], what=f"{name} rotation")
-        except geometry.RotationError as e:
+        except RotationError as e:
             # The message's rotation index counts the checked frames; name the frame instead.
             bad = frames[min(_index_in(str(e)), len(frames) - 1)]
             raise TakeError(path, f"{e} [frame {bad}]") from e
@@ -405,7 +386,7 @@ def _checked_rotations(path: Path, name: str, pose: np.ndarray) -> np.ndarray:
 
 
 def _index_in(message: str) -> int:
-    """The rotation index in a :class:`geometry.RotationError` message (0 if none)."""
+    """The rotation index in a :class:`~violin_lightning.errors.RotationError` message (0 if none)."""
     m = re.search(r"rotation (\d+)", message)
     return int(m.group(1)) if m else 0
 

@@ -53,9 +53,18 @@ from torchmetrics import MeanMetric
 from torchmetrics.classification import BinaryF1Score
 
 from violin_lightning import skeleton
+from violin_lightning.checkpoint_io import (
+    A_CHECKPOINT_KEY,
+    checkpoint_kind,
+    read_checkpoint,
+    refuse_kind,
+    upgrade_hparams,
+)
+from violin_lightning.errors import LayoutMismatchError
 from violin_lightning.metrics.classes import TranscriptionMeasures
 from violin_lightning.metrics.scorer import updated
 from violin_lightning.models.components.compute import compile_trunk
+from violin_lightning.models.components.ddp import ddp_counts, first_differences
 from violin_lightning.models.components.dropout import make_dropout
 from violin_lightning.models.components.hparams import optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
@@ -70,7 +79,7 @@ from violin_lightning.models.components.string_features import (
 )
 
 #: Key of A's self-description in its checkpoints.
-CHECKPOINT_KEY = "audio_generator"
+CHECKPOINT_KEY = A_CHECKPOINT_KEY
 #: Layout keys that must agree between A and the motion it is asked to read.
 LAYOUT_KEYS = ("joints", "n_rows", "pitch_min", "pitch_max", "fps")
 #: Lower bound of the velocity-feature RMS (normalised units per frame).
@@ -86,10 +95,6 @@ _HPARAM_KINDS = dict(
     onset_pos_weight=float, onset_threshold=float, frame_threshold=float, lr=float, weight_decay=float,
     warmup_steps=int, feature_stats_batches=int, log_media=bool, media_sample_rate=int, compile=bool,
 )  # fmt: skip
-
-
-class LayoutMismatchError(ValueError):
-    """A's layout (joints, rows, pitch range, fps) does not match the data or model it meets."""
 
 
 def data_layout(fps: float, pitch_min: int, pitch_max: int) -> dict:
@@ -108,37 +113,6 @@ def _plain_rows(rows: Iterable[int]) -> list[int]:
     if len(set(out)) != len(out):
         raise ValueError("AudioGeneratorModule: input_rows has duplicates")
     return out
-
-
-def first_differences(x: Tensor, mask: Tensor | None = None) -> Tensor:
-    """Frame-to-frame differences along dim 1: ``d[:, t] = x[:, t] - x[:, t-1]``, ``d[:, 0] = 0``.
-
-    ``x [B, F, ...]``; where ``mask [B, F]`` is given, ``d[:, t]`` is 0 unless frames t and t-1 are
-    both valid. Units: those of ``x`` per frame.
-    """
-    d = torch.zeros_like(x)
-    d[:, 1:] = x[:, 1:] - x[:, :-1]
-    if mask is not None:
-        ok = torch.zeros_like(mask)
-        ok[:, 1:] = mask[:, 1:] & mask[:, :-1]
-        d = d * ok.reshape(ok.shape + (1,) * (x.dim() - 2)).to(x.dtype)
-    return d
-
-
-def ddp_counts(module: L.LightningModule):
-    """Under DDP: maps a rank's count of valid entries to ``all_reduce_sum(count) / world_size``, so
-    that each rank's masked mean is ``world_size x (its masked sum) / (global count)`` and DDP's
-    average of the ranks' gradients is the global masked mean's, as one process at the same global
-    batch computes it. None with one process (the plain masked mean)."""
-    tr = module._trainer
-    if tr is None or int(tr.world_size) <= 1:
-        return None
-    world, strategy = int(tr.world_size), tr.strategy
-
-    def counts(n: Tensor) -> Tensor:
-        return strategy.reduce(n.detach().to(torch.float32).clone(), reduce_op="sum").clamp_min(1) / world
-
-    return counts
 
 
 def _in_process(loader: Iterable) -> Iterable:
@@ -660,20 +634,20 @@ class AudioGeneratorModule(L.LightningModule):
         cls, path: str | Path, map_location: str | torch.device = "cpu", layout: dict | None = None
     ) -> AudioGeneratorModule:
         """Load A from ``path`` in eval mode with ``requires_grad=False`` on every parameter, with the
-        project's one loader (:func:`violin_lightning.checkpoints.load_a`: ``torch.load`` with
+        project's safe reader (:func:`violin_lightning.checkpoint_io.read_checkpoint`: ``torch.load`` with
         ``weights_only=True`` only, so loading never runs code from the file). The stored layout is
         checked against the current :mod:`skeleton`, and against ``layout`` if given; a mismatch raises
-        :class:`LayoutMismatchError` naming the file."""
-        from violin_lightning.checkpoints import load_a
-
-        return load_a(path, map_location, layout=layout)
+        :class:`LayoutMismatchError` naming the file. :func:`violin_lightning.checkpoints.load_a` is the same
+        for the commands."""
+        path = Path(path)
+        ckpt = read_checkpoint(path, "A checkpoint")
+        refuse_kind(path, checkpoint_kind(ckpt), "A")
+        return cls.from_checkpoint(ckpt, path, layout=layout).to(map_location)
 
     @classmethod
     def from_checkpoint(cls, ckpt: dict, path: str | Path, layout: dict | None = None) -> AudioGeneratorModule:
         """A from an already loaded checkpoint ``ckpt`` (a dict with A's self-description, see
         :meth:`describe`), frozen; ``path`` names the file in errors."""
-        from violin_lightning.checkpoints import upgrade_hparams
-
         desc = ckpt[CHECKPOINT_KEY]
         model = cls(**upgrade_hparams(desc["hparams"], "A", path))
         model.checkpoint_path = str(path)

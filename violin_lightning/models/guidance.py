@@ -7,7 +7,7 @@ A :class:`Guidance` says where the guide's notes come from and how the motion fo
   audio) or ``"midi"`` (the true MIDI: the upper bound a perfect transcription would give). With
   ``"t"`` or ``"tracker"`` the true MIDI is never read.
 * ``mode``: ``"constrain"`` imposes the guide's rows on M's x0 estimate at every denoising step
-  (:meth:`~violin_lightning.models.motion_diffusion.MotionDiffusionModule.sample`'s ``constraint``, EDGE's
+  (:meth:`~violin_lightning.models.motion.module.MotionDiffusionModule.sample`'s ``constraint``, EDGE's
   replacement), so that M's other rows are denoised around them; ``"snap"`` moves a finished sample
   onto the guide afterwards (:func:`snap_to_guide`), the simple baseline.
 * ``rows``: which rows (:meth:`~violin_lightning.data.guide.Guide.targets`): ``"contact"`` (the left
@@ -117,7 +117,7 @@ class Guidance:
         true notes, planned by :func:`~violin_lightning.data.guide.guide_from_notes` (None: no playable note)."""
         from violin_lightning.data.guide import guide_from_notes
         from violin_lightning.metrics.notes import rolls_to_notes
-        from violin_lightning.models.longform import transcribe_long
+        from violin_lightning.models.motion.longform import transcribe_long
 
         if self.source == "t":
             notes = self.transcriber.read_notes(transcribe_long(self.transcriber, np.asarray(take["mel"]), self.window))
@@ -190,11 +190,11 @@ def notes_from_audio(source: str, audio: np.ndarray, sr: int, fps: float, n_fram
                      window: int | None = None, transcriber=None, midi=None, progress: bool = False):  # fmt: skip
     """``(notes [N, 4], how)``: the notes ``source`` reads from a whole piece, as read (not tidied), and
     a phrase saying who read them. ``source``: ``"t"`` (T reads ``mel [F, n_mels]`` in windows of
-    ``window`` frames, :func:`~violin_lightning.models.longform.transcribe_long`, with a progress bar over
+    ``window`` frames, :func:`~violin_lightning.models.motion.longform.transcribe_long`, with a progress bar over
     the windows of long audio when ``progress``), ``"tracker"`` (the pitch tracker reads ``audio``; notes
     starting after the ``n_frames`` frames at ``fps`` are dropped) or ``"midi"`` (the notes of the MIDI
     file ``midi``: a score the audio plays, aligned to it)."""
-    from violin_lightning.models.longform import transcribe_long
+    from violin_lightning.models.motion.longform import transcribe_long
     from violin_lightning.models.transcriber import track_notes
 
     if source == "t":

@@ -22,9 +22,10 @@ import torch
 from torch import Tensor, nn
 from torchmetrics.classification import BinaryF1Score
 
+from violin_lightning.checkpoint_io import T_CHECKPOINT_KEY
 from violin_lightning.metrics.classes import TranscriptionMeasures
 from violin_lightning.metrics.scorer import updated
-from violin_lightning.models.audio_generator import ddp_counts, first_differences
+from violin_lightning.models.components.ddp import ddp_counts, first_differences
 from violin_lightning.models.components.dropout import make_dropout
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
@@ -32,7 +33,7 @@ from violin_lightning.models.components.rolls import roll_losses, roll_probabili
 from violin_lightning.models.components.skip_transformer import SkipTransformer
 
 #: Key of T's self-description in its checkpoints.
-CHECKPOINT_KEY = "transcriber"
+CHECKPOINT_KEY = T_CHECKPOINT_KEY
 
 
 class TranscriberModule(L.LightningModule):

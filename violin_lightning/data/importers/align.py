@@ -262,16 +262,26 @@ def _robust_line(t: np.ndarray, o: np.ndarray, w: np.ndarray) -> tuple[float, fl
     return float(a), float(b), inl
 
 
+def _refit_line(c: np.ndarray, loc: np.ndarray, a: float, b: float, fixed_offset: float | None):
+    """The line ``o = a + b t`` refitted to the refined local offsets ``loc`` at window centres ``c`` that lie within
+    :data:`INLIER_S` of the coarse line (least squares; only the drift when the offset is fixed). Returns ``(a, b,
+    inliers, residuals, the drift's standard error)``."""
+    inl = np.isfinite(loc) & (np.abs(loc - (a + b * c)) < INLIER_S)
+    if inl.sum() >= 2:
+        if fixed_offset is None:
+            A = np.stack([np.ones(inl.sum()), c[inl]], 1)
+            (a, b), *_ = np.linalg.lstsq(A, loc[inl], rcond=None)
+        else:
+            b = float(np.sum(c[inl] * (loc[inl] - a)) / np.sum(c[inl] ** 2))
+    res = loc[inl] - (a + b * c[inl]) if inl.any() else np.array([np.nan])
+    se = float(np.std(res) / (np.std(c[inl]) * np.sqrt(inl.sum()))) if inl.sum() > 2 else float("nan")
+    return a, b, inl, res, se
+
+
 def fit_clock(
-    clock: str,
-    env: np.ndarray,
-    rate: float,
-    events: np.ndarray,
-    other_span: tuple[float, float],
-    max_offset_s: float,
-    fixed_offset: float | None = None,
-    peaks: np.ndarray | None = None,
-) -> ClockFit:
+    clock: str, env: np.ndarray, rate: float, events: np.ndarray, other_span: tuple[float, float],
+    max_offset_s: float, fixed_offset: float | None = None, peaks: np.ndarray | None = None,
+) -> ClockFit:  # fmt: skip
     """Fit ``t_audio = offset + (1 + drift) t_other`` from the event times ``events`` (other clock)
     against the audio's onset envelope: a coarse cross-correlation finds the offset within
     ``±max_offset_s``, then the median distance of matched events to the audio's onset peaks
@@ -297,16 +307,8 @@ def fit_clock(
     if fixed_offset is not None:
         a = fixed_offset
     loc, shares = _refined_window_offsets(peaks, events, c, a, b)
-    inl = np.isfinite(loc) & (np.abs(loc - (a + b * c)) < INLIER_S)
-    if inl.sum() >= 2:
-        if fixed_offset is None:
-            A = np.stack([np.ones(inl.sum()), c[inl]], 1)
-            (a, b), *_ = np.linalg.lstsq(A, loc[inl], rcond=None)
-        else:
-            b = float(np.sum(c[inl] * (loc[inl] - a)) / np.sum(c[inl] ** 2))
-    res = loc[inl] - (a + b * c[inl]) if inl.any() else np.array([np.nan])
+    a, b, inl, res, se = _refit_line(c, loc, a, b, fixed_offset)
     share = float(inl.mean())
-    se = float(np.std(res) / (np.std(c[inl]) * np.sqrt(inl.sum()))) if inl.sum() > 2 else float("nan")
     # A drift that the windows do not tell apart from zero is not applied (it would only tilt the
     # line by the local offsets' noise): the offset is then their mean.
     span = float(c[inl].max() - c[inl].min()) if inl.any() else 0.0
@@ -489,7 +491,7 @@ def parse_timecode(tc: str, rate: float, path=None) -> float:
     """``"HH:MM:SS:FF"`` at ``rate`` frames per second -> seconds since midnight."""
     m = _TC.match(str(tc))
     if not m:
-        from violin_lightning.data.importers.errors import RecordingError
+        from violin_lightning.errors import RecordingError
 
         raise RecordingError(path or "timecode", f"bad timecode {tc!r} (expected HH:MM:SS:FF)")
     h, mi, s, f = (int(g) for g in m.groups())

@@ -37,9 +37,9 @@ import numpy as np
 import yaml
 
 from violin_lightning import skeleton as sk
-from violin_lightning.data.importers.errors import RecordingError
 from violin_lightning.data.importers.marker_map import MAP_DIR
 from violin_lightning.data.importers.markers import parse_axis, unit_scale
+from violin_lightning.errors import RecordingError
 
 DEFAULT_BVH_MAP = "bvh_violin_lightning"
 

@@ -58,7 +58,7 @@ import numpy as np
 import yaml
 
 from violin_lightning import skeleton as sk
-from violin_lightning.data.importers.errors import RecordingError
+from violin_lightning.errors import RecordingError
 
 #: Shipped maps: ``conf/import/<name>.yaml`` (inside the package when it carries its configs, else
 #: the repository's).
@@ -161,22 +161,7 @@ class MarkerMap:
         if not isinstance(thr, (int, float)) or isinstance(thr, bool) or not thr > 0:
             raise RecordingError(path, f"residual_threshold_mm must be a positive number of mm, got {thr!r}")
         frames = {n: _frame(path, n, v) for n, v in (raw.get("frames") or {}).items()}
-        joints_raw = raw.get("joints")
-        if not isinstance(joints_raw, dict):
-            raise RecordingError(path, "marker map has no 'joints' mapping")
-        unknown = [j for j in joints_raw if j not in sk.JOINT_INDEX]
-        if unknown:
-            hint = difflib.get_close_matches(str(unknown[0]), sk.JOINTS, n=1)
-            raise RecordingError(
-                path, f"joints: unknown joint {unknown[0]!r}" + (f" (did you mean {hint[0]!r}?)" if hint else "")
-            )
-        missing = [j for j in sk.JOINTS if j not in joints_raw]
-        if missing:
-            raise RecordingError(
-                path, f"joints: {len(missing)} of the {sk.J} joints have no rule: {', '.join(missing[:12])}"
-                + (" ..." if len(missing) > 12 else "")
-            )
-        joints = {j: _joint(path, j, joints_raw[j], frames) for j in sk.JOINTS}
+        joints = _joints(path, raw.get("joints"), frames)
         rigid_raw = raw.get("rigid") or {}
         if not isinstance(rigid_raw, dict):
             raise RecordingError(path, "rigid: must be a mapping with 'violin' and 'bow'")
@@ -303,6 +288,26 @@ def _axis_spec(path: Path, where: str, v) -> tuple[str, tuple[str, ...], tuple[s
     if v["axis"] not in _AXES:
         raise RecordingError(path, f"{where}.axis: must be x, y or z, got {v['axis']!r}")
     return v["axis"], _labels(path, f"{where}.from", v["from"]), _labels(path, f"{where}.to", v["to"])
+
+
+def _joints(path: Path, joints_raw, frames: dict) -> dict:
+    """The map's ``joints`` rules, one per joint of the skeleton: an unknown joint (with the nearest name) or a
+    joint without a rule is a :class:`RecordingError` naming the map."""
+    if not isinstance(joints_raw, dict):
+        raise RecordingError(path, "marker map has no 'joints' mapping")
+    unknown = [j for j in joints_raw if j not in sk.JOINT_INDEX]
+    if unknown:
+        hint = difflib.get_close_matches(str(unknown[0]), sk.JOINTS, n=1)
+        raise RecordingError(
+            path, f"joints: unknown joint {unknown[0]!r}" + (f" (did you mean {hint[0]!r}?)" if hint else "")
+        )
+    missing = [j for j in sk.JOINTS if j not in joints_raw]
+    if missing:
+        raise RecordingError(
+            path, f"joints: {len(missing)} of the {sk.J} joints have no rule: {', '.join(missing[:12])}"
+            + (" ..." if len(missing) > 12 else "")
+        )
+    return {j: _joint(path, j, joints_raw[j], frames) for j in sk.JOINTS}
 
 
 def _frame(path: Path, name: str, v) -> FrameSpec:

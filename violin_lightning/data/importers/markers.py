@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
+from violin_lightning.errors import RecordingError, RecordingWarning
 
 #: Length units a file or a map may declare, in metres.
 UNITS: dict[str, float] = {"mm": 1e-3, "millimeters": 1e-3, "millimetres": 1e-3, "cm": 1e-2, "m": 1.0,
@@ -187,19 +187,7 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
         raise RecordingError(path, f"not a readable C3D file ({type(e).__name__}: {e})") from e
     params = c["parameters"]
     pts = np.asarray(c["data"]["points"])
-    labels = list(_param(params, "POINT", "LABELS") or [])
-    labels2 = _param(params, "POINT", "LABELS2")
-    if labels2:
-        labels += list(labels2)
-    n_points = pts.shape[1] if pts.ndim == 3 else 0
-    if n_points == 0 or pts.shape[2] == 0:
-        raise RecordingError(path, "C3D has no points (POINT:USED is 0 or there are no frames)")
-    labels = [str(s).strip() for s in labels[:n_points]]
-    if len(labels) < n_points:
-        raise RecordingError(path, f"C3D has {n_points} points but only {len(labels)} POINT:LABELS")
-    dup = sorted({s for s in labels if labels.count(s) > 1})
-    if dup:
-        raise RecordingError(path, f"C3D repeats point label(s) {', '.join(dup)}")
+    labels = _c3d_labels(path, params, pts)
     fps = float(c["header"]["points"]["frame_rate"] or (_param(params, "POINT", "RATE") or [0])[0])
     if not fps > 0:
         raise RecordingError(path, "C3D has no point rate (POINT:RATE)")
@@ -215,15 +203,8 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
         bad = np.transpose(np.asarray(res)[0], (1, 0)) < 0
         xyz = np.where(bad[..., None], np.nan, xyz)
     world = to_world(xyz, unit, up_axis, path)
-    events = []
-    ev_labels = _param(params, "EVENT", "LABELS")
-    ev_times = _param(params, "EVENT", "TIMES")
     first = int(c["header"]["points"]["first_frame"])
-    if ev_labels and ev_times is not None:
-        t = np.asarray(ev_times, np.float64).reshape(2, -1) if np.size(ev_times) == 2 * len(ev_labels) else None
-        if t is not None:
-            for k, lab in enumerate(ev_labels):
-                events.append((str(lab).strip(), float(60.0 * t[0, k] + t[1, k]) - first / fps))
+    events = _c3d_events(params, first, fps)
     timecode = _first_str(_param(params, "TIMECODE", "START"))
     tc_rate = _param(params, "TIMECODE", "RATE")
     tc_sub = _param(params, "TIMECODE", "SUBFRAME")
@@ -234,6 +215,38 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
         timecode=timecode, timecode_rate=float(np.ravel(tc_rate)[0]) if tc_rate is not None and np.size(tc_rate) else 30.0,
         timecode_subframe=float(np.ravel(tc_sub)[0]) if tc_sub is not None and np.size(tc_sub) else 0.0,
     )  # fmt: skip
+
+
+def _c3d_labels(path: Path, params, pts: np.ndarray) -> list[str]:
+    """The point labels of a C3D file (``POINT:LABELS`` then ``LABELS2``), one per point of ``pts``; no points,
+    too few labels or a repeated label is a :class:`RecordingError` naming the file."""
+    labels = list(_param(params, "POINT", "LABELS") or [])
+    labels2 = _param(params, "POINT", "LABELS2")
+    if labels2:
+        labels += list(labels2)
+    n_points = pts.shape[1] if pts.ndim == 3 else 0
+    if n_points == 0 or pts.shape[2] == 0:
+        raise RecordingError(path, "C3D has no points (POINT:USED is 0 or there are no frames)")
+    labels = [str(s).strip() for s in labels[:n_points]]
+    if len(labels) < n_points:
+        raise RecordingError(path, f"C3D has {n_points} points but only {len(labels)} POINT:LABELS")
+    dup = sorted({s for s in labels if labels.count(s) > 1})
+    if dup:
+        raise RecordingError(path, f"C3D repeats point label(s) {', '.join(dup)}")
+    return labels
+
+
+def _c3d_events(params, first: int, fps: float) -> list[tuple[str, float]]:
+    """The C3D file's events ``(label, seconds from its first frame)`` (``EVENT:LABELS`` and ``EVENT:TIMES``)."""
+    events = []
+    ev_labels = _param(params, "EVENT", "LABELS")
+    ev_times = _param(params, "EVENT", "TIMES")
+    if ev_labels and ev_times is not None:
+        t = np.asarray(ev_times, np.float64).reshape(2, -1) if np.size(ev_times) == 2 * len(ev_labels) else None
+        if t is not None:
+            for k, lab in enumerate(ev_labels):
+                events.append((str(lab).strip(), float(60.0 * t[0, k] + t[1, k]) - first / fps))
+    return events
 
 
 def _c3d_declared_frames(path: Path) -> int | None:
@@ -313,6 +326,38 @@ def write_c3d(
 # --- TRC ------------------------------------------------------------------------------------------
 
 
+def _trc_rows(path: Path, lines: list[str], n_markers: int) -> np.ndarray:
+    """The data rows of a TRC file (after its 5 header lines and any blank ones) as ``[F, 2 + 3 n_markers]``
+    (Frame#, Time, X/Y/Z of each marker; an empty field is NaN); a ragged row, no row or an unreadable number
+    is a :class:`RecordingError` naming the line."""
+    start = 5
+    while start < len(lines) and not lines[start].strip():
+        start += 1
+    rows = [ln.rstrip("\r\n") for ln in lines[start:]]
+    while rows and not rows[-1].strip():
+        rows.pop()
+    if not rows:
+        raise RecordingError(path, "TRC has no frames")
+    want = 2 + 3 * n_markers
+    for k, ln in enumerate(rows):
+        n = ln.count("\t") + 1
+        if n != want and not (n == want + 1 and ln.endswith("\t")):
+            raise RecordingError(
+                path,
+                f"ragged row at line {start + k + 1}: {n} values, expected {want} "
+                f"(Frame#, Time and X/Y/Z of {n_markers} markers)",
+            )
+    body = "\n".join(ln[:-1] if ln.endswith("\t") and ln.count("\t") == want else ln for ln in rows)
+    body = re.sub(r"(?<=\t)(?=\t|\n|$)", "nan", body)
+    body = re.sub(r"(?m)^(?=\t)", "nan", body)
+    try:
+        return np.loadtxt(io.StringIO(body), delimiter="\t", dtype=np.float64, ndmin=2)
+    except ValueError as e:
+        m = re.search(r"row (\d+)", str(e))
+        where = f" at line {start + int(m.group(1))}" if m else ""
+        raise RecordingError(path, f"unreadable number{where} ({e})") from e
+
+
 def read_trc(path: os.PathLike | str, units: str | None = None, up: str | None = None,
              force_units: bool = False) -> MarkerData:  # fmt: skip
     """Read a TRC file (OpenSim / Motive text markers; see the module doc; ``force_units`` as for
@@ -348,32 +393,7 @@ def read_trc(path: os.PathLike | str, units: str | None = None, up: str | None =
         raise RecordingError(path, f"TRC repeats marker label(s) {', '.join(dup)}")
     if n_markers == 0:
         raise RecordingError(path, "TRC has no markers")
-    start = 5
-    while start < len(lines) and not lines[start].strip():
-        start += 1
-    rows = [ln.rstrip("\r\n") for ln in lines[start:]]
-    while rows and not rows[-1].strip():
-        rows.pop()
-    if not rows:
-        raise RecordingError(path, "TRC has no frames")
-    want = 2 + 3 * n_markers
-    for k, ln in enumerate(rows):
-        n = ln.count("\t") + 1
-        if n != want and not (n == want + 1 and ln.endswith("\t")):
-            raise RecordingError(
-                path,
-                f"ragged row at line {start + k + 1}: {n} values, expected {want} "
-                f"(Frame#, Time and X/Y/Z of {n_markers} markers)",
-            )
-    body = "\n".join(ln[:-1] if ln.endswith("\t") and ln.count("\t") == want else ln for ln in rows)
-    body = re.sub(r"(?<=\t)(?=\t|\n|$)", "nan", body)
-    body = re.sub(r"(?m)^(?=\t)", "nan", body)
-    try:
-        arr = np.loadtxt(io.StringIO(body), delimiter="\t", dtype=np.float64, ndmin=2)
-    except ValueError as e:
-        m = re.search(r"row (\d+)", str(e))
-        where = f" at line {start + int(m.group(1))}" if m else ""
-        raise RecordingError(path, f"unreadable number{where} ({e})") from e
+    arr = _trc_rows(path, lines, n_markers)
     try:
         declared = int(float(head.get("NumFrames", "nan")))
     except ValueError:

@@ -34,10 +34,10 @@ import pretty_midi
 
 from violin_lightning import skeleton as sk
 from violin_lightning.data.importers import processing as pr
-from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
 from violin_lightning.data.importers.marker_map import MarkerMap, solve_joints
 from violin_lightning.data.importers.markers import MARKER_SUFFIXES, MarkerData, read_markers
-from violin_lightning.data.take import KNOWN_FPS, MIDI_TAIL_S, Take, TakeError
+from violin_lightning.data.take import KNOWN_FPS, MIDI_TAIL_S, Take
+from violin_lightning.errors import RecordingError, RecordingWarning, TakeError
 
 REPORT_FILE = "import_report.txt"
 #: Per-frame rigid-fit residuals of a take: ``<object>_rms_mm [F]`` and ``<object>_markers [F]``.
@@ -833,6 +833,25 @@ def _instruments_path(bvh_path: Path, opts: ImportOptions) -> Path:
     )
 
 
+def _marker_gap_lines(mg: dict, frames_filled: int) -> list[str]:
+    """The report's lines on the file's marker gaps: the body markers' runs, those filled, and each marker's."""
+    if not mg:
+        return ["  marker gaps: none"]
+    body = {k: v for k, v in mg.items() if "rigid" not in v}
+    runs = sum(v["runs"] for v in body.values())
+    filled = sum(v["filled_runs"] for v in body.values())
+    n_rigid = len(mg) - len(body)
+    lines = [
+        f"  marker gaps (file frames): {len(body)} body markers, {runs} runs, {sum(v['frames'] for v in body.values())} "
+        f"frames; {filled} runs filled ({frames_filled} frames), {runs - filled} left as gaps"
+        + (f"; {n_rigid} instrument markers (left out of their fits, never filled)" if n_rigid else "")
+    ]
+    for lab, v in sorted(mg.items(), key=lambda kv: -kv[1]["frames"]):
+        what = f"{v['rigid']} marker" if "rigid" in v else f"{v['filled_runs']} filled"
+        lines.append(f"    {lab}: {v['runs']} runs, {v['frames']} frames, longest {v['longest']}, {what}")
+    return lines
+
+
 def format_report(rep: dict, take_dir: Path) -> str:
     """The human-readable import report."""
     mf = rep["marker_file"]
@@ -867,22 +886,7 @@ def format_report(rep: dict, take_dir: Path) -> str:
             f"threshold, {r['frames_with_too_few_markers']} with fewer than 3 markers; "
             f"{r['frames_with_a_missing_marker']} frames fitted with a marker missing"
         )
-    mg = rep["marker_gaps"]
-    if mg:
-        body = {k: v for k, v in mg.items() if "rigid" not in v}
-        runs = sum(v["runs"] for v in body.values())
-        filled = sum(v["filled_runs"] for v in body.values())
-        n_rigid = len(mg) - len(body)
-        lines.append(
-            f"  marker gaps (file frames): {len(body)} body markers, {runs} runs, {sum(v['frames'] for v in body.values())} "
-            f"frames; {filled} runs filled ({rep['marker_gap_frames_filled']} frames), {runs - filled} left as gaps"
-            + (f"; {n_rigid} instrument markers (left out of their fits, never filled)" if n_rigid else "")
-        )
-        for lab, v in sorted(mg.items(), key=lambda kv: -kv[1]["frames"]):
-            what = f"{v['rigid']} marker" if "rigid" in v else f"{v['filled_runs']} filled"
-            lines.append(f"    {lab}: {v['runs']} runs, {v['frames']} frames, longest {v['longest']}, {what}")
-    else:
-        lines.append("  marker gaps: none")
+    lines += _marker_gap_lines(rep["marker_gaps"], rep.get("marker_gap_frames_filled", 0))
     jg = rep["joint_gap_frames"]
     if jg:
         shown = ", ".join(f"{j} {n}" for j, n in sorted(jg.items(), key=lambda kv: -kv[1])[:12])

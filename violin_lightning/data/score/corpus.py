@@ -16,7 +16,8 @@ import numpy as np
 
 from violin_lightning.data.score import Note, Score
 from violin_lightning.data.score.midi import NOT_VIOLIN
-from violin_lightning.data.score.playable import ScoreError, ScoreWarning, validate_score
+from violin_lightning.data.score.playable import validate_score
+from violin_lightning.errors import ScoreError, ScoreWarning
 
 #: Bump when the extraction below changes: cached parts of another version are not read.
 CORPUS_EXTRACTOR_VERSION = 2
@@ -125,22 +126,12 @@ def _dynamic_map(part) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(offs)[order], np.asarray(vels)[order]
 
 
-def part_to_score(part, tempo_source, name: str) -> tuple[Score, int]:
-    """Convert one music21 part to a :class:`Score` directly (no MIDI round trip). Ties are merged,
-    repeats are not expanded, grace notes are dropped (their count is returned), chords become
-    simultaneous notes, dynamics marks set velocities, and Slur spanners set ``Note.slur``.
-    ``tempo_source`` is the stream whose metronome marks give the tempo (usually the whole score).
-    Returns ``(score, n_grace_dropped)``; the score is not validated."""
-    from music21 import chord as m21chord
-    from music21 import note as m21note
+def _slur_groups(part, flat: list) -> np.ndarray:
+    """The slur of each element of ``flat`` (the part's notes in order; -1: none). A Slur spanner read from
+    MusicXML holds its first and last notes only: the slur covers every note between them."""
     from music21 import spanner as m21spanner
 
-    t_offs, t_secs = _tempo_map(tempo_source)
-    d_offs, d_vels = _dynamic_map(part)
-    flat = list(part.flatten().notes)
     position = {id(el): k for k, el in enumerate(flat)}
-    # a Slur spanner read from MusicXML holds its first and last notes only: the slur covers every
-    # note between them
     slur_at = np.full(len(flat), -1)
     slurs = part.spannerBundle.getByClass(m21spanner.Slur) if hasattr(part, "spannerBundle") else []
     for g, sl in enumerate(slurs):
@@ -149,6 +140,22 @@ def part_to_score(part, tempo_source, name: str) -> tuple[Score, int]:
             continue
         span = slur_at[min(ks) : max(ks) + 1]
         span[span < 0] = g
+    return slur_at
+
+
+def part_to_score(part, tempo_source, name: str) -> tuple[Score, int]:
+    """Convert one music21 part to a :class:`Score` directly (no MIDI round trip). Ties are merged,
+    repeats are not expanded, grace notes are dropped (their count is returned), chords become
+    simultaneous notes, dynamics marks set velocities, and Slur spanners set ``Note.slur``.
+    ``tempo_source`` is the stream whose metronome marks give the tempo (usually the whole score).
+    Returns ``(score, n_grace_dropped)``; the score is not validated."""
+    from music21 import chord as m21chord
+    from music21 import note as m21note
+
+    t_offs, t_secs = _tempo_map(tempo_source)
+    d_offs, d_vels = _dynamic_map(part)
+    flat = list(part.flatten().notes)
+    slur_at = _slur_groups(part, flat)
     events = []  # [start_ql, end_ql, pitch, velocity, slur]; slur ids are renumbered below
     open_ties: dict[int, int] = {}
     grace = 0
@@ -259,13 +266,28 @@ def _extract_file(rel: str, abspath: Path) -> dict:
     return record
 
 
+def _cached_record(cache_dir: Path, rel: str, abspath) -> dict:
+    """The parts of one corpus file, from its cache file when that holds this extractor's version for this path,
+    else parsed (:func:`_extract_file`) and cached (written atomically)."""
+    cf = _cache_file(cache_dir, rel, abspath)
+    record = None
+    if cf.exists():
+        try:
+            record = json.loads(cf.read_text())
+            if record.get("extractor_version") != CORPUS_EXTRACTOR_VERSION or record.get("corpus_path") != rel:
+                record = None
+        except (OSError, json.JSONDecodeError):
+            record = None
+    if record is None:
+        record = _extract_file(rel, abspath)
+        _write_json_atomic(cf, record)
+    return record
+
+
 def corpus_scores(
-    cache_dir: str | os.PathLike,
-    max_parts: int | None = None,
-    parts: str = "violin",
-    policy: str = "transpose",
+    cache_dir: str | os.PathLike, max_parts: int | None = None, parts: str = "violin", policy: str = "transpose",
     progress: bool = True,
-) -> list[Score]:
+) -> list[Score]:  # fmt: skip
     """Violin parts of the music21 corpus as validated scores.
 
     ``parts="violin"`` gives every violin part (first and second violins), ``"first"`` only the
@@ -291,21 +313,7 @@ def corpus_scores(
     for rel, abspath in bar:
         if max_parts is not None and len(out) >= max_parts:
             break
-        cf = _cache_file(cache_dir, rel, abspath)
-        record = None
-        if cf.exists():
-            try:
-                record = json.loads(cf.read_text())
-                if (
-                    record.get("extractor_version") != CORPUS_EXTRACTOR_VERSION
-                    or record.get("corpus_path") != rel
-                ):
-                    record = None
-            except (OSError, json.JSONDecodeError):
-                record = None
-        if record is None:
-            record = _extract_file(rel, abspath)
-            _write_json_atomic(cf, record)
+        record = _cached_record(cache_dir, rel, abspath)
         for sk in record.get("skipped", []):
             warnings.warn(
                 f"corpus file {rel!r}: skipped part {sk['part']!r}: {sk['error']}", ScoreWarning, stacklevel=2

@@ -14,6 +14,7 @@ from dataclasses import replace
 import numpy as np
 
 from violin_lightning.data.score import Note, Score
+from violin_lightning.errors import ScoreError, ScoreWarning
 from violin_lightning.instrument import OPEN_STRINGS
 
 #: The violin's range (inclusive): open G3 up to F#7, the default MIDI-roll range.
@@ -30,14 +31,6 @@ LEGATO_OVERLAP_S = 0.05
 MIN_NOTE_S = 0.02
 
 POLICIES = ("transpose", "refuse")
-
-
-class ScoreError(ValueError):
-    """A score (or the file it came from) cannot be played on a violin or cannot be read."""
-
-
-class ScoreWarning(UserWarning):
-    """A score was changed to make it playable (transposed, trimmed, note dropped)."""
 
 
 def double_stop_playable(low: int, high: int, max_stop: int = MAX_STOP_SEMITONES) -> bool:
@@ -187,6 +180,37 @@ def _in_range(n: Note, name: str, refuse: bool, pitch_min: int, pitch_max: int, 
     return p
 
 
+def _chord_pitches(notes: list[Note], group, ends: list[float], keep: list[bool]) -> dict[int, int]:
+    """``{pitch: note index}`` of the notes of one onset ``group``; of a chord's duplicate pitches the longest is
+    kept (the others' ``keep`` set False)."""
+    by_pitch: dict[int, int] = {}
+    for k in group:
+        p = notes[k].pitch
+        if p in by_pitch:
+            other = by_pitch[p]
+            drop, stay = (k, other) if ends[k] <= ends[other] else (other, k)
+            keep[drop] = False
+            by_pitch[p] = stay
+        else:
+            by_pitch[p] = k
+    return by_pitch
+
+
+def _still_held(notes: list[Note], active: list[int], ends: list[float], t0: float, by_pitch: dict) -> list[int]:
+    """The held notes of ``active`` that still sound at the onset ``t0``: those that have ended, overlap legato or
+    are struck again at ``t0`` end there (``ends`` updated)."""
+    still: list[int] = []
+    for a in active:
+        if ends[a] <= t0 + 1e-9:
+            ends[a] = min(ends[a], t0)  # rounding: a note ending at the onset does not overlap it
+            continue
+        if ends[a] - t0 <= LEGATO_OVERLAP_S or notes[a].pitch in by_pitch:
+            ends[a] = t0
+            continue
+        still.append(a)
+    return still
+
+
 def _limit_polyphony(notes: list[Note], name: str, refuse: bool, max_poly: int, fixes: _Fixes) -> list[Note]:
     """Sweep the onsets in time order; see :func:`validate_score`."""
     notes = sorted(notes, key=lambda n: (n.start, -n.pitch))
@@ -199,30 +223,9 @@ def _limit_polyphony(notes: list[Note], name: str, refuse: bool, max_poly: int, 
         j = i
         while j < len(notes) and notes[j].start - t0 <= CHORD_TOLERANCE_S:
             j += 1
-        group = list(range(i, j))
-        # a chord's duplicate pitches: keep the longest
-        by_pitch: dict[int, int] = {}
-        for k in group:
-            p = notes[k].pitch
-            if p in by_pitch:
-                other = by_pitch[p]
-                drop, stay = (k, other) if ends[k] <= ends[other] else (other, k)
-                keep[drop] = False
-                by_pitch[p] = stay
-            else:
-                by_pitch[p] = k
+        by_pitch = _chord_pitches(notes, range(i, j), ends, keep)
         group = sorted(by_pitch.values(), key=lambda k: -notes[k].pitch)
-        # held notes that have ended, legato overlaps and re-struck pitches
-        still: list[int] = []
-        for a in active:
-            if ends[a] <= t0 + 1e-9:
-                ends[a] = min(ends[a], t0)  # rounding: a note ending at the onset does not overlap it
-                continue
-            if ends[a] - t0 <= LEGATO_OVERLAP_S or notes[a].pitch in by_pitch:
-                ends[a] = t0
-                continue
-            still.append(a)
-        active = still
+        active = _still_held(notes, active, ends, t0, by_pitch)
         pitches = sorted([notes[k].pitch for k in active + group])
         if len(pitches) > max_poly or (max_poly >= 2 and not _set_playable(pitches)):
             if refuse:

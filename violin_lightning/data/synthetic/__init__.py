@@ -20,7 +20,7 @@ All lengths in metres, times in seconds, angles in radians unless named ``_deg``
 * :mod:`.body` — the body in the world: torso, legs, the violin on the collarbone, the head on the
   chinrest, the hands and the arms.
 * :mod:`.performance` — :func:`synthesize_take`: the steps above, assembled into a take with audio.
-* :mod:`.dataset` — :func:`make_dataset` and the ``violin-synth`` command line (:func:`main`).
+* :mod:`.dataset` — :func:`make_dataset` (``violin-synth`` is its command line).
 
 The names below are the package's public interface.
 """
@@ -39,7 +39,7 @@ from violin_lightning.data.synthetic.bowing import (
     inclination_of,
     right_hand,
 )
-from violin_lightning.data.synthetic.dataset import main, make_dataset
+from violin_lightning.data.synthetic.dataset import make_dataset
 from violin_lightning.data.synthetic.events import (
     CHORD_TOLERANCE_S,
     LEAD_IN_S,
@@ -84,7 +84,6 @@ __all__ = [
     "group_events",
     "inclination_of",
     "left_hand",
-    "main",
     "make_dataset",
     "neutral_style",
     "performer_styles",

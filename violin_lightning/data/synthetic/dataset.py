@@ -1,11 +1,8 @@
-"""Synthetic datasets: ``make_dataset`` writes performers × pieces takes of the synthetic violinist,
-and ``violin-synth`` (:func:`main`, also ``python -m violin_lightning.data.synthetic``) is its command
-line."""
+"""Synthetic datasets: ``make_dataset`` writes performers × pieces takes of the synthetic violinist
+(``violin-synth``, :mod:`violin_lightning.commands.synth`, is its command line)."""
 
 from __future__ import annotations
 
-import argparse
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -13,7 +10,7 @@ from violin_lightning.data.score import Score
 from violin_lightning.data.score.corpus import corpus_scores
 from violin_lightning.data.score.melody import generate_melody
 from violin_lightning.data.score.midi import score_from_midi
-from violin_lightning.data.synthetic.performance import AUDIO_BACKENDS, synthesize_take
+from violin_lightning.data.synthetic.performance import synthesize_take
 
 
 def _scores_for(
@@ -119,69 +116,46 @@ def make_dataset(
     return sorted(paths)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``violin-synth``: write a synthetic dataset (see :func:`make_dataset`)."""
-    ap = argparse.ArgumentParser(
-        prog="violin-synth",
-        description="Write a dataset of synthetic violin takes (motion, violin and bow poses, audio, MIDI): "
-        "performers x pieces, seeded.",
-    )
-    ap.add_argument("out_dir", type=Path, help="folder to write the takes into")
-    ap.add_argument("--performers", type=int, default=6, help="number of performers (default 6)")
-    ap.add_argument("--pieces", type=int, default=12, help="number of pieces (default 12)")
-    ap.add_argument(
-        "--seconds", type=float, default=30.0, help="length of each piece in seconds (default 30)"
-    )
-    ap.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
-    ap.add_argument(
-        "--source",
-        default="melody",
-        help="'melody' (generated), 'corpus' (music21 corpus) or a folder of MIDI files",
-    )
-    ap.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
-    ap.add_argument("--fps", type=int, default=60, help="motion frame rate (default 60)")
-    ap.add_argument("--sample-rate", type=int, default=24000, help="audio sample rate (default 24000)")
-    ap.add_argument("--audio", choices=AUDIO_BACKENDS, default="numpy", help="audio backend (default numpy)")
-    ap.add_argument("--cache-dir", type=Path, default=None, help="cache of extracted corpus parts")
-    ap.add_argument("--overwrite", action="store_true", help="replace takes that exist")
-    ap.add_argument(
-        "--markers", default=None,
-        help="also write each take as a marker recording (c3d, trc or c3d,trc) into OUT_DIR/recordings, "
-        "for violin-import (see docs/your_own_data.md)",
-    )  # fmt: skip
-    ap.add_argument("--marker-noise-mm", type=float, default=1.0, help="RMS 3-D marker noise (default 1 mm)")
-    ap.add_argument(
-        "--occluded", type=float, default=0.1, help="fraction of markers with occlusion gaps (default 0.1)"
-    )
-    args = ap.parse_args(argv)
-    from violin_lightning.errors import InputError
-    from violin_lightning.validate import check_synth
 
-    formats = tuple(f.strip().lower() for f in (args.markers or "").split(",") if f.strip())
-    if args.markers is not None and (not formats or not set(formats) <= {"c3d", "trc"}):
-        ap.error(f"--markers {args.markers!r}: give c3d, trc or c3d,trc")
-    try:
-        check_synth(args)
-        paths = make_dataset(
-            args.out_dir, n_performers=args.performers, n_pieces=args.pieces, piece_seconds=args.seconds,
-            seed=args.seed, source=args.source, workers=args.workers, fps=args.fps, sample_rate=args.sample_rate,
-            overwrite=args.overwrite, audio=args.audio, cache_dir=args.cache_dir,
-        )  # fmt: skip
-    except (InputError, ValueError, ImportError) as e:
-        print(f"violin-synth: error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    print(f"{len(paths)} takes in {args.out_dir}")
-    if args.markers:
-        from violin_lightning.data.importers.synthetic_markers import write_recordings
+def retimbre_dataset(
+    src: str | Path, dst: str | Path, suffix: str = "_fs", only_pieces: list[str] | None = None,
+    with_originals: bool = False, overwrite: bool = False,
+) -> list[Path]:
+    """Copy the takes of ``src`` into ``dst`` with their audio rendered by FluidSynth (a General MIDI violin) from
+    their MIDI: the same motion, MIDI and metadata, another timbre (``violin-synth DST --retimbre SRC``). Take
+    ``<name>`` becomes ``<name><suffix>`` (the same piece, so the same split); ``only_pieces`` limits the copy to
+    those pieces; ``with_originals`` also hard-links the original takes into ``dst`` (a mix of timbres to train
+    on). Existing copies are kept unless ``overwrite``. A ``ValueError`` when FluidSynth or a GM soundfont is
+    missing or ``src`` holds no take. Returns the written take directories, sorted."""
+    import os
 
-        rec = write_recordings(
-            paths,
-            args.out_dir / "recordings",
-            formats,
-            args.marker_noise_mm,
-            args.occluded,
-            args.seed,
-            args.overwrite,
-        )
-        print(f"{len(rec)} marker recordings in {args.out_dir / 'recordings'}")
-    return 0
+    from tqdm.auto import tqdm
+
+    from violin_lightning.data.audio import fluidsynth_available, render_fluidsynth
+    from violin_lightning.data.take import Take, find_takes
+
+    if not fluidsynth_available():
+        raise ValueError("--retimbre needs the fluidsynth command and a GM soundfont "
+                         "(apt install fluidsynth fluid-soundfont-gm)")  # fmt: skip
+    takes = find_takes(src)
+    if not takes:
+        raise ValueError(f"{src}: no takes to re-render (a take is a folder with motion.npz, audio, score.mid)")
+    out, written = Path(dst), []
+    for d in tqdm(takes, desc="FluidSynth", unit="take"):
+        t = Take.load(d)
+        if only_pieces is not None and t.piece not in only_pieces:
+            continue
+        target = out / (d.name + suffix)
+        written.append(target)
+        if not (target.exists() and not overwrite):
+            t.audio = render_fluidsynth(Score.from_pretty_midi(t.midi, name=t.piece), sample_rate=t.sample_rate,
+                                        duration=t.duration)  # fmt: skip
+            t.name = target.name
+            t.extra = dict(t.extra, audio="fluidsynth")
+            t.save(target, overwrite=overwrite)
+        if with_originals and not (out / d.name).exists():
+            (out / d.name).mkdir(parents=True)
+            for f in d.iterdir():
+                if f.is_file():
+                    os.link(f, out / d.name / f.name)
+    return sorted(written)

@@ -11,9 +11,10 @@ import numpy as np
 
 from violin_lightning import instrument as ins
 from violin_lightning.data.score import Note, Score
-from violin_lightning.data.score.playable import CHORD_TOLERANCE_S, ScoreWarning, validate_score
+from violin_lightning.data.score.playable import CHORD_TOLERANCE_S, validate_score
 from violin_lightning.data.synthetic.smooth import spline_noise
 from violin_lightning.data.synthetic.style import PerformerStyle
+from violin_lightning.errors import ScoreWarning
 
 #: Silence before the first note (s), so that the first landing and attack are inside the take.
 LEAD_IN_S = 0.3

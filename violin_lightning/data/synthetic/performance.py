@@ -35,17 +35,10 @@ AUDIO_BACKENDS = ("numpy", "fluidsynth", "silent")
 
 
 def synthesize_take(
-    score: Score,
-    performer: int,
-    seed: int,
-    fps: int = 60,
-    sample_rate: int = 24000,
-    n_performers: int = 6,
-    audio: str = "numpy",
-    styles: Sequence[PerformerStyle] | None = None,
-    dtype: type = np.float32,
+    score: Score, performer: int, seed: int, fps: int = 60, sample_rate: int = 24000, n_performers: int = 6,
+    audio: str = "numpy", styles: Sequence[PerformerStyle] | None = None, dtype: type = np.float32,
     plan: dict | None = None,
-) -> Take:
+) -> Take:  # fmt: skip
     """Perform ``score`` as performer ``performer`` (0..n_performers−1 of :func:`performer_styles`,
     or of ``styles``) and return a :class:`Take` in world coordinates (metres; violin and bow poses
     in the world; ``performer = f"p{performer}"``, ``piece = score.name``, ``source = "synthetic"``).

@@ -37,3 +37,14 @@ def plain_hparams(args: Mapping[str, Any], kinds: Mapping[str, Converter]) -> di
     if missing:
         raise KeyError(f"plain_hparams: no converter for {missing}")
     return {k: kinds[k](v) for k, v in args.items()}
+
+
+def data_mismatches(hp, dm, keys) -> list[str]:
+    """Each of ``keys`` where the data module ``dm`` has another value than the model's hyperparameters ``hp``
+    (a key the data module does not have is not compared), as one phrase naming both values."""
+    problems = []
+    for key in keys:
+        mine, theirs = hp[key], getattr(dm, key, None)
+        if theirs is not None and abs(float(theirs) - float(mine)) > 1e-6:
+            problems.append(f"{key} is {mine} in the model config but {theirs} in the data module")
+    return problems

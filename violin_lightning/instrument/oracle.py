@@ -1,10 +1,5 @@
-"""The violin itself: strings, stop positions and bow geometry, all in the violin frame V.
-
-Violin frame (see ``docs/design.md``): origin at the centre of the bridge top, x toward the scroll,
-y across the strings toward the G-string side, z out of the top plate. Metres.
-
-Bow frame: origin at the hair at the frog, x along the hair toward the tip, z toward the stick.
-"""
+"""The oracle: the notes a violin motion plays (string, stop, bow strokes), read from the motion with no learning,
+the exact inverse of the synthetic violinist."""
 
 from __future__ import annotations
 
@@ -12,378 +7,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Open strings G3 D4 A4 E5 as MIDI pitches, indexed 0..3.
-OPEN_STRINGS: tuple[int, ...] = (55, 62, 69, 76)
-STRING_NAMES: tuple[str, ...] = ("G", "D", "A", "E")
-#: Vibrating length, bridge to nut (m).
-STRING_LENGTH = 0.328
-#: String spacing at the bridge and at the nut (m).
-SPACING_BRIDGE = 0.0115
-SPACING_NUT = 0.0055
-#: Extra height of the two middle strings at the bridge (bridge arch), and string height over the
-#: fingerboard at the nut (m).
-ARCH_MIDDLE = 0.0015
-NUT_HEIGHT = -0.020  # the nut end of the strings lies below the bridge top (fingerboard slope)
-#: Bow stick length and usable hair length (m).
-BOW_LENGTH = 0.75
-HAIR_LENGTH = 0.65
-#: Stick height above the hair at the frog and at the tip (m).
-STICK_HEIGHT_FROG = 0.018
-STICK_HEIGHT_TIP = 0.008
-
-
-def _lateral(spacing: float) -> np.ndarray:
-    # G is on +y, E on -y.
-    return np.array([1.5, 0.5, -0.5, -1.5]) * spacing
-
-
-def bridge_points() -> np.ndarray:
-    """Where each string (G, D, A, E) leaves the bridge: ``[4, 3]``."""
-    p = np.zeros((4, 3))
-    p[:, 1] = _lateral(SPACING_BRIDGE)
-    p[:, 2] = [0.0, ARCH_MIDDLE, ARCH_MIDDLE, 0.0]
-    p[:, 2] -= ARCH_MIDDLE  # the bridge-top centre is the origin: middle strings at z=0
-    return p
-
-
-def nut_points() -> np.ndarray:
-    """Where each string (G, D, A, E) meets the nut: ``[4, 3]``."""
-    p = np.zeros((4, 3))
-    p[:, 0] = STRING_LENGTH
-    p[:, 1] = _lateral(SPACING_NUT)
-    p[:, 2] = NUT_HEIGHT
-    return p
-
-
-def string_endpoints() -> tuple[np.ndarray, np.ndarray]:
-    """``(bridge [4,3], nut [4,3])`` for strings G, D, A, E in the violin frame."""
-    return bridge_points(), nut_points()
-
-
-def stop_distance(n: np.ndarray | float) -> np.ndarray:
-    """Distance from the nut of the stop for ``n`` semitones above the open string:
-    ``d = L (1 − 2^(−n/12))``."""
-    return STRING_LENGTH * (1.0 - np.power(2.0, -np.asarray(n, dtype=np.float64) / 12.0))
-
-
-def semitones_from_distance(d: np.ndarray | float) -> np.ndarray:
-    """Inverse of :func:`stop_distance`: ``n = −12 log2(1 − d/L)`` (continuous)."""
-    d = np.clip(np.asarray(d, dtype=np.float64), -0.5 * STRING_LENGTH, 0.999 * STRING_LENGTH)
-    return -12.0 * np.log2(1.0 - d / STRING_LENGTH)
-
-
-def stop_point(string: int | np.ndarray, n: np.ndarray | float) -> np.ndarray:
-    """The point on ``string`` (0..3) stopped ``n`` semitones above the open string: ``[..., 3]``."""
-    B, N = string_endpoints()
-    s = np.asarray(string)
-    u = B[s] - N[s]
-    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
-    return N[s] + stop_distance(n)[..., None] * u
-
-
-# Outline of the violin body in the x-y plane of V (m), for drawing: (x, half-width) pairs from
-# the lower bout (tail end, -x) to the upper bout (+x); the neck and scroll follow.
-BODY_OUTLINE_X = np.array([-0.165, -0.150, -0.120, -0.080, -0.040, -0.010, 0.020, 0.050, 0.080, 0.110, 0.140, 0.170, 0.190])
-BODY_OUTLINE_HALF_WIDTH = np.array([0.030, 0.080, 0.102, 0.100, 0.085, 0.060, 0.056, 0.070, 0.082, 0.083, 0.072, 0.045, 0.020])
-BODY_TOP_Z = -0.033  # the top plate lies below the bridge top (bridge height about 33 mm)
-NECK_END_X = STRING_LENGTH + 0.010
-SCROLL_END_X = STRING_LENGTH + 0.075
-
-
-# =============================================================================================
-# Fingering: string, hand position and finger for each note (Viterbi)
-# =============================================================================================
-
-#: Highest stop used, in semitones above the open string.
-MAX_STOP = 24
-#: Hand bases (the semitone under finger 1) the fingering may choose.
-HAND_BASES: tuple[int, ...] = tuple(range(1, 19))
-#: Nominal semitones of fingers 1..4 above the hand base (lifted fingers hover over these).
-FINGER_OFFSETS: tuple[int, ...] = (0, 2, 4, 5)
-
-
-def finger_for(n: np.ndarray | int, base: np.ndarray | int) -> np.ndarray:
-    """Finger (0 = open string, 1..4 = index..little) that stops semitone ``n`` with the hand at
-    ``base``: ``k = 1 + clamp(round((n − base)·3/5), 0, 3)``; ``n = 0`` is the open string."""
-    n = np.asarray(n)
-    k = 1 + np.clip(np.rint((n - np.asarray(base)) * 0.6), 0, 3).astype(np.int64)
-    return np.where(n == 0, 0, k)
-
-
-@dataclass(frozen=True)
-class FingeringCosts:
-    """Weights of the fingering cost (arbitrary units; see :func:`plan_fingering`)."""
-
-    position: float = 0.25  # per semitone of hand base above first position, for stopped notes
-    half_position: float = 0.4  # for the hand base 1 (half position)
-    shift: float = 0.6  # per semitone of hand movement
-    shift_fixed: float = 1.5  # for any shift
-    shift_slur: float = 1.0  # extra for a shift inside a slur
-    shift_fast: float = 2.0  # extra for a shift into a note shorter than ``fast_s``
-    fast_s: float = 0.15
-    crossing: float = 0.4  # per string crossed
-    skip: float = 1.5  # extra for skipping a string
-    extension: float = 1.2  # stop one semitone outside the hand frame (n − base = −1 or 6)
-    open_string: float = -0.2  # negative: open strings are slightly preferred
-
-
-@dataclass
-class Fingering:
-    """Per event (a note or a double stop): ``string [E]`` (the lower string of a double stop),
-    ``strings [E, 2]``, ``semitone [E, 2]`` (stop above the open string), ``finger [E, 2]``
-    (0 = open, 1..4), second column -1 for single notes; ``base [E]`` the hand base."""
-
-    string: np.ndarray
-    strings: np.ndarray
-    semitone: np.ndarray
-    finger: np.ndarray
-    base: np.ndarray
-    cost: float
-
-
-def _note_options(p: int, h: np.ndarray, s: int) -> tuple[np.ndarray, np.ndarray]:
-    """Cost of playing pitch ``p`` on string ``s`` for each hand base ``h`` (inf where impossible)
-    and the finger used."""
-    n = p - OPEN_STRINGS[s]
-    rel = n - h
-    if n == 0:
-        return np.zeros(len(h)), np.zeros(len(h), np.int64)
-    ok = (n > 0) & (n <= MAX_STOP) & (rel >= -1) & (rel <= 6)
-    return np.where(ok, 0.0, np.inf), finger_for(np.full(len(h), n), h)
-
-
-def _position_cost(h: np.ndarray, costs: FingeringCosts) -> np.ndarray:
-    return costs.position * np.maximum(h - 2, 0) + costs.half_position * (h < 2)
-
-
-def plan_fingering(
-    pitches: list[tuple[int, ...]],
-    durations: np.ndarray | None = None,
-    slurred: np.ndarray | None = None,
-    costs: FingeringCosts = FingeringCosts(),
-) -> Fingering:
-    """Choose string, hand base and finger for each event by Viterbi over states (string, base).
-
-    ``pitches``: one tuple of 1 or 2 MIDI pitches per event (2 = a double stop, played on two
-    adjacent strings in one hand frame with different fingers unless both are open).
-    ``durations [E]`` (s) and ``slurred [E]`` (event joined to the previous one in a bow stroke)
-    raise the cost of shifts into short or slurred notes. Cost = position·base (stopped notes) +
-    shift·|Δbase| (+ fixed, slur and fast extras) + crossing·|Δstring| (+ skip) + extension +
-    open-string bonus. Raises ``ValueError`` naming the event when a pitch cannot be played.
-    """
-    E = len(pitches)
-    H = np.asarray(HAND_BASES)
-    nh = len(H)
-    S = 4 * nh
-    st_s = np.repeat(np.arange(4), nh)
-    st_h = np.tile(H, 4)
-    dur = np.full(E, 1.0) if durations is None else np.asarray(durations, dtype=np.float64)
-    sl = np.zeros(E, bool) if slurred is None else np.asarray(slurred, bool)
-    emit = np.full((E, S), np.inf)
-    fing = np.zeros((E, S, 2), np.int64)
-    for e, ps in enumerate(pitches):
-        ps = tuple(sorted(int(p) for p in ps))
-        if len(ps) not in (1, 2):
-            raise ValueError(f"event {e}: {len(ps)} simultaneous pitches {ps}; at most a double stop is playable")
-        for s in range(4):
-            sl_ = slice(s * nh, (s + 1) * nh)
-            if len(ps) == 1:
-                c, k = _note_options(ps[0], H, s)
-                n = ps[0] - OPEN_STRINGS[s]
-                ext = (n > 0) & (((n - H) == -1) | ((n - H) == 6))
-                c = c + np.where(n > 0, _position_cost(H, costs), costs.open_string) + costs.extension * ext
-                emit[e, sl_] = c
-                fing[e, sl_, 0] = k
-                fing[e, sl_, 1] = -1
-            elif s < 3:
-                c1, k1 = _note_options(ps[0], H, s)
-                c2, k2 = _note_options(ps[1], H, s + 1)
-                n1, n2 = ps[0] - OPEN_STRINGS[s], ps[1] - OPEN_STRINGS[s + 1]
-                # One finger may stop both strings only for a fifth (the same stop), lying across them.
-                same = (k1 == k2) & (k1 > 0) & (n1 != n2)
-                c = c1 + c2 + np.where(same, np.inf, 0.0)
-                stopped = (n1 > 0) | (n2 > 0)
-                c = c + np.where(stopped, _position_cost(H, costs), 2 * costs.open_string)
-                emit[e, sl_] = c
-                fing[e, sl_, 0] = k1
-                fing[e, sl_, 1] = k2
-        if not np.isfinite(emit[e]).any():
-            raise ValueError(f"event {e}: pitches {ps} cannot be played on the violin (strings G3..E5, stops <= {MAX_STOP})")
-    dh = np.abs(st_h[:, None] - st_h[None, :]).astype(np.float64)
-    ds = np.abs(st_s[:, None] - st_s[None, :]).astype(np.float64)
-    shift_base = costs.shift * dh + costs.shift_fixed * (dh > 0)
-    cross = costs.crossing * ds + costs.skip * (ds > 1)
-    acc = emit[0].copy()
-    back = np.zeros((E, S), np.int64)
-    for e in range(1, E):
-        m = 1.0 + (costs.shift_slur if sl[e] else 0.0) + (costs.shift_fast if dur[e] < costs.fast_s else 0.0)
-        trans = shift_base * m + cross
-        tot = acc[:, None] + trans
-        back[e] = np.argmin(tot, axis=0)
-        acc = tot[back[e], np.arange(S)] + emit[e]
-    path = np.zeros(E, np.int64)
-    path[-1] = int(np.argmin(acc))
-    for e in range(E - 1, 0, -1):
-        path[e - 1] = back[e, path[e]]
-    string = st_s[path]
-    base = st_h[path]
-    strings = np.full((E, 2), -1, np.int64)
-    semis = np.full((E, 2), -1, np.int64)
-    fingers = fing[np.arange(E), path]
-    for e, ps in enumerate(pitches):
-        ps = sorted(int(p) for p in ps)
-        for j, p in enumerate(ps):
-            strings[e, j] = string[e] + j
-            semis[e, j] = p - OPEN_STRINGS[string[e] + j]
-    return Fingering(string, strings, semis, fingers, base, float(acc.min()))
-
-
-# =============================================================================================
-# Bow geometry
-# =============================================================================================
-
-#: Bow inclination psi per string G, D, A, E (degrees). psi is the tilt of the hair about the violin
-#: x axis, positive when the tip side (+y, toward G) is lower than the frog: the hair direction is
-#: ``b = (0, cos psi, −sin psi)``, i.e. the bow is rotated by ``R_x(−psi)``. The hair then clears
-#: the neighbouring strings over the bridge's arch.
-STRING_INCLINATION_DEG: tuple[float, ...] = (19.5, 6.5, -6.5, -19.5)
-#: Double stops (G+D, D+A, A+E) sit at the midpoints.
-DOUBLE_STOP_INCLINATION_DEG: tuple[float, ...] = (13.0, 0.0, -13.0)
-#: Half-width of the inclination window of a double stop (degrees).
-DOUBLE_STOP_WINDOW_DEG = 2.5
-#: Bow-bridge distance range (m) and bow speeds (m/s) of the dynamics map.
-BETA_MIN, BETA_MAX = 0.015, 0.050
-BETA_LIMITS = (0.008, 0.070)
-SPEED_LO, SPEED_HI = 0.08, 0.60
-#: Force scale of ``F = sqrt(F_min F_max) = FORCE_SCALE · v / beta^1.5`` (N).
-FORCE_SCALE = 0.006
-
-
-def string_directions() -> np.ndarray:
-    """Unit vectors ``[4, 3]`` along each string from the bridge toward the nut."""
-    B, N = string_endpoints()
-    u = N - B
-    return u / np.linalg.norm(u, axis=-1, keepdims=True)
-
-
-def contact_point(string: np.ndarray | int, beta: np.ndarray | float) -> np.ndarray:
-    """The point ``[..., 3]`` on ``string`` at bow-bridge distance ``beta`` (m): ``B_s + beta·u_s``."""
-    B, _ = string_endpoints()
-    s = np.asarray(string)
-    return B[s] + np.asarray(beta, dtype=np.float64)[..., None] * string_directions()[s]
-
-
-def hair_direction(psi: np.ndarray | float, skew: np.ndarray | float = 0.0) -> np.ndarray:
-    """Unit hair direction ``[..., 3]`` (frog to tip) for inclination ``psi`` and skew (radians;
-    skew turns the hair toward the scroll, away from parallel to the bridge)."""
-    psi = np.asarray(psi, dtype=np.float64)
-    skew = np.broadcast_to(np.asarray(skew, dtype=np.float64), psi.shape)
-    c = np.cos(skew)
-    return np.stack([np.sin(skew), c * np.cos(psi), -c * np.sin(psi)], -1)
-
-
-def bow_pose(
-    contact: np.ndarray,
-    psi: np.ndarray | float,
-    a: np.ndarray | float,
-    skew: np.ndarray | float = 0.0,
-    tilt: np.ndarray | float = 0.0,
-    lift: np.ndarray | float = 0.0,
-) -> np.ndarray:
-    """The bow pose ``[..., 4, 3]`` in the violin frame: the hair line passes through ``contact``
-    ``[..., 3]`` (raised by ``lift`` m along the bow's z) at ``a`` m from the frog, inclined by
-    ``psi``, skewed by ``skew`` and with the stick tilted by ``tilt`` toward the scroll (radians).
-    Bow frame: origin at the hair at the frog, x toward the tip, z toward the stick."""
-    psi = np.asarray(psi, dtype=np.float64)
-    b = hair_direction(psi, skew)
-    up = np.stack([np.zeros_like(psi), np.sin(psi), np.cos(psi)], -1)  # ⟂ b for any skew
-    side = np.cross(b, up)  # toward +x (scroll) for skew = 0
-    tilt = np.asarray(tilt, dtype=np.float64)[..., None]
-    z = np.cos(tilt) * up + np.sin(tilt) * side
-    y = np.cross(z, b)
-    R = np.stack([b, y, z], -1)
-    frog = np.asarray(contact) + np.asarray(lift, dtype=np.float64)[..., None] * up - np.asarray(a)[..., None] * b
-    return np.concatenate([R, frog[..., None, :]], axis=-2)
-
-
-def bow_inclination(R: np.ndarray) -> np.ndarray:
-    """Inclination psi (radians) of bow rotations ``[..., 3, 3]`` in the violin frame:
-    ``atan2(−b_z, b_y)`` of the hair direction ``b = R[:, 0]``."""
-    b = np.asarray(R)[..., :, 0]
-    return np.arctan2(-b[..., 2], b[..., 1])
-
-
-def hair_string_geometry(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closest approach of the hair line (through the frog ``t [F,3]`` along ``R[:, :, 0]``) to
-    each string line. Returns ``(distance [F,4] m, a [F,4] m from the frog along the hair,
-    beta [F,4] m from the bridge along the string)``."""
-    B, _ = string_endpoints()
-    u = string_directions()
-    b = np.asarray(R)[..., :, 0]
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    w0 = np.asarray(t)[..., None, :] - B  # [F,4,3]
-    bu = b @ u.T  # [F,4]
-    d = (w0 * b[..., None, :]).sum(-1)  # w0·b
-    e = (w0 * u).sum(-1)  # w0·u
-    den = np.maximum(1.0 - bu**2, 1e-9)
-    a = (bu * e - d) / den  # along the hair
-    beta = (e - bu * d) / den  # along the string
-    diff = w0 + a[..., None] * b[..., None, :] - beta[..., None] * u
-    return np.linalg.norm(diff, axis=-1), a, beta
-
-
-def _line_closest(t: np.ndarray, b: np.ndarray, B: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closest approach of hair lines ``t + a·b`` to lines ``B + beta·u`` (all ``[F,3]``, unit
-    directions): ``(distance, a, beta)`` each ``[F]``."""
-    w0 = t - B
-    bu = (b * u).sum(-1)
-    d = (w0 * b).sum(-1)
-    e = (w0 * u).sum(-1)
-    den = np.maximum(1.0 - bu**2, 1e-9)
-    a = (bu * e - d) / den
-    beta = (e - bu * d) / den
-    diff = w0 + a[:, None] * b - beta[:, None] * u
-    return np.linalg.norm(diff, axis=-1), a, beta
-
-
-# --- dynamics: velocity <-> (bow speed, bow-bridge distance, force) --------------------------
-
-
-def bowing_for_velocity(velocity: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-    """Schelleng-window dynamics: MIDI velocity 1..127 -> ``(speed m/s, beta m)`` with
-    ``u = velocity/127``, ``beta = BETA_MAX − (BETA_MAX − BETA_MIN)·u`` (nearer the bridge when loud),
-    ``v = SPEED_LO·(SPEED_HI/SPEED_LO)^u``."""
-    u = np.clip(np.asarray(velocity, dtype=np.float64) / 127.0, 0.0, 1.0)
-    return SPEED_LO * (SPEED_HI / SPEED_LO) ** u, BETA_MAX - (BETA_MAX - BETA_MIN) * u
-
-
-def bow_loudness(speed: np.ndarray | float, beta: np.ndarray | float) -> np.ndarray:
-    """String amplitude measure ``|v| / beta`` (1/s), which the dynamics map makes monotone in
-    velocity and which the generator keeps when it trades speed for contact point."""
-    return np.abs(np.asarray(speed, dtype=np.float64)) / np.maximum(np.asarray(beta, dtype=np.float64), 1e-4)
-
-
-_U_TABLE = np.linspace(0.0, 1.0, 257)
-_LOUD_TABLE = np.log(bow_loudness(*bowing_for_velocity(_U_TABLE * 127.0)))
-
-
-def velocity_from_bowing(speed: np.ndarray | float, beta: np.ndarray | float) -> np.ndarray:
-    """Inverse of the dynamics map: MIDI velocity (float, clipped to 1..127) from bow speed (m/s)
-    and bow-bridge distance (m), through the loudness ``|v|/beta``."""
-    ll = np.log(np.maximum(bow_loudness(speed, beta), 1e-6))
-    return np.clip(127.0 * np.interp(ll, _LOUD_TABLE, _U_TABLE), 1.0, 127.0)
-
-
-def bow_force(speed: np.ndarray | float, beta: np.ndarray | float) -> np.ndarray:
-    """Bow force (N) in the middle of Schelleng's window, ``sqrt(F_min F_max)`` with
-    ``F_min ∝ v/beta²`` and ``F_max ∝ v/beta``: ``FORCE_SCALE·|v|/beta^1.5``, clipped to 0.05..2.5 N."""
-    v = np.abs(np.asarray(speed, dtype=np.float64))
-    return np.clip(FORCE_SCALE * v / np.maximum(np.asarray(beta, dtype=np.float64), 1e-3) ** 1.5, 0.05, 2.5)
-
-
-# =============================================================================================
-# The oracle: motion -> notes, with no learning
-# =============================================================================================
+from violin_lightning.instrument.bow import (
+    DOUBLE_STOP_WINDOW_DEG,
+    STRING_INCLINATION_DEG,
+    _line_closest,
+    bow_inclination,
+    string_directions,
+    velocity_from_bowing,
+)
+from violin_lightning.instrument.strings import (
+    OPEN_STRINGS,
+    STRING_LENGTH,
+    semitones_from_distance,
+    string_endpoints,
+)
 
 #: Inclinations of the seven bow states (degrees): G, G+D, D, D+A, A, A+E, E.
 _STATE_DEG = np.array([19.5, 13.0, 6.5, 0.0, -6.5, -13.0, -19.5])
@@ -601,34 +238,34 @@ def decode(x: np.ndarray, fps: float, min_run: int = MIN_RUN) -> OracleResult:
     state = _string_states(psi_deg)
     lower = state // 2
     double = state % 2 == 1
-    rows_f = np.arange(F)
     upper = np.minimum(lower + double, 3)
     dist, position, beta = _hair_on_played_string(psi_deg, t, R)
     floor = min(float(np.percentile(dist, 10)), CONTACT_FLOOR_MAX)
     contact = dist < floor + CONTACT_MARGIN + 3.0 * noise
     v, a_fixed = _bow_velocity_and_travel(position, fps)
-    # Pitch per string from the fingertips.
-    tips = xs[:, list(sk.idx(*(f"l_{f}_tip" for f in sk.FINGERS))), :]
-    stops = _stopped_semitones(tips)  # [F,4]
-    open_ = np.asarray(OPEN_STRINGS, dtype=np.float64)
-    semi = open_[lower] + stops[rows_f, lower]
-    semi_up = np.where(double, open_[upper] + stops[rows_f, upper], np.nan)
+    stops, semi, semi_up = _pitches(xs, lower, upper, double)
     label = state * 10000 + np.rint(semi).astype(np.int64) * 100 + np.where(double, np.rint(np.nan_to_num(semi_up)), 0).astype(np.int64)
     notes = _segment_strokes(v, a_fixed, contact, label, noise, w, fps, min_run)
     return OracleResult(
-        notes=_read_notes(notes, state, v, beta, stops, fps),
-        string=np.where(contact, lower, -1),
-        semitone=np.where(contact, semi, np.nan),
-        bow_velocity=v,
-        bow_position=np.where(contact, position, np.nan),
-        contact=contact,
-        fps=float(fps),
-        double_stop=double & contact,
-        semitone_upper=np.where(contact, semi_up, np.nan),
-        beta=beta,
-        inclination=psi,
-        noise_std=noise,
-    )
+        notes=_read_notes(notes, state, v, beta, stops, fps), string=np.where(contact, lower, -1),
+        semitone=np.where(contact, semi, np.nan), bow_velocity=v, bow_position=np.where(contact, position, np.nan),
+        contact=contact, fps=float(fps), double_stop=double & contact, semitone_upper=np.where(contact, semi_up, np.nan),
+        beta=beta, inclination=psi, noise_std=noise,
+    )  # fmt: skip
+
+
+def _pitches(xs: np.ndarray, lower: np.ndarray, upper: np.ndarray, double: np.ndarray):
+    """Pitch per string from the fingertips of the denoised motion ``xs``: ``(stops [F, 4], the lower played
+    string's pitch, the upper string's pitch of a double stop (NaN otherwise))`` in semitones."""
+    from violin_lightning import skeleton as sk
+
+    tips = xs[:, list(sk.idx(*(f"l_{f}_tip" for f in sk.FINGERS))), :]
+    stops = _stopped_semitones(tips)  # [F,4]
+    open_ = np.asarray(OPEN_STRINGS, dtype=np.float64)
+    rows_f = np.arange(len(xs))
+    semi = open_[lower] + stops[rows_f, lower]
+    semi_up = np.where(double, open_[upper] + stops[rows_f, upper], np.nan)
+    return stops, semi, semi_up
 
 
 def _denoised(x: np.ndarray) -> tuple[np.ndarray, float, int]:

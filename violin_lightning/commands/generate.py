@@ -3,7 +3,7 @@
     violin-generate audio="my take.flac" ckpt=runs/m/latest.ckpt performer=2 steps=50 mode=inpaint
 
 A pipeline over the project's one way through: the checkpoint loader (:mod:`violin_lightning.checkpoints`),
-the long-form sampler on ``M.sample`` (:mod:`violin_lightning.models.longform`), the writers
+the long-form sampler on ``M.sample`` (:mod:`violin_lightning.models.motion.longform`), the writers
 (:mod:`violin_lightning.export`), the preview (:mod:`violin_lightning.render`) and the seam measure
 (:mod:`violin_lightning.metrics.seams`).
 
@@ -20,8 +20,8 @@ motion plays the music.
 
 from __future__ import annotations
 
-from violin_lightning import cli, faults, validate
-from violin_lightning.errors import InputError
+from violin_lightning import validate
+from violin_lightning.commands import cli
 from violin_lightning.generation import SILENCE_PEAK, GenerateError, generate
 
 __all__ = ["SILENCE_PEAK", "GenerateError", "generate", "main"]
@@ -44,19 +44,11 @@ def main() -> None:
     """``violin-generate audio=... ckpt=...`` (Hydra; see ``conf/generate.yaml``)."""
     import hydra
 
-    from violin_lightning.train import CONFIG_PATH
+    from violin_lightning.config import CONFIG_PATH
 
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="generate")
     def _hydra_main(cfg) -> None:
-        try:
-            with faults.sigterm_raises():  # the partial output folder is removed on the way out
-                _run(cfg)
-        except InputError as err:
-            cli.say_error("violin-generate", err)
-            raise SystemExit(2) from None
-        except faults.Terminated as err:
-            cli.say_error("violin-generate", f"{err}; {cfg.out} was not written (its partial folder was removed)")
-            raise SystemExit(faults.EXIT_SIGTERM) from None
+        cli.run_one_output("violin-generate", cfg, _run, "folder")
 
     cli.hydra_command("violin-generate", "generate", validate.check_generate, _hydra_main)
 

@@ -8,7 +8,7 @@
 3. ``violin-evaluate`` scores every arm on the test split into one Table-1 layout table, with the guided
    rows when T (``runs/t/latest.ckpt``, ``make train-t``) exists (:func:`guided_rows`).
 
-Usage: ``python -m violin_lightning.ablate experiment=demo [--lambdas 0,1.0] [hydra overrides]``.
+Usage: ``python -m violin_lightning.commands.ablate experiment=demo [--lambdas 0,1.0] [hydra overrides]``.
 
 On a cluster, ``hydra/launcher=submitit_slurm`` (docs/cluster.md) sends phase 1, each arm and the
 evaluation as SLURM jobs (phase 1 and the evaluation as one-job multiruns). Every job is given absolute
@@ -29,8 +29,8 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from violin_lightning import utils
+from violin_lightning.config import CONFIG_PATH
 from violin_lightning.launcher import launcher_active, pin_paths
-from violin_lightning.train import CONFIG_PATH
 
 PAPER_LAMBDAS = "0,1.0"
 

@@ -12,7 +12,7 @@ writer, and ``study.json`` records the wall time of each stage):
             and bow, or both hands), the post-hoc snap, the guide as a condition (classifier-free, with a
             clean or a jittered training guide), the contact losses in training, and λ_ARD on top.
 
-Usage: ``python -m violin_lightning.study [--experiment demo] [--only seeds scaling levers]
+Usage: ``python -m violin_lightning.commands.study [--experiment demo] [--only seeds scaling levers]
 [--runs-dir runs] [--steps 1800] [--scaling 1 3 9] [--jobs N] [hydra overrides]``; it needs A, the judge A and T (``make demo`` trains
 them). Hydra overrides after the options go to every run, e.g. ``hydra/launcher=submitit_slurm`` to train
 and score on a cluster (docs/cluster.md); every run is given absolute paths.
@@ -34,7 +34,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from violin_lightning.ablate import default_guide, default_skeleton, hydra_job, run
+from violin_lightning.commands.ablate import default_guide, default_skeleton, hydra_job, run
 from violin_lightning.launcher import pin_paths
 from violin_lightning.models.guidance import guide_label
 
@@ -131,7 +131,7 @@ def write_spread(csv: Path, out: Path) -> None:
     """Mean ± std over the seeds of each arm (rows named ``M seed <s>`` and ``M seed <s> + ...``)."""
     import numpy as np
 
-    from violin_lightning.evaluate import COLUMNS, FLOAT_FORMAT
+    from violin_lightning.commands.evaluate import COLUMNS, FLOAT_FORMAT
     from violin_lightning.metrics.table import read_table, write_table
 
     rows, protocol = read_table(csv)

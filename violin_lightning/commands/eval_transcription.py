@@ -2,7 +2,7 @@
 guided motion then plays. Whole test takes (their MIDI, their motion), rendered in conditions outside
 T's training audio, each read by every transcriber and each given to guided generation.
 
-    python -m violin_lightning.eval_transcription experiment=demo [t_ckpt=...] [ckpt=...] [motion=false]
+    python -m violin_lightning.commands.eval_transcription experiment=demo [t_ckpt=...] [ckpt=...] [motion=false]
                                                   [takes=N] [conditions=[...]] [sources=[t,tracker]]
 
 **Conditions** (the rows, :func:`conditions`):
@@ -424,7 +424,7 @@ def generate_defaults() -> dict:
     not set: the long-form mode, its cross-fade or overlap, the guide's mode and rows, the skeleton."""
     from omegaconf import OmegaConf
 
-    from violin_lightning.train import CONFIG_PATH
+    from violin_lightning.config import CONFIG_PATH
 
     g = OmegaConf.load(Path(CONFIG_PATH) / "generate.yaml")  # plain values: no composition needed
     return {"mode": str(g.mode), "blend": float(g.blend), "overlap": float(g.overlap), "inpaint_join": str(g.inpaint_join),
@@ -456,11 +456,12 @@ def _guided_motion(cfg, y: np.ndarray, sr: int, stem: Path, performer: int, gt, 
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m violin_lightning.eval_transcription [overrides]`` (Hydra; ``conf/eval_transcription.yaml``)."""
+    """``python -m violin_lightning.commands.eval_transcription [overrides]`` (Hydra; ``conf/eval_transcription.yaml``)."""
     import hydra
 
-    from violin_lightning import cli, validate
-    from violin_lightning.train import CONFIG_PATH
+    from violin_lightning import validate
+    from violin_lightning.commands import cli
+    from violin_lightning.config import CONFIG_PATH
 
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="eval_transcription")
     def _hydra_main(cfg) -> None:

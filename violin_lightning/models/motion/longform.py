@@ -202,10 +202,43 @@ def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, set
     return LongForm(out[:F], "autoregressive", W, bl, starts, junctions=junctions, blends=blends, rounds=len(starts))
 
 
+def _inpaint_round(mel: np.ndarray, starts: list[int], W: int, ov: int, npv: int, stream, targets, join: str,
+                   out: np.ndarray | None) -> tuple[tuple, dict]:  # fmt: skip
+    """The padded mel windows of one inpainting round (windows at ``starts``) and the sampler's arguments: the valid
+    frames, the chain of ``ov`` frames and its ``join``, the guide stream, the guide's ``targets`` as a constraint,
+    and, after the first round (``out``: the finished output so far), the first window's prefix and overlap taken
+    from the finished frames (fused with them, or imposed)."""
+    B = len(starts)
+    mels, valids = zip(*[pad_window(mel, s, W) for s in starts], strict=True)
+    kw: dict = {"mask": torch.from_numpy(np.stack(valids)), "chain": ov, "guide": _stream_windows(stream, starts, W)}
+    cmask = torch.zeros(B, W, sk.N_ROWS, 1, dtype=torch.bool)
+    cval = torch.zeros(B, W, sk.N_ROWS, 3)
+    if targets is not None:
+        for b, s in enumerate(starts):
+            cm, cv = _targets_window(targets, s, W)
+            cmask[b], cval[b] = torch.from_numpy(cm), torch.from_numpy(cv)
+    kw["chain_join"] = join
+    if out is not None:  # the round's first window continues the finished output
+        s0 = starts[0]
+        prev = torch.zeros(B, npv, sk.N_ROWS, 3)
+        prev[0] = torch.from_numpy(out[max(s0 - npv, 0) : s0])
+        pmask = torch.zeros(B, npv, dtype=torch.bool)
+        pmask[0] = True
+        if join == "fuse":
+            kw["chain_lead"] = torch.from_numpy(out[s0 : s0 + ov].copy())
+        else:
+            cmask[0, :ov] = True
+            cval[0, :ov] = torch.from_numpy(out[s0 : s0 + ov])
+        kw.update(prev=prev, prev_mask=pmask)
+    if bool(cmask.any()):
+        kw["constraint"] = (cmask, cval)
+    return mels, kw
+
+
 def generate_inpaint(
     m, mel: np.ndarray, performer: int, window: int, overlap: int, settings: SamplerSettings, batch_windows: int = 16,
     targets=None, stream: np.ndarray | None = None, join: str = "impose",
-) -> LongForm:
+) -> LongForm:  # fmt: skip
     """Overlapping windows (``overlap`` frames, ``1 <= overlap <= window // 2``) sampled jointly in rounds of
     up to ``batch_windows`` (see the module docstring), cross-faded with :func:`raised_cosine`.
     ``targets``: a guide's ``(mask [F, 77], value [F, 77, 3])`` imposed at every denoising step.
@@ -227,31 +260,7 @@ def generate_inpaint(
     evals = m.sampling_evaluations(settings.sampler, settings.steps)
     with _bar(len(rounds) * evals, f"inpaint, {K} windows in {len(rounds)} rounds", settings.progress) as bar:
         for r, ks in enumerate(rounds):
-            B = len(ks)
-            mels, valids = zip(*[pad_window(mel, starts[k], W) for k in ks], strict=True)
-            kw: dict = {"mask": torch.from_numpy(np.stack(valids)), "chain": ov,
-                        "guide": _stream_windows(stream, [starts[k] for k in ks], W)}
-            cmask = torch.zeros(B, W, sk.N_ROWS, 1, dtype=torch.bool)
-            cval = torch.zeros(B, W, sk.N_ROWS, 3)
-            if targets is not None:
-                for b, k in enumerate(ks):
-                    cm, cv = _targets_window(targets, starts[k], W)
-                    cmask[b], cval[b] = torch.from_numpy(cm), torch.from_numpy(cv)
-            kw["chain_join"] = join
-            if r > 0:  # the round's first window continues the finished output
-                s0 = starts[ks[0]]
-                prev = torch.zeros(B, npv, sk.N_ROWS, 3)
-                prev[0] = torch.from_numpy(out[max(s0 - npv, 0) : s0])
-                pmask = torch.zeros(B, npv, dtype=torch.bool)
-                pmask[0] = True
-                if join == "fuse":
-                    kw["chain_lead"] = torch.from_numpy(out[s0 : s0 + ov].copy())
-                else:
-                    cmask[0, :ov] = True
-                    cval[0, :ov] = torch.from_numpy(out[s0 : s0 + ov])
-                kw.update(prev=prev, prev_mask=pmask)
-            if bool(cmask.any()):
-                kw["constraint"] = (cmask, cval)
+            mels, kw = _inpaint_round(mel, [starts[k] for k in ks], W, ov, npv, stream, targets, join, out if r > 0 else None)
             x0, free = _sample(m, settings, np.stack(mels), performer, ks, bar, **kw)
             for b, k in enumerate(ks):
                 s = starts[k]

@@ -6,7 +6,7 @@
 
 The notes are read the way guided generation reads them (:func:`violin_lightning.models.guidance.guide_for_audio`,
 the one way through): T's rolls over the whole piece in half-overlapping windows
-(:func:`~violin_lightning.models.longform.transcribe_long`, a progress bar over the windows of long
+(:func:`~violin_lightning.models.motion.longform.transcribe_long`, a progress bar over the windows of long
 audio), or the pitch tracker; then tidied (:func:`~violin_lightning.data.guide.tidy_transcription`:
 a double stop's staggered onsets aligned, a note read in pieces joined, a third voice inside a double
 stop dropped) and validated as a playable violin score. So the file is the ``transcription.mid`` that
@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from violin_lightning import checkpoints, cli, export, faults, validate
-from violin_lightning.errors import InputError
+from violin_lightning import checkpoints, export, validate
+from violin_lightning.commands import cli
 from violin_lightning.utils import atomic_write
 
 __all__ = ["SOURCES", "main", "transcribe"]
@@ -98,19 +98,11 @@ def main() -> None:
     """``violin-transcribe audio=... [out=...] [source=t|tracker]`` (Hydra; see ``conf/transcribe.yaml``)."""
     import hydra
 
-    from violin_lightning.train import CONFIG_PATH
+    from violin_lightning.config import CONFIG_PATH
 
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="transcribe")
     def _hydra_main(cfg) -> None:
-        try:
-            with faults.sigterm_raises():  # the partial output file is removed on the way out
-                _run(cfg)
-        except InputError as err:
-            cli.say_error("violin-transcribe", err)
-            raise SystemExit(2) from None
-        except faults.Terminated as err:
-            cli.say_error("violin-transcribe", f"{err}; {cfg.out} was not written (its partial file was removed)")
-            raise SystemExit(faults.EXIT_SIGTERM) from None
+        cli.run_one_output("violin-transcribe", cfg, _run, "file")
 
     cli.hydra_command("violin-transcribe", "transcribe", validate.check_transcribe, _hydra_main)
 

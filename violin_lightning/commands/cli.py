@@ -53,7 +53,7 @@ def compose_command_line(config_name: str, argv: list[str]) -> DictConfig:
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from violin_lightning.train import CONFIG_PATH
+    from violin_lightning.config import CONFIG_PATH
 
     overrides = list(argv)
     if not any(o.split("=", 1)[0].lstrip("+~") == "paths.output_dir" for o in overrides):
@@ -101,3 +101,21 @@ def single_run() -> bool:
         return HydraConfig.get().mode != RunMode.MULTIRUN
     except ValueError:  # Hydra is not running (called in-process)
         return True
+
+
+def run_one_output(prog: str, cfg: DictConfig, run: Callable[[DictConfig], object], what: str) -> None:
+    """``run(cfg)`` for a command that writes one output (``cfg.out``) atomically, under SIGTERM handling: bad input
+    is one line and exit 2; SIGTERM is one line saying that ``cfg.out`` was not written (``what``: its partial file
+    or folder was removed on the way out) and exit 143."""
+    from violin_lightning import faults
+    from violin_lightning.errors import Terminated
+
+    try:
+        with faults.sigterm_raises():  # the partial output is removed on the way out
+            run(cfg)
+    except InputError as err:
+        say_error(prog, err)
+        raise SystemExit(2) from None
+    except Terminated as err:
+        say_error(prog, f"{err}; {cfg.out} was not written (its partial {what} was removed)")
+        raise SystemExit(faults.EXIT_SIGTERM) from None

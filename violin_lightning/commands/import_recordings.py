@@ -10,9 +10,9 @@ import sys
 import warnings
 from pathlib import Path
 
-from violin_lightning.data.importers.errors import RecordingError, RecordingWarning
 from violin_lightning.data.importers.marker_map import MAP_DIR
 from violin_lightning.data.importers.markers import MARKER_SUFFIXES
+from violin_lightning.errors import RecordingError, RecordingWarning
 
 INPUT_SUFFIXES = (*MARKER_SUFFIXES, ".bvh")
 
@@ -101,20 +101,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from violin_lightning.data.importers.recording import ImportOptions, import_recording
+    from violin_lightning.data.importers.recording import ImportOptions
 
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.list_maps:
-        import yaml
-
-        for p in sorted(MAP_DIR.glob("*.yaml")):
-            try:
-                desc = (yaml.safe_load(p.read_text()) or {}).get("description", "")
-            except yaml.YAMLError:
-                desc = "(does not parse)"
-            print(f"{p.stem:24s} {desc}")
-        return 0
+        return _list_maps()
     if not args.recordings:
         ap.error("name at least one recording (a .c3d/.trc/.bvh file or a folder of them)")
     try:
@@ -143,16 +135,42 @@ def main(argv: list[str] | None = None) -> int:
         drift_midi_ppm=args.drift_midi_ppm, offset_mocap=args.offset_mocap, drift_mocap_ppm=args.drift_mocap_ppm,
         bvh_map=args.bvh_map, instruments=args.instruments,
     )  # fmt: skip
+    failed = _import_all(files, args.out, opts, quiet=args.quiet, bar=not (single or args.quiet))
+    ok = len(files) - len(failed)
+    print(f"{ok} of {len(files)} recordings imported into {args.out}" + (f"; {len(failed)} failed" if failed else ""))
+    if failed:
+        return 2 if single else 1
+    return 0
+
+
+def _list_maps() -> int:
+    """``--list-maps``: each shipped marker map and its description."""
+    import yaml
+
+    for p in sorted(MAP_DIR.glob("*.yaml")):
+        try:
+            desc = (yaml.safe_load(p.read_text()) or {}).get("description", "")
+        except yaml.YAMLError:
+            desc = "(does not parse)"
+        print(f"{p.stem:24s} {desc}")
+    return 0
+
+
+def _import_all(files: list, out, opts, quiet: bool, bar: bool) -> list:
+    """Import each recording of ``files`` into ``out`` with a progress bar, printing its report (unless ``quiet``),
+    its warnings and its error; returns the recordings that failed."""
     from tqdm.auto import tqdm
 
+    from violin_lightning.data.importers.recording import import_recording
+
     failed = []
-    bar = tqdm(files, desc="import", unit="recording", disable=single or args.quiet)
-    for f in bar:
+    progress = tqdm(files, desc="import", unit="recording", disable=not bar)
+    for f in progress:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RecordingWarning)
             warnings.simplefilter("always", UserWarning)
             try:
-                res = import_recording(f, args.out, opts)
+                res = import_recording(f, out, opts)
             except RecordingError as e:
                 failed.append(f)
                 print(f"violin-import: error: {e}", file=sys.stderr)
@@ -160,13 +178,9 @@ def main(argv: list[str] | None = None) -> int:
         for w in caught:
             if issubclass(w.category, (RecordingWarning, UserWarning)):
                 print(f"violin-import: warning: {w.message}", file=sys.stderr)
-        if not args.quiet:
-            bar.write(res.text.rstrip())
-    ok = len(files) - len(failed)
-    print(f"{ok} of {len(files)} recordings imported into {args.out}" + (f"; {len(failed)} failed" if failed else ""))
-    if failed:
-        return 2 if single else 1
-    return 0
+        if not quiet:
+            progress.write(res.text.rstrip())
+    return failed
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,4 +1,5 @@
-"""Draw the rest-pose take from two cameras into ``docs/rest_pose.png``."""
+"""``python -m violin_lightning.commands.rest_pose``: draw the rest-pose take from two cameras into
+``docs/rest_pose.png``."""
 
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ Stages (each skipped when its output exists, unless ``--force``):
             guided rows
 6. report   print the table and where the TensorBoard logs are
 
-Usage: ``python -m violin_lightning.demo [--experiment demo] [--force] [--only STAGE ...]``.
+Usage: ``python -m violin_lightning.commands.demo [--experiment demo] [--force] [--only STAGE ...]``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from violin_lightning.ablate import _bin, ablate, run
+from violin_lightning.commands.ablate import _bin, ablate, run
 
 STAGES = ("data", "train-a", "judge-a", "train-t", "ablate", "report")
 
@@ -30,7 +30,7 @@ def stage_data(overrides: list[str]) -> None:
     import hydra
     from hydra import compose, initialize_config_dir
 
-    from violin_lightning.train import CONFIG_PATH
+    from violin_lightning.config import CONFIG_PATH
 
     with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
         cfg = compose("train_a", overrides=[*overrides, "paths.output_dir=."])

@@ -9,7 +9,7 @@ phase: ms/step, windows/s, peak memory, the step's FLOPs (forward + backward, co
 measured in the same run at the same precision (bf16 under ``bf16-mixed``, else fp32). Keep it under
 5 minutes: ``--steps`` defaults to 20.
 
-    python -m violin_lightning.gpu_check [--steps 20] [--batch 260] [--device cuda] [--precision bf16-mixed]
+    python -m violin_lightning.commands.gpu_check [--steps 20] [--batch 260] [--device cuda] [--precision bf16-mixed]
 
 The builders here (:func:`build`, :func:`random_batch`, :func:`step_flops`, :func:`matmul_peak`) are
 also what ``benchmarks/bench_train.py`` measures with.
@@ -27,7 +27,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
 from violin_lightning import skeleton
-from violin_lightning.train import CONFIG_PATH
+from violin_lightning.config import CONFIG_PATH
 
 
 def compose_task(task: str, experiment: str, overrides: list[str] | None = None) -> DictConfig:

@@ -12,12 +12,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from violin_lightning import cli, faults, utils, validate
-from violin_lightning.errors import InputError
-
-#: The Hydra configs: the repository's top-level ``conf/`` (``violin_lightning/conf`` links to it in a checkout
-#: and is a copy of it inside the wheel).
-CONFIG_PATH = str(Path(__file__).resolve().parent / "conf")
+from violin_lightning import faults, utils, validate
+from violin_lightning.commands import cli
+from violin_lightning.config import CONFIG_PATH
+from violin_lightning.errors import InputError, RunFault, Terminated
 
 
 @utils.task_wrapper
@@ -72,7 +70,7 @@ def train(cfg: DictConfig) -> dict:
 
 def _fit_or_stop(trainer, fn: str, *args, **kwargs) -> None:
     """``trainer.fit`` or ``trainer.test``; a SIGTERM stops it at the end of the current step
-    (:class:`faults.PreemptionCheckpoint` writes last.ckpt there) and raises :class:`faults.Terminated`."""
+    (:class:`faults.PreemptionCheckpoint` writes last.ckpt there) and raises :class:`~violin_lightning.errors.Terminated`."""
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     try:
@@ -80,14 +78,13 @@ def _fit_or_stop(trainer, fn: str, *args, **kwargs) -> None:
             getattr(trainer, fn)(*args, **kwargs)
     except SIGTERMException:
         what = faults.preempted_message(trainer) if fn == "fit" else "stopped by SIGTERM while testing (training had finished)"
-        raise faults.Terminated(what) from None
+        raise Terminated(what) from None
 
 
 def _data_errors() -> tuple[type[Exception], ...]:
     """The errors of preparing the data (a corrupt take, audio shorter than its motion, a frame rate the
     takes do not have, too few pieces for the splits): bad input, named by the take."""
-    from violin_lightning.data.cache import PrepareError
-    from violin_lightning.data.take import TakeError
+    from violin_lightning.errors import PrepareError, TakeError
 
     return PrepareError, TakeError
 
@@ -116,10 +113,10 @@ def _job(cfg: DictConfig) -> float | None:
         gone = _remove_run_without_checkpoints(Path(cfg.paths.output_dir), Path(cfg.paths.runs_dir))
         cli.say_error(prog, f"{err}" + (f" (the run folder {gone} was removed)" if gone else ""))
         raise SystemExit(2) from None
-    except faults.Terminated as err:
+    except Terminated as err:
         cli.say_error(prog, err)
         raise SystemExit(faults.EXIT_SIGTERM) from None
-    except faults.RunFault as err:
+    except RunFault as err:
         cli.say_error(prog, err)
         raise SystemExit(faults.EXIT_FAULT) from None
     except RuntimeError as err:

@@ -2,6 +2,7 @@
 
     violin-evaluate experiment=demo ckpt=runs/m/latest.ckpt
     violin-evaluate experiment=demo ckpt=arms.yaml     # arms.yaml: {"M (λ_ARD=0)": a.ckpt, ...}
+    violin-evaluate experiment=demo protocol=takes     # whole test takes, long-form (violin_lightning.whole_takes)
 
 One route: every row is a ``trainer.test`` run. M's rows are M's own ``test_step`` (``M.sample`` on each
 window, its noise seeded by ``(seed, window index)``), the baselines' rows the same scorer on their
@@ -20,10 +21,11 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from violin_lightning import cli, faults, utils, validate
-from violin_lightning.errors import InputError
+from violin_lightning import faults, utils, validate
+from violin_lightning.commands import cli
+from violin_lightning.config import CONFIG_PATH
+from violin_lightning.errors import InputError, Terminated
 from violin_lightning.evaluation import BASELINES, COLUMNS, FLOAT_FORMAT, GROUP_COLUMNS, KEYS, evaluate
-from violin_lightning.train import CONFIG_PATH
 
 __all__ = ["BASELINES", "COLUMNS", "FLOAT_FORMAT", "GROUP_COLUMNS", "KEYS", "evaluate", "main"]
 
@@ -32,6 +34,14 @@ __all__ = ["BASELINES", "COLUMNS", "FLOAT_FORMAT", "GROUP_COLUMNS", "KEYS", "eva
 def _run(cfg: DictConfig) -> dict:
     cli.checked(validate.check_evaluate, cfg)
     utils.print_config_tree(cfg, save_to=Path(cfg.paths.output_dir) / "config.yaml")
+    if cfg.get("protocol", "windows") == "takes":
+        from hydra import compose
+
+        from violin_lightning.whole_takes import evaluate_takes
+
+        res = evaluate_takes(cfg, compose("generate", overrides=["audio=unused"]))
+        print(Path(res["table"]).read_text())
+        return {}
     return evaluate(cfg)
 
 
@@ -39,14 +49,14 @@ def _run(cfg: DictConfig) -> dict:
 def _hydra_main(cfg: DictConfig) -> None:
     out = Path(str(cfg.out))
     # The tables this run writes (<out>, <out>_groups, <out>_seeds): removed again if it is stopped.
-    written = faults.OutputGuard(out.parent, [f"{out.name}.*", f"{out.name}_groups.*", f"{out.name}_seeds.*"])
+    written = faults.OutputGuard(out.parent, [f"{out.name}.*", f"{out.name}_groups.*", f"{out.name}_seeds.*"])  # fmt: skip
     try:
         with faults.sigterm_raises():
             _run(cfg)
     except InputError as err:
         cli.say_error("violin-evaluate", err)
         raise SystemExit(2) from None
-    except faults.Terminated as err:
+    except Terminated as err:
         gone = written.remove_written()
         cli.say_error("violin-evaluate", f"{err}; no table was kept at {out}" + (f" ({len(gone)} partial files removed)" if gone else ""))
         raise SystemExit(faults.EXIT_SIGTERM) from None
