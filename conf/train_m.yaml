@@ -11,6 +11,8 @@ defaults:
   - hydra: default
   - experiment: null
   - optional task_experiment@_global_: ${task}/${experiment}
+  # research arms that compose loss terms and the guide stream (conf/levers/; make study trains them)
+  - levers: null
   - debug: null
   - hparams_search: null
   - _self_

@@ -322,7 +322,7 @@ def test_half_batches_with_the_all_reduced_count_give_one_process_gradient():
         it["guide"][:, 8] = 0.25 * (i % 4)
         it["guide_points"] = 0.01 * torch.randn(it["mask"].shape[0], 2, 3)
         it["index"] = torch.tensor(40 + i)  # global batch 10 of 4 samples
-    m = make_m(compute_ard=False, contact_weight=1.0, bow_contact_weight=0.5, bone_weight=0.1, foot_weight=0.1,
+    m = make_m(compute_ard=False, loss_weights={"contact": 1.0, "bow_contact": 0.5, "bone": 0.1, "foot": 0.1},
                guide_conditioning=True, guide_jitter=2.0, guide_dropout=0.3, d_model=16)  # fmt: skip
     with torch.no_grad():  # a non-zero output layer, so that every term has a gradient
         m.net.out.weight.normal_(0, 0.02)
@@ -452,7 +452,7 @@ def test_ddp_m_equals_one_process(tmp_path):
     rank 0 and one on rank 1, and only the first sampled (``val_sample_batches: 1``), so rank 1 scores
     no window and must still take part in the metrics' syncs."""
     _gloo()
-    over = ["model.compute_ard=false", "model.contact_weight=1.0", "model.bow_contact_weight=1.0",
+    over = ["model.compute_ard=false", "model.loss_weights.contact=1.0", "model.loss_weights.bow_contact=1.0",
             "model.guide_conditioning=true", "model.guide_jitter=2", "+data.eval_batch_size=5"]  # fmt: skip
     _train("m", 1, tmp_path, tmp_path / "one", over)
     _train("m", 2, tmp_path, tmp_path / "two", over)

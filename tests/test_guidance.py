@@ -169,7 +169,7 @@ def test_m_records_which_guide_it_was_trained_with():
 
     kw = dict(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, n_performers=2, n_mels=N_MELS, fps=FPS, timesteps=10)
     for extra, expect in (({}, "none"), ({"guide_conditioning": True, "guide_jitter": 2}, "jittered by up to 2 frames, as a condition"),
-                          ({"contact_weight": 0.1}, "in the contact losses")):  # fmt: skip
+                          ({"loss_weights": {"contact": 0.1}}, "in the contact losses")):  # fmt: skip
         ckpt: dict = {"state_dict": {}}
         m = MotionDiffusionModule(**kw, **extra)
         m.set_stats({"motion_mean": np.zeros((77, 3), np.float32), "motion_std": np.ones((77, 3), np.float32),

@@ -151,7 +151,7 @@ def test_loss_pose_matches_masked_formula_and_optional_terms_off():
     ref = (x0n[mk] ** 2).mean()
     assert math.isclose(out["loss_pose"].item(), ref, rel_tol=1e-5)
     assert set(out) == {"loss_pose", "loss"}  # ARD (λ = 0), velocity, acceleration: not computed
-    m2 = make_m(compute_ard=False, motion_velocity_weight=0.5, acceleration_weight=0.25)
+    m2 = make_m(compute_ard=False, loss_weights={"motion_velocity": 0.5, "acceleration": 0.25})
     out2 = m2.compute_losses(batch, t=t)
     d1, d2 = np.diff(x0n, 1, axis=1), np.diff(x0n, 2, axis=1)
     m1 = mk[:, 1:] & mk[:, :-1]
@@ -166,7 +166,7 @@ def test_bone_loss_is_the_squared_bone_length_error_in_centimetres():
     """With the zero-initialised output layer M's x0 is the mean pose: ``loss_bone`` is the masked mean
     over frames and bones of ((|mean pose bone| − |take bone|) / 1 cm)², by NumPy."""
     torch.manual_seed(0)
-    m = make_m(compute_ard=False, bone_weight=2.0)
+    m = make_m(compute_ard=False, loss_weights={"bone": 2.0})
     batch = collate(toy_batches(2))
     out = m.compute_losses(batch, t=torch.tensor([3, 40]))
     mean = stats_of(toy_batches(4))["motion_mean"].reshape(skeleton.N_ROWS, 3)
@@ -185,7 +185,7 @@ def test_foot_loss_is_the_squared_pelvis_frame_foot_velocity_error():
     from violin_lightning.metrics.body import FOOT_JOINTS
 
     torch.manual_seed(0)
-    m = make_m(compute_ard=False, foot_weight=3.0)
+    m = make_m(compute_ard=False, loss_weights={"foot": 3.0})
     batch = collate(toy_batches(2))
     out = m.compute_losses(batch, t=torch.tensor([3, 40]))
     mean = stats_of(toy_batches(4))["motion_mean"].reshape(skeleton.N_ROWS, 3).astype(np.float64)

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from violin_lightning import skeleton
+from violin_lightning.checkpoint_io import FOLDED_HPARAMS
 from violin_lightning.checkpoints import RENAMED_HPARAMS, load_a, load_m, upgrade_hparams
 from violin_lightning.errors import CheckpointError
 from violin_lightning.models.audio_generator import CHECKPOINT_KEY, AudioGeneratorModule
@@ -30,12 +31,17 @@ def _stats() -> dict:
 
 
 def _old_names(hp: dict, kind: str) -> dict:
-    """``hp`` as an earlier version stored it: the current names turned back into the old ones, in place,
-    and the retired options at the value this version always has (A's ``input_mlp`` came after
+    """``hp`` as an earlier version stored it: the current names turned back into the old ones, in place, M's loss
+    weights one option per lever again, and the retired options at the value this version always has (A's ``input_mlp`` came after
     ``candidate_sigma``, M's ``fusion_heads`` after ``max_len``)."""
     back = {new: old for old, new in RENAMED_HPARAMS[kind].items()}
+    unfold = {term: flat for flat, term in FOLDED_HPARAMS.get(kind, {}).get("loss_weights", {}).items()}
     out = {}
     for k, v in hp.items():
+        if k == "loss_weights" and unfold:  # one option per lever, as M held them
+            for term, w in v.items():
+                out[back.get(unfold[term], unfold[term])] = w
+            continue
         out[back.get(k, k)] = v
         if kind == "A" and k == "candidate_sigma":
             out["input_mlp"] = True
@@ -66,10 +72,10 @@ def _small_a(**kw) -> AudioGeneratorModule:
 
 
 def test_upgrade_hparams_renames_in_place_and_copies():
-    hp = {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3}
+    hp = {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3, "bone_weight": 0.1}
     up = upgrade_hparams(hp, "M", "m.ckpt")
-    assert list(up.items()) == [("d_model", 8), ("motion_velocity_weight", 0.5), ("lr", 1e-3)]
-    assert hp == {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3}  # the checkpoint's own dict is untouched
+    assert list(up.items()) == [("d_model", 8), ("loss_weights", {"motion_velocity": 0.5, "bone": 0.1}), ("lr", 1e-3)]
+    assert hp == {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3, "bone_weight": 0.1}  # the checkpoint's own dict is untouched
     up_a = upgrade_hparams({"velocity_weight": 3.0, "velocity_stats_batches": 5}, "A", "a.ckpt")
     assert up_a == {"midi_velocity_weight": 3.0, "feature_stats_batches": 5}
     assert upgrade_hparams({"velocity_weight": 1.0}, "T", "t.ckpt") == {"velocity_weight": 1.0}
@@ -77,16 +83,18 @@ def test_upgrade_hparams_renames_in_place_and_copies():
 
 
 def test_old_m_checkpoint_loads_with_the_new_name(tmp_path):
-    m = _small_m(motion_velocity_weight=0.5, acceleration_weight=0.25)
+    m = _small_m(loss_weights={"motion_velocity": 0.5, "acceleration": 0.25})
     hp = _old_names(dict(m.hparams), "M")
-    assert "velocity_weight" in hp and "motion_velocity_weight" not in hp and hp["fusion_heads"] == 2
+    assert hp["velocity_weight"] == 0.5 and hp["acceleration_weight"] == 0.25 and hp["fusion_heads"] == 2
+    assert "loss_weights" not in hp and "motion_velocity_weight" not in hp
     path = tmp_path / "old_m.ckpt"
     torch.save({"state_dict": m.state_dict(), "hyper_parameters": hp}, path)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no "ignoring hyperparameters this version does not have"
         loaded = load_m(path)
-    assert loaded.hparams.motion_velocity_weight == 0.5
-    assert "velocity_weight" not in loaded.hparams
+    assert loaded.hparams.loss_weights == m.hparams.loss_weights
+    assert loaded.hparams.loss_weights["motion_velocity"] == 0.5 and loaded.hparams.loss_weights["acceleration"] == 0.25
+    assert "velocity_weight" not in loaded.hparams and "acceleration_weight" not in loaded.hparams
     assert list(loaded.hparams) == list(m.hparams)
     for k, v in m.state_dict().items():
         assert torch.equal(loaded.state_dict()[k], v), k
@@ -120,10 +128,14 @@ def test_old_a_checkpoint_loads_with_the_new_names(tmp_path):
 
 def test_checkpoint_with_old_and_new_name_is_refused(tmp_path):
     m = _small_m()
-    hp = dict(m.hparams) | {"velocity_weight": 1.0}
+    hp = _old_names(dict(m.hparams), "M") | {"motion_velocity_weight": 1.0}
     path = tmp_path / "both.ckpt"
     torch.save({"state_dict": m.state_dict(), "hyper_parameters": hp}, path)
     with pytest.raises(CheckpointError, match=r"both\.ckpt .*velocity_weight and motion_velocity_weight"):
+        load_m(path)
+    hp = dict(m.hparams) | {"bone_weight": 1.0}  # a lever's old option beside the mapping that replaced it
+    torch.save({"state_dict": m.state_dict(), "hyper_parameters": hp}, path)
+    with pytest.raises(CheckpointError, match=r"both\.ckpt holds both loss_weights and .*bone_weight"):
         load_m(path)
 
 

@@ -160,6 +160,15 @@ def test_every_stage_s_training_overrides_compose_with_the_real_config(tmp_path,
         assert cfg.trainer.max_steps == steps and cfg.callbacks.two_phase.switch_step == steps
         for o in extra:
             key, value = o.split("=", 1)
+            if key == "levers":  # a research arm's config: every model value it sets reaches the model
+                import yaml
+
+                arm = yaml.safe_load((Path(__file__).parents[1] / "conf" / "levers" / f"{value}.yaml").read_text())
+                assert arm["model"], (name, o)
+                for k, v in arm["model"].items():
+                    want = v if not isinstance(v, dict) else {**cfg.model[k], **v}
+                    assert cfg.model[k] == want, (name, o, k)
+                continue
             node = cfg
             for part in key.split("."):
                 node = node[part]

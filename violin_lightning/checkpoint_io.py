@@ -50,6 +50,13 @@ RENAMED_HPARAMS = {
 }
 
 
+#: Hyperparameters that earlier versions held one per lever and this one holds in one mapping, per kind of
+#: checkpoint: ``{mapping's name: {old name: key in the mapping}}`` (applied after :data:`RENAMED_HPARAMS`).
+FOLDED_HPARAMS = {
+    "M": {"loss_weights": {"motion_velocity_weight": "motion_velocity", "acceleration_weight": "acceleration",
+                           "bone_weight": "bone", "foot_weight": "foot", "contact_weight": "contact",
+                           "bow_contact_weight": "bow_contact"}},
+}  # fmt: skip
 #: Options that earlier versions had and this one does not, per kind of checkpoint: ``{name: the value
 #: this version always has, from the other hyperparameters}``. A checkpoint that stores that value loads
 #: without the option; any other value is refused.
@@ -116,8 +123,8 @@ def read_resume_checkpoint(path: os.PathLike | str, what: str = "ckpt_path") -> 
 
 def upgrade_hparams(hp: dict, kind: str, path: os.PathLike | str) -> dict:
     """A copy of the hyperparameters ``hp`` of a ``kind`` ("A", "M" or "T") checkpoint at ``path`` with the
-    old names of :data:`RENAMED_HPARAMS` replaced by the current ones, in their place, and the options of
-    :data:`RETIRED_HPARAMS` dropped. A :class:`CheckpointError` names the file and the key when the
+    old names of :data:`RENAMED_HPARAMS` replaced by the current ones, in their place, the options of
+    :data:`FOLDED_HPARAMS` gathered into their mapping, and the options of :data:`RETIRED_HPARAMS` dropped. A :class:`CheckpointError` names the file and the key when the
     checkpoint holds both a renamed key and its new name, or a retired option at another value than the
     one this version always has."""
     renamed = RENAMED_HPARAMS.get(kind, {})
@@ -125,6 +132,18 @@ def upgrade_hparams(hp: dict, kind: str, path: os.PathLike | str) -> dict:
     if both:
         raise CheckpointError(f"{kind} checkpoint {path} holds the renamed hyperparameter and its new name: {'; '.join(both)}")
     out = {renamed.get(k, k): v for k, v in hp.items()}
+    for name, parts in FOLDED_HPARAMS.get(kind, {}).items():
+        old = [k for k in parts if k in out]
+        if old and name in out:
+            raise CheckpointError(f"{kind} checkpoint {path} holds both {name} and the options it replaced: {', '.join(old)}")
+        if old:  # in the place of the first of them
+            folded, gathered = {parts[k]: out[k] for k in old}, {}
+            for k, v in out.items():
+                if k == old[0]:
+                    gathered[name] = folded
+                elif k not in parts:
+                    gathered[k] = v
+            out = gathered
     for name, always in RETIRED_HPARAMS.get(kind, {}).items():
         if name in out and out[name] != (want := always(out)):
             raise CheckpointError(

@@ -141,6 +141,7 @@ def check_model(model: DictConfig, task: str) -> None:
         _number("model.lambda_ard", model.lambda_ard, low=0)  # "model.lambda_ard must be >= 0"
         _number("model.val_sampler_steps", model.get("val_sampler_steps", 50), integer=True, low=1,
                 high=model.timesteps)  # fmt: skip
+        _loss_weights(model.get("loss_weights"))
     if task in ("a", "t"):
         _number("model.attn_window", model.get("attn_window"), integer=True, low=0, allow_none=True)
         # the trunk's options (models/components/skip_transformer.py, dropout.py), named as the config names them
@@ -148,6 +149,21 @@ def check_model(model: DictConfig, task: str) -> None:
         _choice("model.dropout_kind", model.get("dropout_kind", "torch"), ("torch", "bytes"))
         if model.get("attention", "masked") == "banded" and model.get("attn_window") is None:
             raise InputError("model.attention=banded needs model.attn_window (the band's half-width in frames)")
+
+
+def _loss_weights(weights: Any) -> None:
+    """``model.loss_weights``: a mapping of the named loss terms of M to weights >= 0."""
+    from violin_lightning.models.motion.losses import LOSS_TERMS
+
+    if weights is None:
+        return
+    if not OmegaConf.is_dict(weights) and not isinstance(weights, dict):
+        raise InputError(f"model.loss_weights must be a mapping of loss terms to weights ({', '.join(LOSS_TERMS)}), "
+                         f"got {weights!r}")  # fmt: skip
+    for name, w in weights.items():
+        if name not in LOSS_TERMS:
+            raise InputError(f"model.loss_weights.{name}: not a loss term of M (the terms: {', '.join(LOSS_TERMS)})")
+        _number(f"model.loss_weights.{name}", w, low=0)
 
 
 def check_train(cfg: DictConfig) -> None:

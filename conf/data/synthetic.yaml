@@ -45,3 +45,11 @@ synthesize:
   seed: 0
   source: melody
   workers: 1
+# Validation and test batches (null: batch_size).
+eval_batch_size: null
+# The mel's STFT size (null: the smallest power of two of at least 4 hops) and band (fmax null: sample_rate / 2).
+n_fft: null
+fmin: 30.0
+fmax: null
+# A take that cannot be prepared stops the run (raise) or is left out with a warning (skip).
+on_error: raise

@@ -27,3 +27,23 @@ weight_decay: 0.01
 warmup_steps: 1000
 # torch.compile of the transformer trunk in place (state_dict keys unchanged; docs/cluster.md).
 compile: false
+norm_first: true
+max_len: 2048
+# The model-tensor rows A reads (null: the hands, arms, bow and violin rows, skeleton.A_INPUT_ROWS).
+input_rows: null
+# Append the normalised first differences of the input rows; output velocity sigmoid(v) * p_frame.
+use_velocity_features: true
+gate_velocity: true
+# The roll losses: onset, frame and MIDI-velocity weights, and the positive weight of the rare onsets.
+onset_weight: 1.0
+frame_weight: 1.0
+midi_velocity_weight: 1.0
+onset_pos_weight: 5.0
+# Thresholds that turn the onset and frame probabilities into notes (test/note_f1, the media).
+onset_threshold: 0.5
+frame_threshold: 0.5
+# Training batches read at fit start for the velocity-feature RMS and the string-feature statistics.
+feature_stats_batches: 16
+# TensorBoard media (piano rolls and sonified notes) at validation, and their audio rate.
+log_media: true
+media_sample_rate: 16000

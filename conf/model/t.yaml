@@ -23,3 +23,10 @@ pitch_max: ${data.pitch_max}
 lr: 1.0e-3
 weight_decay: 0.01
 warmup_steps: 100
+# The positive weight of the rare onsets in the onset loss.
+onset_pos_weight: 5.0
+# Thresholds that turn the onset and frame probabilities into notes.
+onset_threshold: 0.5
+frame_threshold: 0.5
+# A run of sounding frames without an onset becomes a note when it lasts this many frames.
+orphan_frames: 3

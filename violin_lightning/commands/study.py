@@ -166,9 +166,9 @@ def stage_scaling(root: Path, ov: list[str], steps: int, jobs: int = 1, multiple
 def stage_levers(root: Path, ov: list[str], steps: int, runs: Path, jobs: int = 1) -> None:
     base, cond, jit, contact = train_all([
         (f"m_seed0_{steps}", steps, []),
-        (f"m_cond_{steps}", steps, ["model.guide_conditioning=true"]),
-        (f"m_cond_jitter_{steps}", steps, ["model.guide_conditioning=true", "model.guide_jitter=2"]),
-        (f"m_contact_{steps}", steps, ["model.contact_weight=0.1", "model.bow_contact_weight=0.1"]),
+        (f"m_cond_{steps}", steps, ["levers=guide_conditioning"]),
+        (f"m_cond_jitter_{steps}", steps, ["levers=guide_jitter"]),
+        (f"m_contact_{steps}", steps, ["levers=contact"]),
     ], root, ov, jobs)  # fmt: skip
     t = {"source": "t"}
     rows = {

@@ -11,14 +11,14 @@ All masked by ``batch["mask"]``:
 * ``loss_motion_velocity`` / ``loss_acceleration`` = masked MSE of first / second differences along time
   (normalised space); only computed when their weights are > 0 (default 0, the paper's setting).
 * ``loss_contact`` / ``loss_bow_contact`` (guided training, beyond the paper; ELGAR's HICL and BICL):
-  :func:`contact_losses` against the training guide of the batch, weighted by ``contact_weight`` and
-  ``bow_contact_weight`` (default 0, off).
+  :func:`contact_losses` against the training guide of the batch (default 0, off).
 * ``loss_bone`` (beyond the paper; default off): :func:`bone_loss`, each bone's length in M's x0 estimate
-  against its length in the take, weighted by ``bone_weight``.
+  against its length in the take.
 * ``loss_foot`` (beyond the paper; default off): :func:`foot_velocity_loss`, the feet's velocity in the
-  performer's pelvis frame in M's x0 estimate against the take's, weighted by ``foot_weight``.
-* ``loss`` = ``loss_pose + lambda_ard · loss_ard + motion_velocity_weight · loss_motion_velocity +
-  acceleration_weight · loss_acceleration`` (+ the contact and bone terms).
+  performer's pelvis frame in M's x0 estimate against the take's.
+* ``loss`` = ``loss_pose + lambda_ard · loss_ard + Σ w_name · loss_name`` over the named terms of
+  ``loss_weights`` (:data:`LOSS_TERMS`, ``conf/model/m.yaml``'s ``loss_weights`` node; a weight of 0 leaves the
+  term out).
 
 Under DDP every masked mean divides by the all-reduced count of valid elements over the world size
 (:func:`~violin_lightning.models.components.ddp.ddp_counts`), so that DDP's averaged gradient is the global
@@ -43,6 +43,24 @@ from violin_lightning.models.motion.net import N_COORDS
 
 #: How the ARD term may weight each sample by its timestep.
 ARD_WEIGHTINGS = ("none", "alpha_bar")
+#: The named loss terms beyond L_pose and L_ARD, each weighted by ``loss_weights[name]`` (0: off, the paper's M).
+LOSS_TERMS = ("motion_velocity", "acceleration", "bone", "foot", "contact", "bow_contact")
+
+
+def parse_loss_weights(weights) -> dict[str, float]:
+    """``{term: weight}`` for every name of :data:`LOSS_TERMS` (a term not given weighs 0), as plain floats; an
+    unknown name or a weight that is not a finite number >= 0 is a ``ValueError`` naming it."""
+    given = dict(weights or {})
+    unknown = sorted(set(given) - set(LOSS_TERMS))
+    if unknown:
+        raise ValueError(f"loss_weights: unknown loss term(s) {unknown} (the terms: {', '.join(LOSS_TERMS)})")
+    out = {}
+    for name in LOSS_TERMS:
+        w = given.get(name, 0.0)
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= float(w) < float("inf"):
+            raise ValueError(f"loss_weights.{name} must be a finite number >= 0, got {w!r}")
+        out[name] = float(w)
+    return out
 
 #: Maps a micro-batch's count of valid elements to the count its masked sums are divided by
 #: (:func:`~violin_lightning.models.components.ddp.ddp_counts`); None: the count itself.
@@ -180,14 +198,15 @@ def compute_losses(
     out: dict[str, Tensor] = {}
     out["loss_pose"] = masked_mean((x0_hat - x0) ** 2, mask, N_COORDS, counts)
     loss = out["loss_pose"]
-    if hp.contact_weight > 0 or hp.bow_contact_weight > 0:
+    weight = hp.loss_weights
+    if weight["contact"] > 0 or weight["bow_contact"] > 0:
         contact = contact_losses(m.motion_normalizer.denormalize(x0_hat), batch["guide"], batch["guide_points"], mask,
                                  counts)  # fmt: skip
-        for key, w in (("loss_contact", hp.contact_weight), ("loss_bow_contact", hp.bow_contact_weight)):
+        for key, w in (("loss_contact", weight["contact"]), ("loss_bow_contact", weight["bow_contact"])):
             if w > 0:
                 out[key] = contact[key]
                 loss = loss + w * out[key]
-    for key, w, fn in (("loss_bone", hp.bone_weight, bone_loss), ("loss_foot", hp.foot_weight, foot_velocity_loss)):
+    for key, w, fn in (("loss_bone", weight["bone"], bone_loss), ("loss_foot", weight["foot"], foot_velocity_loss)):
         if w > 0:
             denorm = m.motion_normalizer.denormalize
             out[key] = fn(denorm(x0_hat), denorm(x0), mask, counts)
@@ -196,8 +215,8 @@ def compute_losses(
         out["loss_ard"] = ard_loss(m, x0_hat, batch["midi"], mask, t, counts)
         loss = loss + lam * out["loss_ard"]
     for order, w, name in (
-        (1, hp.motion_velocity_weight, "loss_motion_velocity"),
-        (2, hp.acceleration_weight, "loss_acceleration"),
+        (1, weight["motion_velocity"], "loss_motion_velocity"),
+        (2, weight["acceleration"], "loss_acceleration"),
     ):
         if w > 0:
             dm = diff_mask(mask, order)
@@ -236,7 +255,7 @@ def training_guide_source(m) -> str:
     the contact losses."""
     hp = m.hparams
     uses = [u for u, on in (("as a condition", hp.guide_conditioning),
-                            ("in the contact losses", hp.contact_weight > 0 or hp.bow_contact_weight > 0)) if on]  # fmt: skip
+                            ("in the contact losses", hp.loss_weights["contact"] > 0 or hp.loss_weights["bow_contact"] > 0)) if on]  # fmt: skip
     if not uses:
         return "none"
     jitter = f", jittered by up to {hp.guide_jitter:g} frames" if hp.guide_conditioning and hp.guide_jitter else ""

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import lightning as L
@@ -47,7 +47,7 @@ from violin_lightning.models.diffusion import GaussianDiffusion
 from violin_lightning.models.motion import losses
 from violin_lightning.models.motion import sampler as sampling
 from violin_lightning.models.motion.borrowed import BorrowsAudioGenerator
-from violin_lightning.models.motion.losses import ARD_WEIGHTINGS, Counts, GlobalBatchDraws
+from violin_lightning.models.motion.losses import ARD_WEIGHTINGS, Counts, GlobalBatchDraws, parse_loss_weights
 from violin_lightning.models.motion.net import MotionFusionNet
 
 #: Key of the training guide's description in M's checkpoints.
@@ -59,11 +59,10 @@ _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
     max_len=int, n_performers=int, n_prev=int, n_mels=int, fps=float, pitch_min=int,
     pitch_max=int, timesteps=int, schedule=str, linear_start=float, linear_end=float, lambda_ard=float,
-    ard_weighting=str, ard_gamma=float, motion_velocity_weight=float, acceleration_weight=float, bone_weight=float, foot_weight=float,
-    a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
+    ard_weighting=str, ard_gamma=float, loss_weights=parse_loss_weights, a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
     warmup_steps=int, adam_betas=float_list, val_sample_batches=int, val_sampler_steps=int, val_seed=int,
     oracle_measures=bool, noise_seed=optional(int), guide_conditioning=bool, guide_dropout=float,
-    guide_jitter=float, contact_weight=float, bow_contact_weight=float, compile=bool,
+    guide_jitter=float, compile=bool,
 )  # fmt: skip
 
 
@@ -74,9 +73,9 @@ class MotionDiffusionModule(BorrowsAudioGenerator, L.LightningModule):
     (``d_model`` ... ``max_len``, :class:`~violin_lightning.models.motion.net.MotionFusionNet`), the data layout M
     is trained on (``n_performers``, ``n_prev``, ``n_mels``, ``fps``, ``pitch_min``, ``pitch_max``; checked against
     the data module and A at fit start, stored for generation), the noise schedule (``timesteps``, ``schedule``,
-    ``linear_start``, ``linear_end``: :class:`GaussianDiffusion`), the loss terms and their weights
-    (:mod:`~violin_lightning.models.motion.losses`; ``lambda_ard`` is the initial λ_ARD, a plain attribute
-    afterwards that a callback may change), A (``a_checkpoint``, ``a_sha256``, ``compute_ard``:
+    ``linear_start``, ``linear_end``: :class:`GaussianDiffusion`), the named loss terms and their weights
+    (``loss_weights``, :mod:`~violin_lightning.models.motion.losses`; ``lambda_ard`` is the initial λ_ARD, a plain
+    attribute afterwards that a callback may change; ``ard_weighting``, ``ard_gamma``), A (``a_checkpoint``, ``a_sha256``, ``compute_ard``:
     :mod:`~violin_lightning.models.motion.borrowed`), AdamW with linear warm-up (``lr``, ``weight_decay``,
     ``warmup_steps``, ``adam_betas``), validation sampling (``val_sample_batches`` batches at DDIM-
     ``val_sampler_steps``, noise seeded by ``val_seed``; ``oracle_measures``), the seed of each training step's
@@ -90,13 +89,12 @@ class MotionDiffusionModule(BorrowsAudioGenerator, L.LightningModule):
         n_performers: int = 6, n_prev: int = 4, n_mels: int = 128, fps: float = 60.0, pitch_min: int = 55,
         pitch_max: int = 102, timesteps: int = 1000, schedule: str = "cosine", linear_start: float = 1e-4,
         linear_end: float = 2e-2, lambda_ard: float = 0.0, ard_weighting: str = "none", ard_gamma: float = 1.0,
-        motion_velocity_weight: float = 0.0, acceleration_weight: float = 0.0, bone_weight: float = 0.0,
-        foot_weight: float = 0.0, a_checkpoint: str | None = None, a_sha256: str | None = None,
+        loss_weights: Mapping[str, float] | None = None, a_checkpoint: str | None = None, a_sha256: str | None = None,
         compute_ard: bool = True, lr: float = 1e-4, weight_decay: float = 0.01, warmup_steps: int = 1000,
         adam_betas: Sequence[float] = (0.9, 0.999), val_sample_batches: int = 1, val_sampler_steps: int = 50,
         val_seed: int = 0, oracle_measures: bool = True, noise_seed: int | None = 0,
         guide_conditioning: bool = False, guide_dropout: float = 0.3, guide_jitter: float = 0.0,
-        contact_weight: float = 0.0, bow_contact_weight: float = 0.0, compile: bool = False,
+        compile: bool = False,
     ) -> None:  # fmt: skip
         super().__init__()
         args = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
