@@ -79,7 +79,8 @@ class OtherCpu:
     def __exit__(self, *exc):
         wall = time.perf_counter() - self.t0
         s1 = psutil.cpu_times()
-        busy = (s1.user + s1.system + getattr(s1, "nice", 0)) - (self.sys0.user + self.sys0.system + getattr(self.sys0, "nice", 0))
+        busy = (s1.user + s1.system + getattr(s1, "nice", 0)) - (self.sys0.user + self.sys0.system + getattr(self.sys0,
+                "nice", 0))
         own = self._own() - self.own0
         self.share = max(0.0, (busy - own) / (wall * psutil.cpu_count()))
         return False
@@ -149,7 +150,8 @@ def throughput(data, cache, workers: int, batch_size: int, seconds: float) -> di
             b = next(it)
             n += b["motion"].shape[0]
     dt = time.perf_counter() - t0
-    return {"workers": workers, "batch_size": batch_size, "windows": n, "seconds": dt, "windows_per_s": n / dt, "other_cpu_share": oc.share}
+    return {"workers": workers, "batch_size": batch_size, "windows": n, "seconds": dt, "windows_per_s": n / dt,
+            "other_cpu_share": oc.share}
 
 
 def memory(data, cache, workers: int, batch_size: int, n_batches: int) -> dict:
@@ -177,7 +179,8 @@ def memory(data, cache, workers: int, batch_size: int, n_batches: int) -> dict:
     except OSError:
         pass
     return {
-        "workers": workers, "takes": len(dm.take_names), "hours": sum(t.n_frames for t in dm.manifest.takes) / FPS / 3600,
+        "workers": workers, "takes": len(dm.take_names),
+        "hours": sum(t.n_frames for t in dm.manifest.takes) / FPS / 3600,
         "rss_anon_before_setup_mib": base / 1024, "rss_anon_after_setup_mib": after_setup / 1024,
         "rss_anon_iter_max_mib": max(samples) / 1024, "rss_anon_iter_last_mib": samples[-1] / 1024,
         "rss_anon_main_after_malloc_trim_mib": trimmed,
@@ -215,7 +218,8 @@ def prepare_speed(root: Path, n_takes: int, workers: int) -> dict:
         with OtherCpu() as oc:
             C.prepare(data, root / "prep_cache", workers=workers, progress=False, report=False)
         dt = time.perf_counter() - t0
-        r = {"takes": n_takes, "audio_s": audio_s, "workers": workers, "seconds": dt, "rtf": audio_s / dt, "other_cpu_share": oc.share}
+        r = {"takes": n_takes, "audio_s": audio_s, "workers": workers, "seconds": dt, "rtf": audio_s / dt,
+             "other_cpu_share": oc.share}
         if best is None or r["rtf"] > best["rtf"]:
             best = r
         if oc.share < 0.25:
@@ -264,7 +268,8 @@ def main(argv=None) -> int:
                 r = repeat(_in_subprocess, memory, *dsets[h], w, a.batch_size, n_batches)
                 res["memory"].append(r)
                 print(f"(b) memory, workers={w}, {r['hours']:.2f} h ({r['takes']} takes): RssAnon after setup "
-                      f"{r['rss_anon_after_setup_mib']:.0f} MiB, max while iterating {r['rss_anon_iter_max_mib']:.0f} MiB "
+                      f"{r['rss_anon_after_setup_mib']:.0f} MiB, max while iterating "
+                      f"{r['rss_anon_iter_max_mib']:.0f} MiB "
                       f"(main + workers), main after malloc_trim {r['rss_anon_main_after_malloc_trim_mib']:.0f} MiB "
                       f"(other CPU {r['other_cpu_share']:.0%})", flush=True)  # fmt: skip
         r = prepare_speed(root, 6 if a.quick else 20, 2)

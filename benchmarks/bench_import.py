@@ -48,7 +48,8 @@ def speed(minutes: float, work: Path) -> None:
     imp = Take.load(res["c3d"].take_dir)
     labels = sm.marker_labels()
     valid = joint_valid_mask(MarkerMap.load(), labels, deg.missing_mask(labels, take.n_frames))
-    print(f"round trip of the {minutes:g}-minute take:\n  " + format_comparison(compare(take, imp, valid)).replace("\n", "\n  "))
+    print(f"round trip of the {minutes:g}-minute take:\n  " + format_comparison(compare(take, imp,
+            valid)).replace("\n", "\n  "))
 
 
 def roundtrips(n: int, minutes: float, work: Path) -> None:
@@ -111,9 +112,10 @@ def alignment(n: int, minutes: float, drift_minutes: float, work: Path) -> None:
     al = import_recording(paths["c3d"], work / "al_out", ImportOptions(overwrite=True)).report["alignment"]
     for clock, planted in (("mocap", ck.mocap_drift), ("midi", ck.midi_drift)):
         got = al[clock]["drift_ppm"]
+        offset = ck.mocap_offset_s if clock == "mocap" else ck.midi_offset_s
         print(f"drift, {take.duration:.0f} s take, {clock}: planted {planted * 1e6:+.0f} ppm, recovered {got:+.1f} ppm "
               f"({100 * abs(got * 1e-6 - planted) / abs(planted):.1f}% off; target < 20%); offset error "
-              f"{1e3 * (al[clock]['offset_s'] - (ck.mocap_offset_s if clock == 'mocap' else ck.midi_offset_s)):+.1f} ms")  # fmt: skip
+              f"{1e3 * (al[clock]['offset_s'] - offset):+.1f} ms")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:

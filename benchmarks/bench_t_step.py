@@ -41,14 +41,16 @@ def _module_and_batch(overrides: list[str], attention: str, dropout_kind: str):
 
     with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
         cfg = compose("train_t", overrides=["experiment=demo", "paths.output_dir=.", *overrides,
-                                            f"model.attention={attention}", f"model.dropout_kind={dropout_kind}"])  # fmt: skip
+                                            f"model.attention={attention}",
+                                            f"model.dropout_kind={dropout_kind}"])  # fmt: skip
     torch.manual_seed(0)
     module = hydra.utils.instantiate(cfg.model)
     n_mels, B, F = int(cfg.data.n_mels), int(cfg.data.batch_size), int(cfg.data.window)
     module.mel_normalizer.set_stats(torch.zeros(n_mels), torch.ones(n_mels))
     g = torch.Generator().manual_seed(0)
     midi = (torch.rand(B, F, 3, module.n_pitches, generator=g) < 0.05).float()
-    batch = {"mel": torch.randn(B, F, n_mels, generator=g) - 6, "midi": midi, "mask": torch.ones(B, F, dtype=torch.bool)}
+    batch = {"mel": torch.randn(B, F, n_mels, generator=g) - 6, "midi": midi,
+             "mask": torch.ones(B, F, dtype=torch.bool)}
     return module, batch
 
 
@@ -73,7 +75,8 @@ def run_case(overrides: list[str], attention: str, dropout_kind: str, steps: int
     total = sum(e.self_cpu_time_total for e in ev)
     rng = sum(e.self_cpu_time_total for e in ev if e.key in ("aten::bernoulli_", "aten::random_"))
     return {"attention": attention, "dropout_kind": dropout_kind, "ms_per_step": 1e3 * t.seconds / steps,
-            "rng_share": rng / max(total, 1e-9), "contention": fmt_share(t), "other_cpu_share": t.other_cpu_share}  # fmt: skip
+            "rng_share": rng / max(total, 1e-9), "contention": fmt_share(t),
+            "other_cpu_share": t.other_cpu_share}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -111,7 +111,8 @@ def trainer_fit(task: str, cfg, module, batch: dict, steps: int, out: Path, prof
 
     callbacks = [*instantiate_dict(cfg.get("callbacks")), Clock()]
     logger = instantiate_dict(cfg.get("logger"))
-    trainer = hydra.utils.instantiate(cfg.trainer, max_steps=WARMUP + steps, limit_val_batches=0, logger=logger or False,
+    trainer = hydra.utils.instantiate(cfg.trainer, max_steps=WARMUP + steps, limit_val_batches=0,
+                                      logger=logger or False,
                                       callbacks=callbacks, enable_model_summary=False, default_root_dir=str(out),
                                       profiler=profiler, plugins=[faults.AtomicCheckpointIO()])  # fmt: skip
     loader = torch.utils.data.DataLoader(_SameBatch(batch, WARMUP + steps), batch_size=None)
@@ -159,7 +160,8 @@ def bench_case(case: str, batch_size: int, steps: int, tries: int, max_other: fl
         "params_m": sum(p.numel() for p in module.parameters()) / 1e6, "ms_per_step": ms,
         "samples_per_s": batch_size / (ms / 1000), "gflop_per_step": flops / 1e9,
         "gflops": flops / 1e9 / (ms / 1000), "peak_share": flops / (ms / 1000) / peak, "trainer_ms_per_step": ms_fit,
-        "trainer_overhead": ms_fit / ms, "plain_other_cpu": plain.other_cpu_share, "trainer_other_cpu": fit.other_cpu_share,
+        "trainer_overhead": ms_fit / ms, "plain_other_cpu": plain.other_cpu_share,
+        "trainer_other_cpu": fit.other_cpu_share,
         "plain_tries": plain.tries,
     }  # fmt: skip
     print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}), flush=True)
@@ -193,7 +195,8 @@ def table(rows: list[dict], peak: float, peak_t: Timing) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=10, help="timed steps per loop (after 2 warm-up steps)")
-    ap.add_argument("--tries", type=int, default=3, help="repeats of the plain loop while other processes use too much CPU")
+    ap.add_argument("--tries", type=int, default=3,
+                    help="repeats of the plain loop while other processes use too much CPU")
     ap.add_argument("--max-other-share", type=float, default=0.15)
     ap.add_argument("--only", nargs="+", default=list(CASES), choices=CASES)
     ap.add_argument("--batch-demo", type=int, default=8)
@@ -218,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     m_paper = [r for r in rows if r["case"] == "m:paper"]
     if m_paper:
         ok = m_paper[0]["peak_share"] >= MFU_TARGET
-        print(f"M @ paper: {100 * m_paper[0]['peak_share']:.0f} % of the matmul peak (target ≥ {100 * MFU_TARGET:.0f} %): "
+        print(f"M @ paper: {100 * m_paper[0]['peak_share']:.0f} % of the matmul peak (target ≥ "
+              f"{100 * MFU_TARGET:.0f} %): "
               f"{'met' if ok else 'short'}")  # fmt: skip
     worst = max(rows, key=lambda r: r["trainer_overhead"])
     print(f"Trainer overhead: at most {worst['trainer_overhead']:.3f}× ({worst['case']}; target ≤ {OVERHEAD_TARGET}×): "

@@ -26,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     if names:
         scripts = [s for s in scripts if s.stem.removeprefix("bench_") in names]
         if not scripts:
-            print(f"no benchmark named {names}; have: {[s.stem.removeprefix('bench_') for s in sorted(HERE.glob('bench_*.py'))]}")
+            print(f"no benchmark named {names}; have: "
+                  f"{[s.stem.removeprefix('bench_') for s in sorted(HERE.glob('bench_*.py'))]}")
             return 2
     out_dir = HERE.parent / "bench_results"
     out_dir.mkdir(exist_ok=True)

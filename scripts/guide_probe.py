@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--source", nargs="+", default=["t", "midi"], choices=["t", "midi"])
-    p.add_argument("--held-gap", type=float, default=None, help=f"HELD_GAP_S for this run (default {guide_mod.HELD_GAP_S})")
+    p.add_argument("--held-gap", type=float, default=None,
+                   help=f"HELD_GAP_S for this run (default {guide_mod.HELD_GAP_S})")
     p.add_argument("overrides", nargs="*", default=["experiment=demo"])
     a = p.parse_args(argv)
     if a.held_gap is not None:

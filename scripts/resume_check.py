@@ -52,13 +52,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=60)
     p.add_argument("--switch", type=int, default=30)
     p.add_argument("--every", type=int, default=5, help="checkpoint every N steps")
-    p.add_argument("--kill", type=int, nargs="+", default=[20, 45], help="SIGKILL once a checkpoint at or past each step exists")
+    p.add_argument("--kill", type=int, nargs="+", default=[20, 45],
+                   help="SIGKILL once a checkpoint at or past each step exists")
     p.add_argument("--out", type=Path, default=Path("runs/resume_check"))
     p.add_argument("overrides", nargs="*", default=["experiment=demo"])
     a = p.parse_args(argv)
     args = [*a.overrides, f"trainer.max_steps={a.steps}", f"callbacks.two_phase.switch_step={a.switch}",
             f"callbacks.model_checkpoint.every_n_train_steps={a.every}", "trainer.val_check_interval=100000",
-            "trainer.log_every_n_steps=1", "callbacks.two_phase.link=null", "callbacks.progress_bar.refresh_rate=0"]  # fmt: skip
+            "trainer.log_every_n_steps=1", "callbacks.two_phase.link=null",
+            "callbacks.progress_bar.refresh_rate=0"]  # fmt: skip
     ref, cut = a.out / "uninterrupted", a.out / "interrupted"
     for d in (ref, cut):
         if d.exists():
@@ -86,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         vals = [(tag, r.get(tag, {}).get(step), c.get(tag, {}).get(step)) for tag in TAGS]
         diff = [tag for tag, x, y in vals if x is not None and x != y]
         bad += bool(diff)
-        print(f"{step:5d} {r['train/phase'].get(step, float('nan')):5.0f} {r['train/lambda_ard'].get(step, float('nan')):7.2f} "
+        print(f"{step:5d} {r['train/phase'].get(step, float('nan')):5.0f} "
+              f"{r['train/lambda_ard'].get(step, float('nan')):7.2f} "
               f"{r['train/loss'][step]:22.9f} {c.get('train/loss', {}).get(step, float('nan')):22.9f}"
               + (f"   DIFFERS: {diff}" if diff else ""))  # fmt: skip
     print(f"{bad} of {len(r.get('train/loss', {}))} logged steps differ; {time.time() - t0:.0f} s")

@@ -105,7 +105,8 @@ def compare(got: dict, want: dict, depth: float) -> list[str]:
         tol = eps * (ab + nb * s)
         check(f"blocks[{b}]", got["blocks"][b], want["blocks"][b], tol)
         check(f"blocks_abs[{b}]", got["blocks_abs"][b], want["blocks_abs"][b], tol)
-        check(f"blocks_sq[{b}]", got["blocks_sq"][b], want["blocks_sq"][b], 2 * eps * (qb + s * ab) + nb * (eps * 2 * s) ** 2)
+        check(f"blocks_sq[{b}]", got["blocks_sq"][b], want["blocks_sq"][b],
+              2 * eps * (qb + s * ab) + nb * (eps * 2 * s) ** 2)
     return bad
 
 
@@ -148,7 +149,8 @@ def mismatches(group: str, key: str, arrays: dict, depth: float, record: bool | 
             if not (isinstance(g, dict) and abs(g["float"] - w["float"]) <= depth * U * abs(w["float"])):
                 bad.append(f"{name}: {g} against {w} (rel. tolerance {depth * U:.3g})")
         elif isinstance(w, dict):
-            bad += [f"{name}.{m}" for m in compare(g, w, depth)] if isinstance(g, dict) else [f"{name}: {g} against an array"]
+            bad += [f"{name}.{m}" for m in compare(g, w, depth)] if isinstance(g,
+                    dict) else [f"{name}: {g} against an array"]
         elif g != w:
             bad.append(f"{name}: {g!r} != {w!r}")
     return sorted(bad)

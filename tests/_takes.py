@@ -37,7 +37,8 @@ def smooth_motion(n_frames: int, fps: int = 60, seed: int = 0) -> tuple[np.ndarr
     return joints.astype(np.float32), violin.astype(np.float32), bow.astype(np.float32)
 
 
-def sine_audio(duration: float, sr: int, freq: float = 440.0, clicks: tuple[float, ...] = (), amp: float = 0.1) -> np.ndarray:
+def sine_audio(duration: float, sr: int, freq: float = 440.0, clicks: tuple[float, ...] = (),
+               amp: float = 0.1) -> np.ndarray:
     n = int(round(duration * sr))
     y = amp * np.sin(2 * np.pi * freq * np.arange(n) / sr)
     for c in clicks:

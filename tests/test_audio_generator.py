@@ -440,7 +440,8 @@ def test_pitch_candidates_start_neutral_round_trip_and_reach_the_fingertips(tmp_
     xn = model.normalize_input(x)
     with torch.no_grad():
         coords = model.string_coordinates(xn)
-        h = model.input_proj(torch.cat([xn.flatten(2), model.velocity_normalizer.normalize(first_differences(xn, mask)).flatten(2),
+        h = model.input_proj(torch.cat([xn.flatten(2),
+                                        model.velocity_normalizer.normalize(first_differences(xn, mask)).flatten(2),
                                         model.string_normalizer.normalize(coords).flatten(2)], -1))
         plain = model.head(model.transformer(h, key_padding_mask=~mask)).view(*x.shape[:2], 3, P)
         torch.testing.assert_close(model(xn, mask), plain)

@@ -42,7 +42,8 @@ def test_a_rigid_skeleton_reads_zero_and_a_stretching_bone_its_own_std():
     J = sk.JOINT_INDEX
     elbow, wrist = J["r_elbow"], J["r_wrist"]
     below = [i for i in range(sk.J) if i == wrist or sk.JOINTS[i].startswith("r_") and "hand" not in sk.JOINTS[i]
-             and sk.JOINTS[i] not in ("r_hip", "r_knee", "r_ankle", "r_heel", "r_toe", "r_clavicle", "r_shoulder", "r_elbow")]  # fmt: skip
+             and sk.JOINTS[i] not in ("r_hip", "r_knee", "r_ankle", "r_heel", "r_toe", "r_clavicle", "r_shoulder",
+                                      "r_elbow")]  # fmt: skip
     s = 0.004 * np.sin(np.linspace(0, 6 * np.pi, 40))
     y = x.copy()
     d = (x[:, wrist] - x[:, elbow]) / np.linalg.norm(x[:, wrist] - x[:, elbow], axis=-1, keepdims=True)

@@ -45,7 +45,8 @@ def test_entry_matches_direct_computation_and_round_trips(prepared):
     a, t = _arrays(man, name)
     take = Take.load(root / "data" / name)
     np.testing.assert_allclose(a["motion"], take.model_tensor(), atol=1e-6)
-    np.testing.assert_array_equal(a["mel"], mel_spectrogram(take.audio, take.sample_rate, 60, target_sr=24000, n_frames=240))
+    np.testing.assert_array_equal(a["mel"],
+                                  mel_spectrogram(take.audio, take.sample_rate, 60, target_sr=24000, n_frames=240))
     np.testing.assert_array_equal(a["midi"], midi_rolls(take.midi, 240, 60))
     assert a["valid"].all() and a["motion"].shape == (240, 77, 3) and a["midi"].shape == (240, 3, 48)
     # world -> violin-local -> world is exact
@@ -352,7 +353,8 @@ def test_parallel_equals_serial_and_cli(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["--help"])
     assert e.value.code == 0 and "--data-dir" in capsys.readouterr().out
-    rc = main(["--data-dir", str(tmp_path / "data"), "--cache-dir", str(tmp_path / "c2"), "--workers", "2", "--no-progress"])
+    rc = main(["--data-dir", str(tmp_path / "data"), "--cache-dir", str(tmp_path / "c2"), "--workers", "2",
+               "--no-progress"])
     assert rc == 0 and "3 takes" in capsys.readouterr().out
     m2 = C.load_manifest(tmp_path / "data", tmp_path / "c2")
     m1 = _prep(tmp_path / "data", tmp_path / "c1")

@@ -25,6 +25,7 @@ def test_console_script_answers_help(script):
 
 
 def test_module_entry_points_answer_help():
-    for mod in ("violin_lightning.commands.demo", "violin_lightning.commands.ablate", "violin_lightning.commands.gpu_check"):
+    for mod in ("violin_lightning.commands.demo", "violin_lightning.commands.ablate",
+                "violin_lightning.commands.gpu_check"):
         out = subprocess.run([sys.executable, "-m", mod, "--help"], capture_output=True, text=True, timeout=120)
         assert out.returncode == 0 and "usage" in out.stdout.lower(), (mod, out.stderr[-2000:])

@@ -20,9 +20,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_pin_paths_makes_every_path_absolute_and_adds_the_root(tmp_path):
-    got = pin_paths(["experiment=smoke", "paths.runs_dir=runs", "ckpt_path=runs/m/phase1-end.ckpt", "model.lambda_ard=0,1.0",
-                     "paths.data_dir=/data/x", "ckpt=mean", "model.a_checkpoint=null", "seed=3"], cwd=tmp_path)  # fmt: skip
-    assert got == ["experiment=smoke", f"paths.runs_dir={tmp_path}/runs", f"ckpt_path={tmp_path}/runs/m/phase1-end.ckpt",
+    got = pin_paths(["experiment=smoke", "paths.runs_dir=runs", "ckpt_path=runs/m/phase1-end.ckpt",
+                     "model.lambda_ard=0,1.0",
+                     "paths.data_dir=/data/x", "ckpt=mean", "model.a_checkpoint=null", "seed=3"],
+                     cwd=tmp_path)  # fmt: skip
+    assert got == ["experiment=smoke", f"paths.runs_dir={tmp_path}/runs",
+                   f"ckpt_path={tmp_path}/runs/m/phase1-end.ckpt",
                    "model.lambda_ard=0,1.0", "paths.data_dir=/data/x", "ckpt=mean", "model.a_checkpoint=null", "seed=3",
                    f"paths.root_dir={tmp_path}"]  # fmt: skip
     assert pin_paths(["paths.root_dir=work"], cwd=tmp_path) == [f"paths.root_dir={tmp_path}/work"]
@@ -43,7 +46,8 @@ def test_the_launcher_configs_compose_with_the_cluster_keys():
 
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train_m", overrides=["experiment=smoke", "hydra/launcher=submitit_slurm", "hydra.launcher.gpus_per_node=8",
+        cfg = compose("train_m",
+                      overrides=["experiment=smoke", "hydra/launcher=submitit_slurm", "hydra.launcher.gpus_per_node=8",
                                             "hydra.launcher.partition=gpu"], return_hydra_config=True)  # fmt: skip
     lc = cfg.hydra.launcher
     assert lc._target_ == "hydra_plugins.violin_lightning_launcher.submitit.SlurmLauncher"
@@ -56,8 +60,10 @@ def _ablate(root: Path, *more: str) -> tuple[Path, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS")}
     # This checkout's package in every process (the console scripts, the submitit jobs), whatever is installed.
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
-    out = subprocess.run([sys.executable, "-m", "violin_lightning.commands.ablate", "experiment=smoke", f"paths.root_dir={root}",
-                          "--no-guided", *more], cwd=ROOT, capture_output=True, text=True, env=env, timeout=1500)  # fmt: skip
+    out = subprocess.run([sys.executable, "-m", "violin_lightning.commands.ablate", "experiment=smoke",
+                          f"paths.root_dir={root}",
+                          "--no-guided", *more], cwd=ROOT, capture_output=True, text=True, env=env,
+                          timeout=1500)  # fmt: skip
     log = out.stdout + out.stderr
     assert out.returncode == 0, log[-3000:]
     return Path(re.search(r"^ablation: (.+)$", out.stdout, re.M).group(1)), log
@@ -77,7 +83,8 @@ def test_make_ablate_through_submitit_local_gives_the_plain_runs_table(tmp_path)
     assert len(list((sub / "evaluate").glob(".submitit/[0-9]*"))) == 1  # and so was the evaluation
     rows_p, prot_p = read_table(plain / "table.csv")
     rows_s, prot_s = read_table(sub / "table.csv")
-    assert [r["method"] for r in rows_p] == ["M (λ_ARD=0)", "M (λ_ARD=1.0)", "Mean pose", "Other take (GT)", "Ground truth"]
+    assert [r["method"] for r in rows_p] == ["M (λ_ARD=0)", "M (λ_ARD=1.0)", "Mean pose", "Other take (GT)",
+                                             "Ground truth"]
     assert rows_p[0]["Jerk"] != rows_p[1]["Jerk"]  # two arms, two models
 
     def scores(rows):  # every column but the wall time per window
@@ -112,7 +119,8 @@ def test_the_paper_evaluates_with_ddpm_over_all_1000_steps_and_its_protocol_says
     assert d.respace(ev.steps)["timesteps"].tolist() == list(range(1000))
     prot = sampler_protocol(ev.sampler, ev.steps, ev.eta, m.model.timesteps)
     assert prot == {"sampler": "DDPM-1000", "steps": 1000}
-    text = format_table([{"method": "M", "L1": 0.1}], ["method", "L1"], prot | {"seeds": [0], "n_windows": 1, "ard_model": "a"})
+    text = format_table([{"method": "M", "L1": 0.1}], ["method", "L1"],
+                        prot | {"seeds": [0], "n_windows": 1, "ard_model": "a"})
     assert "- sampler: DDPM-1000\n- steps: 1000\n" in text
     # DDPM with fewer steps than M's timesteps is respaced, and says so; DDIM states its steps and eta.
     assert sampler_protocol("ddpm", 250, 0.0, 1000) == {"sampler": "DDPM-250 (respaced from 1000)", "steps": 250}

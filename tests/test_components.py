@@ -313,7 +313,8 @@ def test_byte_dropout_drops_at_its_quantised_rate_and_keeps_the_expectation():
     with pytest.raises(ValueError, match="dropout kind"):
         make_dropout(0.1, "fast")
     a = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.1, attn_window=2)
-    b = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.1, attn_window=2, attention="banded", dropout_kind="bytes")
+    b = SkipTransformer(16, 2, 32, n_enc=2, n_dec=1, dropout=0.1, attn_window=2, attention="banded",
+                        dropout_kind="bytes")
     assert list(a.state_dict()) == list(b.state_dict())
     b.load_state_dict(a.state_dict())
     h = torch.randn(2, 12, 16)

@@ -146,7 +146,8 @@ def test_one_process_draws_the_windows_it_drew_before_the_global_batch(data):
     want = [(2, 42), (4, 170), (1, 58), (1, 110), (8, 162), (8, 57), (6, 69)]
     assert [ds.locate(g) for g in (0, 1, 2, 3, 5, 13, 50)] == want
     b = next(iter(_dm(data).train_dataloader()))
-    assert (b["take"].tolist(), b["start"].tolist(), b["index"].tolist()) == ([2, 4, 1, 1], [42, 170, 58, 110], [0, 1, 2, 3])
+    assert (b["take"].tolist(), b["start"].tolist(), b["index"].tolist()) == ([2, 4, 1, 1], [42, 170, 58, 110],
+            [0, 1, 2, 3])
 
 
 def _takes_of(loader, n):

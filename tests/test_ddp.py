@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 import torch.distributed as dist
@@ -53,7 +54,8 @@ def test_one_process_draws_the_noise_it_drew_before_the_rekeying():
     q_sample = m.diffusion.q_sample
 
     def record(x0, t, noise):
-        seen.append((int(m.global_step), t.tolist(), [round(float(v), 6) for v in noise[:, 0, 0, 0]], float(noise.sum())))
+        seen.append((int(m.global_step), t.tolist(), [round(float(v), 6) for v in noise[:, 0, 0, 0]],
+                     float(noise.sum())))
         return q_sample(x0, t, noise)
 
     m.diffusion.q_sample = record
@@ -82,7 +84,8 @@ def dm(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("ddp_dm")
     make_dataset(root / "data", n_performers=2, n_pieces=4, n_frames=300)
-    d = ViolinDataModule(str(root / "data"), window=64, hop=64, batch_size=8, train_windows_per_epoch=64, eval_batch_size=3)
+    d = ViolinDataModule(str(root / "data"), window=64, hop=64, batch_size=8, train_windows_per_epoch=64,
+                         eval_batch_size=3)
     d.prepare_data()
     d.setup("fit")
     return d
@@ -111,7 +114,8 @@ def test_ranks_and_micro_batches_share_out_one_global_batch(dm, world, accumulat
                 assert dm.local_batch_size == 8 // (world * accumulate)
                 shares[r] = _loader_indices(dm, 2 * accumulate)  # two global batches
             for b in range(2):
-                got = sorted(g for r in range(world) for mb in shares[r][b * accumulate : (b + 1) * accumulate] for g in mb)
+                got = sorted(g for r in range(world) for mb in shares[r][b * accumulate : (b + 1) * accumulate]
+                             for g in mb)
                 assert got == whole[step + b]
     finally:
         dm.trainer = None
@@ -182,7 +186,8 @@ def test_val_loader_shards_the_split(dm):
 def test_an_eval_split_with_fewer_batches_than_ranks_is_refused(dm):
     try:
         dm.trainer = _fake_trainer(5, 0)  # 10 validation windows in 4 batches of 3
-        with pytest.raises(InputError, match=r"val split has 10 windows, 4 batch\(es\) of data.eval_batch_size=3, fewer "
+        with pytest.raises(InputError,
+                           match=r"val split has 10 windows, 4 batch\(es\) of data.eval_batch_size=3, fewer "
                                              r"than the 5 ranks .* at most 2"):
             dm.val_dataloader()
         dm.trainer = _fake_trainer(4, 3)
@@ -219,7 +224,8 @@ def test_evaluate_shards_its_first_n_windows_over_the_ranks(dm):
         assert not set(flat[0]) & set(flat[1]) and sorted(flat[0] + flat[1]) == list(range(n or 10))
         for tr in (None, _fake_trainer(1, 0)):
             _, _, ds, n_win, loader = _test_data(_eval_cfg(dm, n), {}, tr)
-            assert n_win == (n or 10) == len(loader.sampler) and [i for b in _shards(loader) for i in b] == list(range(n_win))
+            assert n_win == (n or 10) == len(loader.sampler)
+            assert [i for b in _shards(loader) for i in b] == list(range(n_win))
 
 
 def test_evaluate_refuses_fewer_batches_than_ranks_naming_n_windows(dm):
@@ -386,6 +392,22 @@ def test_global_batch_draws_are_the_generator_alone_for_one_process():
 # ------------------------------------------------------------------------- 2 gloo processes (slow)
 
 
+def _measure_resolution(key: str) -> float:
+    """What a measure of positions' differences may differ by when the positions agree only to float32: the
+    resolution of a coordinate of up to 2 m (2 m x float32's eps) through the measure, in its unit. Foot speed
+    (mm/s) is 1000 x fps x a difference of two positions; bone-length std (mm) is 1000 x a difference of two.
+    Every other measure: 1e-7 (its relative tolerance does the rest)."""
+    import yaml
+
+    res_m = 2.0 * float(np.finfo(np.float32).eps)
+    fps = float(yaml.safe_load((Path(__file__).parents[1] / "conf/experiment/smoke.yaml").read_text())["data"]["fps"])
+    if "foot_speed" in key:
+        return 1000.0 * fps * 2 * res_m
+    if "bone_std" in key:
+        return 1000.0 * 2 * res_m
+    return 1e-7
+
+
 def _train(task: str, devices: int, root: Path, out: Path, overrides: list[str]) -> None:
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     env.pop("MASTER_PORT", None)
@@ -432,11 +454,12 @@ def _compare(one: Path, two: Path, lr: float, steps: int = 20) -> None:
     assert len(whole) == steps and [sorted(r0 + r1) for r0, r1 in zip(*ranks, strict=True)] == whole
     # sharded validation: every window exactly once, the same metrics
     val = [json.loads((two / f"val_index_rank{r}.json").read_text()) for r in range(2)]
-    assert not set(val[0]) & set(val[1]) and sorted(val[0] + val[1]) == json.loads((one / "val_index_rank0.json").read_text())
+    assert not set(val[0]) & set(val[1])
+    assert sorted(val[0] + val[1]) == json.loads((one / "val_index_rank0.json").read_text())
     m1, m2 = json.loads((one / "metrics.json").read_text()), json.loads((two / "metrics.json").read_text())
     assert m1.keys() == m2.keys() and len(m1) >= 5
     for k in m1:
-        assert m2[k] == pytest.approx(m1[k], rel=1e-5, abs=1e-7), k
+        assert m2[k] == pytest.approx(m1[k], rel=1e-5, abs=_measure_resolution(k)), k
 
 
 def _gloo() -> None:
@@ -483,8 +506,10 @@ def _violin_evaluate(root: Path, out: str, *more: str) -> subprocess.CompletedPr
     a = root / "runs" / "a" / "latest.ckpt"
     cmd = [str(Path(sys.executable).parent / "violin-evaluate"), "experiment=smoke", f"paths.root_dir={root}",
            f"paths.output_dir={root}/{out}", f"hydra.run.dir={root}/{out}", f"ckpt={root}/arms.yaml", f"a_ckpt={a}",
-           f"judge_a_ckpt={a}", "seeds=[0,1]", "steps=4", "n_windows=11", "+data.eval_batch_size=3", f"out={root}/{out}/table",
-           "+callbacks.record._target_=tests.ddp_worker.RecordTestWindows", f"+callbacks.record.out={root}/{out}", *more]  # fmt: skip
+           f"judge_a_ckpt={a}", "seeds=[0,1]", "steps=4", "n_windows=11", "+data.eval_batch_size=3",
+           f"out={root}/{out}/table",
+           "+callbacks.record._target_=tests.ddp_worker.RecordTestWindows", f"+callbacks.record.out={root}/{out}",
+           *more]  # fmt: skip
     res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr[-4000:]
     return res
@@ -526,7 +551,8 @@ def test_violin_evaluate_on_two_processes_equals_one(tmp_path):
         train(compose_config(f"train_{task}", tmp_path, [f"paths.output_dir={tmp_path}/run_{task}"]))
     m = tmp_path / "runs" / "m" / "latest.ckpt"
     (tmp_path / "arms.yaml").write_text(
-        f'"M": {m}\n"M guided (MIDI), planted": {{ckpt: {m}, guide: {{source: midi, mode: constrain}}, skeleton: planted}}\n'
+        f'"M": {m}\n"M guided (MIDI), planted": '
+        f'{{ckpt: {m}, guide: {{source: midi, mode: constrain}}, skeleton: planted}}\n'
         f'"M snap (T)": {{ckpt: {m}, guide: {{source: t, mode: snap}}}}\n'
         '"Mean pose snapped (MIDI)": {ckpt: mean, guide: {source: midi, mode: snap}}\n'
     )
@@ -575,7 +601,8 @@ def _recorded_draws(accumulate: int) -> list[tuple[int, list[int], list[float]]]
 
     m.diffusion.q_sample = record
     m.validation_step = lambda *a, **k: None
-    trainer(max_steps=1, limit_val_batches=0, accumulate_grad_batches=accumulate).fit(m, datamodule=_IndexedToy(4 // accumulate))
+    trainer(max_steps=1, limit_val_batches=0, accumulate_grad_batches=accumulate).fit(m,
+            datamodule=_IndexedToy(4 // accumulate))
     return seen
 
 

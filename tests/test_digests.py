@@ -45,8 +45,10 @@ def test_the_table_digest_leaves_out_the_timing_and_nothing_else():
 def test_write_digests_covers_every_checkpoint_and_the_table(tmp_path):
     runs = tmp_path / "runs"
     sweep = runs / "m" / "ablate" / "2026"
-    for p in (runs / "a" / "latest.ckpt", runs / "a" / "judge.ckpt", runs / "t" / "latest.ckpt", runs / "m" / "phase1-end.ckpt",
-              sweep / "lambda_ard_0" / "checkpoints" / "last.ckpt", sweep / "lambda_ard_1.0" / "checkpoints" / "last.ckpt"):  # fmt: skip
+    for p in (runs / "a" / "latest.ckpt", runs / "a" / "judge.ckpt", runs / "t" / "latest.ckpt",
+              runs / "m" / "phase1-end.ckpt",
+              sweep / "lambda_ard_0" / "checkpoints" / "last.ckpt",
+              sweep / "lambda_ard_1.0" / "checkpoints" / "last.ckpt"):  # fmt: skip
         p.parent.mkdir(parents=True, exist_ok=True)
         _ckpt(p, torch.full((2,), float(len(str(p)))), str(p))
     (sweep / "table.md").write_text(TABLE)

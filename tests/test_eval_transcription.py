@@ -53,7 +53,8 @@ def test_the_scores_are_the_f1s_computed_by_hand():
     Onset F1 (pitch-agnostic, unique onsets): the read onsets 0.00, 0.53, 1.00, 1.58, 2.50 against 0.0,
     0.5, 1.0, 1.5: three within 50 ms, P = 3/5, R = 3/4, F1 = 2/3."""
     ref = np.array([[0.0, 0.4, 69, 80], [0.5, 0.9, 71, 80], [1.0, 1.4, 72, 80], [1.5, 1.9, 74, 80]])
-    est = np.array([[0.0, 0.3, 69, 80], [0.53, 0.9, 71, 80], [1.0, 1.2, 73, 80], [1.58, 1.9, 74, 80], [2.5, 2.8, 60, 80]])
+    est = np.array([[0.0, 0.3, 69, 80], [0.53, 0.9, 71, 80], [1.0, 1.2, 73, 80], [1.58, 1.9, 74, 80],
+                    [2.5, 2.8, 60, 80]])
     got = et.score_notes(ref, est)
     assert got["note_f1"] == pytest.approx(4 / 9) and got["onset_f1"] == pytest.approx(2 / 3)
     offsets_ignored = est.copy()
@@ -63,10 +64,12 @@ def test_the_scores_are_the_f1s_computed_by_hand():
 
 def _cfg(tmp_path, smoke_dataset, t_ckpt, *extra):
     return compose_config("eval_transcription", tmp_path, [f"paths.data_dir={smoke_dataset}", f"t_ckpt={t_ckpt}",
-                                                           f"out={tmp_path}/table", "progress=false", *extra])  # fmt: skip
+                                                           f"out={tmp_path}/table", "progress=false",
+                                                           *extra])  # fmt: skip
 
 
-def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take(smoke_dataset, t_ckpt, m_ckpt, tmp_path,
+def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take(smoke_dataset, t_ckpt, m_ckpt,
+        tmp_path,
                                                                                  monkeypatch, capsys):  # fmt: skip
     from violin_lightning.data.features import notes_array
     from violin_lightning.data.guide import guide_from_notes
@@ -97,7 +100,9 @@ def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take
     assert row["T"] == pytest.approx(note_f1(ref, np.array([[0.0, n_frames / 30, 69, 100]])))
     tracked = track_notes(take.audio, take.sample_rate, 30.0)
     tracked = tracked[tracked[:, 0] < n_frames / 30]
-    assert row["tracker"] == pytest.approx(note_f1(ref, tracked)) and row["tracker onset"] == pytest.approx(onset_f1(ref, tracked))
+    assert row["tracker"] == pytest.approx(note_f1(ref,
+                                                   tracked)) and row["tracker onset"] == pytest.approx(onset_f1(ref,
+                                                           tracked))
     tidy = guide_from_notes(tracked, n_frames, 30.0, tidy=True).notes
     assert row["tracker tidied"] == pytest.approx(note_f1(ref, tidy))
     for k in ("motion note F1", "string acc", "L1", "Jerk ×GT"):
@@ -111,7 +116,8 @@ def test_the_table_skips_fluidsynth_and_basic_pitch_cleanly_and_scores_each_take
 
 @pytest.mark.skipif(not HAVE_FLUIDSYNTH, reason="needs the fluidsynth command and a soundfont")
 def test_the_fluidsynth_rows_on_every_soundfont_and_the_room_on_the_base_one(smoke_dataset, t_ckpt, tmp_path):
-    cfg = _cfg(tmp_path, smoke_dataset, t_ckpt, "motion=false", "takes=1", "sources=[t]", "rooms=[1.5]", "room_distances=[distant]",
+    cfg = _cfg(tmp_path, smoke_dataset, t_ckpt, "motion=false", "takes=1", "sources=[t]", "rooms=[1.5]",
+               "room_distances=[distant]",
                "noise_snr_db=[]", "accompaniment_snr_db=[]", "held_out_draws=0")  # fmt: skip
     r = et.evaluate_transcription(cfg)
     fonts = et.find_soundfonts()
@@ -132,13 +138,15 @@ def test_the_degraded_renderings_keep_the_violin_and_change_the_sound(smoke_data
     fs = render.audio(et.Condition("fs", "fluidsynth", base))
     rms = float(np.sqrt(np.mean(fs.astype(np.float64) ** 2)))
     assert len(fs) == len(take.audio) and rms > 1e-3
-    for c in (et.Condition("room", "room", base, 1.5, {"distance": "distant"}), et.Condition("noise", "noise", base, 10.0, {"kind": "pink"}),
+    for c in (et.Condition("room", "room", base, 1.5, {"distance": "distant"}),
+              et.Condition("noise", "noise", base, 10.0, {"kind": "pink"}),
               et.Condition("acc", "accompaniment", base, 0.0, {"timbre": "piano"})):  # fmt: skip
         y = render.audio(c)
         diff = float(np.sqrt(np.mean((y.astype(np.float64) - fs) ** 2)))
         assert len(y) == len(fs) and diff > 0.1 * rms, c.name
     noisy = render.audio(et.Condition("noise", "noise", base, 10.0, {"kind": "pink"})).astype(np.float64)
-    assert 10 * np.log10(np.mean(fs.astype(np.float64) ** 2) / np.mean((noisy - fs) ** 2)) == pytest.approx(10.0, abs=0.1)
+    assert 10 * np.log10(np.mean(fs.astype(np.float64) ** 2) / np.mean((noisy - fs) ** 2)) == pytest.approx(10.0,
+            abs=0.1)
 
 
 @pytest.mark.skipif(not et.basic_pitch_available(), reason="needs basic-pitch and onnxruntime")

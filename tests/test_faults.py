@@ -150,13 +150,16 @@ def test_sigterm_writes_last_ckpt_at_the_step_and_the_resume_is_exact(reference,
     from violin_lightning.commands.train import train
 
     root = reference
-    code, err = _job_exit(_cfg(root, "term", "+callbacks.kill._target_=tests.test_faults.SignalAt", "+callbacks.kill.step=2"),
+    code, err = _job_exit(_cfg(root, "term", "+callbacks.kill._target_=tests.test_faults.SignalAt",
+                               "+callbacks.kill.step=2"),
                           capsys)  # fmt: skip
     last = _ckpt_dir(root, "term") / "last.ckpt"
     assert code == faults.EXIT_SIGTERM == 143
-    assert err[-1] == f"violin-train-m: error: stopped by SIGTERM after step 3; wrote {last}: resume with ckpt_path={last}"
+    assert err[-1] == (f"violin-train-m: error: stopped by SIGTERM after step 3; wrote {last}: "
+                       f"resume with ckpt_path={last}")
     assert torch.load(last, weights_only=True)["global_step"] == 3
-    assert sorted(p.name for p in _ckpt_dir(root, "term").iterdir()) == ["last.ckpt", "phase1-end.ckpt", "step0000002.ckpt"]
+    assert sorted(p.name for p in _ckpt_dir(root, "term").iterdir()) == ["last.ckpt", "phase1-end.ckpt",
+            "step0000002.ckpt"]
     train(_cfg(root, "term", f"ckpt_path={last}"))
     assert_same_state(last, _ckpt_dir(root, "full") / "last.ckpt")
 
@@ -202,7 +205,8 @@ def test_sigterm_during_validation_stops_at_once_and_loses_nothing_here(referenc
                                "+callbacks.kill.step=4"), capsys)  # fmt: skip
     last = _ckpt_dir(root, "term_val") / "last.ckpt"
     assert code == 143
-    assert err[-1] == (f"violin-train-m: error: stopped by SIGTERM after step 4, during validation; the newest checkpoint "
+    assert err[-1] == (f"violin-train-m: error: stopped by SIGTERM after step 4, during validation; "
+                       f"the newest checkpoint "
                        f"is {last} (nothing is lost): resume with ckpt_path={last}")  # fmt: skip
     assert torch.load(last, weights_only=True)["global_step"] == 4
     train(_cfg(root, "term_val", f"ckpt_path={last}"))
@@ -224,8 +228,10 @@ def test_sigterm_from_outside_stops_the_command_and_the_resume_is_exact(referenc
     assert 2 <= step < STEPS
     line = [ln for ln in err.splitlines() if ln.strip()][-1]
     # The signal lands in a training step, or in the validation that follows step 2's checkpoint.
-    assert line in (f"violin-train-m: error: stopped by SIGTERM after step {step}; wrote {last}: resume with ckpt_path={last}",
-                    f"violin-train-m: error: stopped by SIGTERM after step {step}, during validation; the newest checkpoint "
+    assert line in (f"violin-train-m: error: stopped by SIGTERM after step {step}; wrote {last}: resume "
+                    f"with ckpt_path={last}",
+                    f"violin-train-m: error: stopped by SIGTERM after step {step}, during validation; "
+                    f"the newest checkpoint "
                     f"is {last} (nothing is lost): resume with ckpt_path={last}"), line  # fmt: skip
     resumed = _script(_train_cmd(root, "cli_term", f"ckpt_path={last}"))
     assert resumed.wait(timeout=300) == 0, resumed.stderr.read()[-2000:]
@@ -237,7 +243,8 @@ def test_generate_removes_its_partial_folder_on_sigterm(m_ckpt, tmp_path):
     neither the folder nor its .partial sibling is left."""
     audio = write_audio(tmp_path / "long.wav", 60.0, stereo=False)
     out = tmp_path / "gen"
-    proc = _script([str(BIN / "violin-generate"), f"audio={audio}", f"ckpt={m_ckpt}", f"out={out}", "guide=none", "video=false",
+    proc = _script([str(BIN / "violin-generate"), f"audio={audio}", f"ckpt={m_ckpt}", f"out={out}", "guide=none",
+                    "video=false",
                     "steps=40", f"hydra.run.dir={tmp_path}/run"])  # fmt: skip
     t0 = time.monotonic()
     while not any(p.name.startswith(".gen.partial-") for p in tmp_path.iterdir()):
@@ -248,7 +255,8 @@ def test_generate_removes_its_partial_folder_on_sigterm(m_ckpt, tmp_path):
     err = proc.communicate(timeout=60)[1]
     errors = [ln for ln in err.splitlines() if "error:" in ln]
     assert proc.returncode == 143, err[-2000:]
-    assert errors == [f"violin-generate: error: stopped by SIGTERM; {out} was not written (its partial folder was removed)"]
+    assert errors == [f"violin-generate: error: stopped by SIGTERM; {out} was not written (its "
+                      f"partial folder was removed)"]
     assert err.strip().splitlines()[-1] == errors[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.wav", "run"]
 
@@ -272,14 +280,16 @@ def test_evaluate_removes_its_partial_tables_on_sigterm(m_ckpt, a_ckpt, smoke_da
     tables = tmp_path / "tables"
     tables.mkdir()
     (tables / "notes.txt").write_text("kept")
-    cfg = compose_config("evaluate", tmp_path, [f"ckpt={m_ckpt}", f"a_ckpt={a_ckpt}", "data.window=24", "data.n_mels=16",
+    cfg = compose_config("evaluate", tmp_path,
+                         [f"ckpt={m_ckpt}", f"a_ckpt={a_ckpt}", "data.window=24", "data.n_mels=16",
                                                 f"paths.data_dir={smoke_dataset}", "n_windows=2", "steps=2",
                                                 f"out={tables}/table"])  # fmt: skip
     with pytest.raises(SystemExit) as info:
         evaluate._hydra_main(cfg)
     err = [ln for ln in capsys.readouterr().err.splitlines() if "error:" in ln]
     assert info.value.code == 143 and len(calls) == 1
-    assert err == [f"violin-evaluate: error: stopped by SIGTERM; no table was kept at {tables}/table (3 partial files removed)"]
+    assert err == [f"violin-evaluate: error: stopped by SIGTERM; no table was kept at {tables}/table (3 "
+                   f"partial files removed)"]
     assert sorted(p.name for p in tables.iterdir()) == ["notes.txt"]
 
 
@@ -327,9 +337,12 @@ def test_nan_loss_stops_naming_the_step_the_term_and_the_takes(reference, monkey
     code, err = _job_exit(cfg, capsys)
     ckdir = _ckpt_dir(root, "nan")
     assert code == faults.EXIT_FAULT and len(poison.takes) == 4
-    assert err[-1] == (f"violin-train-m: error: non-finite loss at step 3: loss_pose = nan (term: loss_pose); the batch's "
-                       f"takes: {', '.join(poison.takes)}; the run stopped before the optimizer step; the newest checkpoint, "
-                       f"of an earlier step, is {ckdir / 'last.ckpt'}; callbacks.nonfinite.action=skip skips such steps "
+    assert err[-1] == (f"violin-train-m: error: non-finite loss at step 3: loss_pose = nan (term: "
+                       f"loss_pose); the batch's "
+                       f"takes: {', '.join(poison.takes)}; the run stopped before the optimizer step; "
+                       f"the newest checkpoint, "
+                       f"of an earlier step, is {ckdir / 'last.ckpt'}; "
+                       f"callbacks.nonfinite.action=skip skips such steps "
                        "instead")  # fmt: skip
     last = checkpoints.read_checkpoint(ckdir / "last.ckpt")
     assert last["global_step"] == 2
@@ -392,7 +405,8 @@ def test_enospc_while_writing_last_ckpt_keeps_the_previous_one(reference, monkey
     assert list(wrote.values())[0] > 1000  # a partial file was written, and then thrown away
     assert checkpoints.read_checkpoint(last)["global_step"] == 2
     assert checkpoints.read_checkpoint(ckdir / "step0000004.ckpt")["global_step"] == 4
-    assert sorted(p.name for p in ckdir.iterdir()) == ["last.ckpt", "phase1-end.ckpt", "step0000002.ckpt", "step0000004.ckpt"]
+    assert sorted(p.name for p in ckdir.iterdir()) == ["last.ckpt", "phase1-end.ckpt", "step0000002.ckpt",
+                                                       "step0000004.ckpt"]
 
 
 # ------------------------------------------------------------------------------ a corrupt checkpoint
@@ -412,7 +426,8 @@ def test_a_corrupt_last_ckpt_is_refused_and_the_previous_one_offered(reference, 
         validate.check_train(cli.compose_command_line("train_m", args))
     msg = str(info.value)
     assert msg.startswith(f"ckpt_path {last} could not be read as a PyTorch checkpoint (")
-    assert msg.endswith(f"; the newest readable checkpoint beside it is {newest} (step 6): resume with ckpt_path={newest}")
+    assert msg.endswith(f"; the newest readable checkpoint beside it is {newest} (step 6): resume "
+                        f"with ckpt_path={newest}")
     with pytest.raises(SystemExit) as code:  # the console script's line
         cli.hydra_command("violin-train-m", "train_m", validate.check_train, lambda: None, argv=args)
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
@@ -424,7 +439,8 @@ def test_a_corrupt_last_ckpt_is_refused_and_the_previous_one_offered(reference, 
 def test_a_corrupt_checkpoint_alone_says_there_is_no_other(tmp_path):
     bad = tmp_path / "last.ckpt"
     bad.write_bytes(b"PK\x03\x04 truncated")
-    with pytest.raises(CheckpointError, match=r"last\.ckpt could not be read .*; no other readable checkpoint is beside it$"):
+    with pytest.raises(CheckpointError,
+                       match=r"last\.ckpt could not be read .*; no other readable checkpoint is beside it$"):
         checkpoints.read_resume_checkpoint(bad)
 
 

@@ -187,7 +187,8 @@ def test_guide_rows_stay_on_the_guide_through_the_cross_fade(mode):
     inside = np.ones(n, bool)
     for a, b in lf.blends:
         inside[a:b] = False
-    np.testing.assert_allclose(lf.x[inside, 5, 0], g(f[inside].astype(np.float64)) + 0.001 * np.asarray(lf.starts)[k[inside]], atol=1e-6)
+    np.testing.assert_allclose(lf.x[inside, 5, 0],
+                               g(f[inside].astype(np.float64)) + 0.001 * np.asarray(lf.starts)[k[inside]], atol=1e-6)
 
 
 def test_raised_cosine_is_a_partition_of_unity():
@@ -234,7 +235,8 @@ def test_chained_sampler_ties_windows_and_constraint_holds(m_ckpt):
     cm = torch.zeros(B, WINDOW, 1, 1, dtype=torch.bool)
     cm[0, :ov] = True
     cv = torch.full((B, WINDOW, sk.N_ROWS, 3), 0.123)
-    x0, free = model.sample(mel, torch.zeros(B, dtype=torch.long), steps=5, mask=torch.ones(B, WINDOW, dtype=torch.bool),
+    x0, free = model.sample(mel, torch.zeros(B, dtype=torch.long), steps=5,
+                            mask=torch.ones(B, WINDOW, dtype=torch.bool),
                             constraint=(cm, cv), chain=ov, generator=torch.Generator().manual_seed(0),
                             return_free=True)  # fmt: skip
     torch.testing.assert_close(x0[1:, :ov], x0[:-1, WINDOW - ov :], rtol=0, atol=1e-6)
@@ -250,7 +252,8 @@ def test_fused_chain_cross_fades_both_windows_estimates_of_each_overlap(m_ckpt):
     B, ov = 3, 8
     mel = torch.randn(B, WINDOW, N_MELS) - 6
     lead = torch.full((ov, sk.N_ROWS, 3), 0.05)
-    x0, free = model.sample(mel, torch.zeros(B, dtype=torch.long), steps=5, mask=torch.ones(B, WINDOW, dtype=torch.bool),
+    x0, free = model.sample(mel, torch.zeros(B, dtype=torch.long), steps=5,
+                            mask=torch.ones(B, WINDOW, dtype=torch.bool),
                             chain=ov, chain_join="fuse", chain_lead=lead, generator=torch.Generator().manual_seed(0),
                             return_free=True)  # fmt: skip
     w = torch.from_numpy(longform.raised_cosine(ov)).float().view(-1, 1, 1)
@@ -290,7 +293,8 @@ def test_generate_end_to_end_with_odd_path(m_ckpt, a_ckpt, tmp_path, mode, monke
     r = gen.generate(audio, m_ckpt, out, performer=1, steps=4, mode=mode, overlap=0.5, a_ckpt=a_ckpt, progress=False)
     F = 75
     assert r["n_frames"] == F and r["window"] == WINDOW
-    assert sorted(p.name for p in out.iterdir()) == ["motion.bvh", "motion.npz", "preview.png", "replay.mid", "replay.wav"]
+    assert sorted(p.name for p in out.iterdir()) == ["motion.bvh", "motion.npz", "preview.png", "replay.mid",
+                                                     "replay.wav"]
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]
     d = np.load(out / "motion.npz")
     assert d["x_local"].shape == (F, sk.N_ROWS, 3) and d["joints"].shape == (F, sk.J, 3)

@@ -32,12 +32,15 @@ def test_the_constraint_holds_the_guides_rows_exactly(m_ckpt):
     g = guide_from_notes(NOTES, WINDOW, FPS)
     guidance = Guidance(source="midi", fps=FPS)
     mask, value = guidance.constraint([g, None], torch.zeros(2, WINDOW, sk.N_ROWS, 3))
-    x = m.sample(torch.randn(2, WINDOW, N_MELS) - 6, torch.zeros(2, dtype=torch.long), steps=5, constraint=(mask, value),
+    x = m.sample(torch.randn(2, WINDOW, N_MELS) - 6, torch.zeros(2, dtype=torch.long), steps=5,
+                 constraint=(mask, value),
                  generator=window_generators(0, [0, 1]))  # fmt: skip
     rows = list(sk.FINGERTIPS_LEFT) + list(sk.BOW_POSE_ROWS)
-    torch.testing.assert_close(x[0, :, rows].double(), torch.from_numpy(g.targets("contact")[1][:, rows]), atol=2e-5, rtol=0)
+    torch.testing.assert_close(x[0, :, rows].double(), torch.from_numpy(g.targets("contact")[1][:, rows]), atol=2e-5,
+                               rtol=0)
     assert not mask[1].any()  # a window without a guide is free
-    free = m.sample(torch.randn(2, WINDOW, N_MELS) - 6, torch.zeros(2, dtype=torch.long), steps=5, generator=window_generators(0, [0, 1]))
+    free = m.sample(torch.randn(2, WINDOW, N_MELS) - 6, torch.zeros(2, dtype=torch.long), steps=5,
+                    generator=window_generators(0, [0, 1]))
     assert (free[0, :, rows] - x[0, :, rows]).abs().max() > 1e-3
 
 
@@ -45,7 +48,8 @@ def test_the_snap_lands_every_fingertip_and_carries_the_right_hand_with_the_bow(
     rng = np.random.default_rng(0)
     g = guide_from_notes(NOTES, WINDOW, FPS)
     x = g.targets("hands")[1] + 0.01 * rng.normal(size=(WINDOW, sk.N_ROWS, 3))  # near the plan, not on it
-    x[:, list(sk.BOW_POSE_ROWS)] = geometry.make_pose(geometry.rotation_z(0.05 * rng.normal(size=WINDOW)) @ g.bow_pose[:, :3], g.bow_pose[:, 3] + 0.01)
+    rot = geometry.rotation_z(0.05 * rng.normal(size=WINDOW)) @ g.bow_pose[:, :3]
+    x[:, list(sk.BOW_POSE_ROWS)] = geometry.make_pose(rot, g.bow_pose[:, 3] + 0.01)
     y = snap_to_guide(x, g)
     np.testing.assert_allclose(y[:, list(sk.FINGERTIPS_LEFT)], g.fingertips, atol=1e-12)
     np.testing.assert_allclose(y[:, list(sk.BOW_POSE_ROWS)], g.bow_pose, atol=1e-12)
@@ -56,7 +60,8 @@ def test_the_snap_lands_every_fingertip_and_carries_the_right_hand_with_the_bow(
     np.testing.assert_array_equal(y[:, body], x[:, body])  # the snap touches the hands and the bow only
     palm = sk.idx("l_palm_centre", "l_hand_back")
     d_before = np.linalg.norm(x[:, palm[0]] - x[:, palm[1]], axis=-1)
-    np.testing.assert_allclose(np.linalg.norm(y[:, palm[0]] - y[:, palm[1]], axis=-1), d_before, atol=1e-12)  # the palm is rigid
+    np.testing.assert_allclose(np.linalg.norm(y[:, palm[0]] - y[:, palm[1]], axis=-1), d_before,
+                               atol=1e-12)  # the palm is rigid
 
 
 def test_generation_reads_the_audio_never_the_true_midi(m_ckpt):
@@ -105,7 +110,8 @@ def test_generate_with_a_transcriber_writes_the_transcription(m_ckpt, tmp_path, 
         assert [n.pitch for n in midi.instruments[0].notes] == [69]
         assert any("guided by the transcription of T" in msg for msg in r["messages"])
         x = np.load(out / "motion.npz")["x_local"]
-        g = guide_from_notes(t.read_notes(longform.transcribe_long(t, np.zeros((len(x), N_MELS), np.float32), WINDOW)), len(x), FPS)
+        g = guide_from_notes(t.read_notes(longform.transcribe_long(t, np.zeros((len(x), N_MELS), np.float32), WINDOW)),
+                             len(x), FPS)
         np.testing.assert_allclose(x[:, list(sk.FINGERTIPS_LEFT)], g.fingertips, atol=2e-4)  # the guide's fingertips
 
 
@@ -113,7 +119,8 @@ def test_a_guide_of_the_wrong_length_is_refused(m_ckpt):
     m = checkpoints.load_m(m_ckpt)
     g = guide_from_notes(NOTES, 50, FPS)
     with pytest.raises(InputError, match="the guide has 50 frames but the audio has 60"):
-        longform.generate_long(m, np.zeros((60, N_MELS), np.float32), 0, WINDOW, longform.SamplerSettings(progress=False),
+        longform.generate_long(m, np.zeros((60, N_MELS), np.float32), 0, WINDOW,
+                               longform.SamplerSettings(progress=False),
                                targets=g.targets("contact"))  # fmt: skip
 
 
@@ -144,8 +151,10 @@ def test_an_m_trained_with_the_guide_as_input_uses_it(m_ckpt):
     from violin_lightning.models.motion.module import MotionDiffusionModule
 
     torch.manual_seed(0)
-    m = MotionDiffusionModule(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, n_performers=2, n_mels=N_MELS,
-                              fps=FPS, timesteps=20, compute_ard=False, guide_conditioning=True, guide_dropout=0.5)  # fmt: skip
+    m = MotionDiffusionModule(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, dropout=0.0, n_performers=2,
+                              n_mels=N_MELS,
+                              fps=FPS, timesteps=20, compute_ard=False, guide_conditioning=True,
+                              guide_dropout=0.5)  # fmt: skip
     m.set_stats({"motion_mean": np.zeros((77, 3), np.float32), "motion_std": np.ones((77, 3), np.float32),
                  "mel_mean": np.zeros(N_MELS, np.float32), "mel_std": np.ones(N_MELS, np.float32)})  # fmt: skip
     mel, perf = torch.randn(2, WINDOW, N_MELS), torch.zeros(2, dtype=torch.long)
@@ -168,7 +177,9 @@ def test_m_records_which_guide_it_was_trained_with():
     from violin_lightning.models.motion.module import GUIDE_REF_KEY, MotionDiffusionModule
 
     kw = dict(d_model=16, n_heads=2, d_ff=32, n_enc=1, n_dec=1, n_performers=2, n_mels=N_MELS, fps=FPS, timesteps=10)
-    for extra, expect in (({}, "none"), ({"guide_conditioning": True, "guide_jitter": 2}, "jittered by up to 2 frames, as a condition"),
+    for extra, expect in (({}, "none"),
+                          ({"guide_conditioning": True, "guide_jitter": 2},
+                           "jittered by up to 2 frames, as a condition"),
                           ({"loss_weights": {"contact": 0.1}}, "in the contact losses")):  # fmt: skip
         ckpt: dict = {"state_dict": {}}
         m = MotionDiffusionModule(**kw, **extra)

@@ -46,7 +46,8 @@ def test_guide_agrees_with_the_synthetic_violinists_plan(takes, slurs, least):
                 continue
             f = np.flatnonzero(inside)
             total += 1
-            same = (g.strings[f, 0] == fing.strings[e, 0]) & (g.semitone[f, 0] == fing.semitone[e, 0]) & (g.finger[f, 0] == fing.finger[e, 0])
+            same = ((g.strings[f, 0] == fing.strings[e, 0]) & (g.semitone[f, 0] == fing.semitone[e, 0])
+                    & (g.finger[f, 0] == fing.finger[e, 0]))
             agree += bool(same.all())
             planned = ins.stop_point(int(fing.strings[e, 0]), float(fing.semitone[e, 0]))
             along = np.abs((g.stop[f, 0] - planned) @ ins.string_directions()[int(fing.strings[e, 0])])
@@ -110,7 +111,8 @@ def test_tidying_holds_a_flickering_double_stop_voice_and_drops_a_third_voice():
     assert HELD_GAP_S < 0.3 < 2 * HELD_GAP_S
     tidy, counts = tidy_transcription(notes, FPS)
     expected = [[1.0, 2.5, 58, 70], [1.0, 2.5, 66, 80], [2.6, 2.9, 71, 80], [3.05, 3.3, 71, 80],
-                [3.5, 4.2, 58, 70], [3.5, 3.7, 66, 80], [4.0, 4.2, 66, 80], [5.0, 6.0, 67, 80], [5.0, 6.0, 74, 80]]  # fmt: skip
+                [3.5, 4.2, 58, 70], [3.5, 3.7, 66, 80], [4.0, 4.2, 66, 80], [5.0, 6.0, 67, 80],
+                [5.0, 6.0, 74, 80]]  # fmt: skip
     np.testing.assert_allclose(tidy, expected)
     assert counts == {"double-stop onsets aligned": 0, "note pieces joined": 2, "third voices dropped": 1}
     g, raw = guide_from_notes(notes, 200, FPS, tidy=True), guide_from_notes(notes, 200, FPS)

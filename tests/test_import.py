@@ -179,7 +179,8 @@ def test_gaps_follow_the_pipeline_rules(tmp_path, take20, mmap):
     rec = tmp_path / "rec"
     sm.write_recording(take20, rec, noise_mm=0.0, occluded_fraction=0.0, static=False)
     mk.write_c3d(rec / f"{take20.name}.c3d", labels, P, 60.0)
-    res = import_recording(rec / f"{take20.name}.c3d", tmp_path / "out", ImportOptions(max_gap_frames=12, offset_mocap=0.0))
+    res = import_recording(rec / f"{take20.name}.c3d", tmp_path / "out",
+                           ImportOptions(max_gap_frames=12, offset_mocap=0.0))
     imp = Take.load(res.take_dir)
     knee = imp.joints[:, sk.JOINT_INDEX["l_knee"]]
     assert np.isfinite(knee[100:110]).all()
@@ -408,7 +409,8 @@ def test_a_marker_file_cut_short_is_read_with_a_warning_that_names_both_lengths(
 
     pts = np.random.default_rng(0).normal(size=(200, 5, 3))
     labels = [f"m{i}" for i in range(5)]
-    full_c3d, full_trc = write_c3d(tmp_path / "a.c3d", labels, pts, 100.0), write_trc(tmp_path / "a.trc", labels, pts, 100.0)
+    full_c3d, full_trc = write_c3d(tmp_path / "a.c3d", labels, pts, 100.0), write_trc(tmp_path / "a.trc", labels, pts,
+            100.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert read_c3d(full_c3d).points.shape[0] == 200 and read_trc(full_trc, up="+z").points.shape[0] == 200
@@ -419,7 +421,8 @@ def test_a_marker_file_cut_short_is_read_with_a_warning_that_names_both_lengths(
     assert 150 < n < 200
     lines = full_trc.read_text().splitlines(keepends=True)
     (tmp_path / "cut.trc").write_text("".join(lines[:-30]))
-    with pytest.warns(RecordingWarning, match=r"TRC header declares 200 frames but the file holds 170 \(1\.70 of 2\.00 s"):
+    with pytest.warns(RecordingWarning,
+                      match=r"TRC header declares 200 frames but the file holds 170 \(1\.70 of 2\.00 s"):
         assert read_trc(tmp_path / "cut.trc", up="+z").points.shape[0] == 170
 
 
@@ -442,8 +445,10 @@ def test_an_instrument_marker_missing_in_every_frame(recording, tmp_path):
     deg = float(msg.split("to ")[1].split(" degrees")[0])
     assert deg == 24  # 1 mm / sqrt(λ_min) of the three stick markers' template: 23.7°
     without("VSCR")
-    with pytest.warns(RecordingWarning, match=r"violin: marker\(s\) VSCR are missing in every frame; its pose is fitted on "
-                                              r"VUBG, VUBE, VLBE, VEND, which fix its rotation to about \d\.\d degrees per mm"):
+    with pytest.warns(RecordingWarning,
+                      match=r"violin: marker\(s\) VSCR are missing in every frame; its pose is fitted on "
+                                              r"VUBG, VUBE, VLBE, VEND, which fix its rotation to about "
+                                              r"\d\.\d degrees per mm"):
         res = import_recording(recording["c3d"], tmp_path / "out_v", ImportOptions(use_static=False))
     assert res.take_dir.is_dir()
 

@@ -101,7 +101,8 @@ def test_low_confidence_warns_and_offsets_override(tmp_path, take40):
     assert any(str(res.take_dir) in m and "low-confidence midi" in m and "--offset-midi" in m for m in msgs)
     assert res.report["alignment"]["midi"]["low_confidence"]
     # The user's offset wins, and says so.
-    res = import_recording(paths["c3d"], tmp_path / "out", ImportOptions(overwrite=True, offset_midi=0.5, drift_midi_ppm=100))
+    res = import_recording(paths["c3d"], tmp_path / "out",
+                           ImportOptions(overwrite=True, offset_midi=0.5, drift_midi_ppm=100))
     m = res.report["alignment"]["midi"]
     assert m["method"] == "override" and m["offset_s"] == 0.5 and m["drift_ppm"] == 100.0
     notes = Take.load(res.take_dir).midi.instruments[0].notes
@@ -216,7 +217,8 @@ def test_bvh_mixamo_map(tmp_path):
     assert e.max() < 1.0
     # The blends (heels, palm points) are made of those joints.
     lp = got[:, sk.JOINT_INDEX["l_palm_centre"]]
-    want = 0.5 * got[:, sk.JOINT_INDEX["l_wrist"]] + 0.25 * (got[:, sk.JOINT_INDEX["l_middle_mcp"]] + got[:, sk.JOINT_INDEX["l_ring_mcp"]])
+    j = sk.JOINT_INDEX
+    want = 0.5 * got[:, j["l_wrist"]] + 0.25 * (got[:, j["l_middle_mcp"]] + got[:, j["l_ring_mcp"]])
     np.testing.assert_allclose(lp, want, atol=1e-9)
 
 
@@ -305,7 +307,8 @@ def test_a_clapped_recording_is_written_and_imported_as_recorded(tmp_path, take4
     assert pin["c3d_labels"].split(",")[-2:] == ["CLAP", "CLAPB"] and pin["c3d_points"].shape == (2808, 94, 3)
     assert len(pin["audio_written"]) == 1126400 and pin["n_frames"] == 2740 and len(pin["note_pitch"]) == 95
     al = report["alignment"]
-    assert (al["mocap"]["method"], al["mocap"]["offset_s"], al["midi"]["method"]) == ("clap", pytest.approx(-1.12, abs=2e-3),
+    assert (al["mocap"]["method"], al["mocap"]["offset_s"], al["midi"]["method"]) == ("clap",
+            pytest.approx(-1.12, abs=2e-3),
                                                                                        "correlation")  # fmt: skip
     assert al["midi"]["offset_s"] == pytest.approx(0.25, abs=0.01)
     assert (al["take_start_in_audio_s"], al["take_seconds"]) == (0.0, pytest.approx(45.6667, abs=1e-4))

@@ -127,7 +127,8 @@ def test_a_cycle_added_to_the_package_is_found(tmp_path):
     shutil.copytree(ROOT / PKG, tmp_path / PKG, ignore=shutil.ignore_patterns("__pycache__", "conf"))
     assert cycles(import_graph(tmp_path)) == []
     errors = tmp_path / PKG / "checkpoint_io.py"
-    errors.write_text(errors.read_text() + "\n\ndef _late():\n    from violin_lightning.models import audio_generator  # noqa\n")
+    errors.write_text(errors.read_text() + "\n\ndef _late():\n    from violin_lightning.models import "
+                                           "audio_generator  # noqa\n")
     found = cycles(import_graph(tmp_path))
     assert len(found) == 1
     assert {"violin_lightning.checkpoint_io", "violin_lightning.models.audio_generator"} <= set(found[0])
@@ -209,7 +210,8 @@ def test_design_layout_lists_every_module_and_only_rooms_that_exist():
     missing = [r for r in rooms if not (ROOT / PKG / r.rstrip("/")).exists()]
     assert missing == [], f"docs/design.md names rooms that do not exist: {missing}"
     homeless = [m for m, p in modules(ROOT).items() if p.name != "__init__.py" and room_of(m, rooms) is None]
-    homeless += [m for m, p in modules(ROOT).items() if p.name == "__init__.py" and m != PKG and room_of(m, rooms) is None
+    homeless += [m for m, p in modules(ROOT).items() if p.name == "__init__.py" and m != PKG and room_of(m,
+            rooms) is None
                  and not any(room_of(x, rooms) for x in modules(ROOT) if x.startswith(m + "."))]  # fmt: skip
     assert homeless == [], f"modules in no room of docs/design.md: {homeless}"
 
@@ -252,4 +254,5 @@ def test_the_layout_check_finds_a_room_that_imports_what_it_may_not(tmp_path):
     assert layout_violations(tmp_path) == []
     skel = tmp_path / PKG / "skeleton.py"
     skel.write_text(skel.read_text() + "\n\ndef _late():\n    from violin_lightning import render  # noqa\n")
-    assert layout_violations(tmp_path) == ["violin_lightning.skeleton (skeleton.py) imports violin_lightning.render (render.py)"]
+    assert layout_violations(tmp_path) == ["violin_lightning.skeleton (skeleton.py) imports "
+                                           "violin_lightning.render (render.py)"]

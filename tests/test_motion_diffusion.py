@@ -171,7 +171,10 @@ def test_bone_loss_is_the_squared_bone_length_error_in_centimetres():
     out = m.compute_losses(batch, t=torch.tensor([3, 40]))
     mean = stats_of(toy_batches(4))["motion_mean"].reshape(skeleton.N_ROWS, 3)
     x, mk = batch["motion"].numpy().astype(np.float64), batch["mask"].numpy()
-    lengths = lambda y: np.stack([np.linalg.norm(y[..., c, :] - y[..., p, :], axis=-1) for p, c in skeleton.BONES], -1)  # noqa: E731
+
+    def lengths(y):
+        return np.stack([np.linalg.norm(y[..., c, :] - y[..., p, :], axis=-1) for p, c in skeleton.BONES], -1)
+
     ref = (((lengths(mean)[None, None] - lengths(x)) / 0.01) ** 2)[mk].mean()
     assert math.isclose(out["loss_bone"].item(), ref, rel_tol=1e-4)
     torch.testing.assert_close(out["loss"], out["loss_pose"] + 2.0 * out["loss_bone"])

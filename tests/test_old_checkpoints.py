@@ -32,7 +32,8 @@ def _stats() -> dict:
 
 def _old_names(hp: dict, kind: str) -> dict:
     """``hp`` as an earlier version stored it: the current names turned back into the old ones, in place, M's loss
-    weights one option per lever again, and the retired options at the value this version always has (A's ``input_mlp`` came after
+    weights one option per lever again, and the retired options at the value this version always has (A's ``input_mlp``
+    came after
     ``candidate_sigma``, M's ``fusion_heads`` after ``max_len``)."""
     back = {new: old for old, new in RENAMED_HPARAMS[kind].items()}
     unfold = {term: flat for flat, term in FOLDED_HPARAMS.get(kind, {}).get("loss_weights", {}).items()}
@@ -75,7 +76,8 @@ def test_upgrade_hparams_renames_in_place_and_copies():
     hp = {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3, "bone_weight": 0.1}
     up = upgrade_hparams(hp, "M", "m.ckpt")
     assert list(up.items()) == [("d_model", 8), ("loss_weights", {"motion_velocity": 0.5, "bone": 0.1}), ("lr", 1e-3)]
-    assert hp == {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3, "bone_weight": 0.1}  # the checkpoint's own dict is untouched
+    assert hp == {"d_model": 8, "velocity_weight": 0.5, "lr": 1e-3,
+                  "bone_weight": 0.1}  # the checkpoint's own dict is untouched
     up_a = upgrade_hparams({"velocity_weight": 3.0, "velocity_stats_batches": 5}, "A", "a.ckpt")
     assert up_a == {"midi_velocity_weight": 3.0, "feature_stats_batches": 5}
     assert upgrade_hparams({"velocity_weight": 1.0}, "T", "t.ckpt") == {"velocity_weight": 1.0}

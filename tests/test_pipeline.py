@@ -35,7 +35,8 @@ def pipeline(tmp_path_factory):
     out["arm"] = train(cfg_arm)
     arms = root / "arms.yaml"
     arms.write_text(f'"M (λ=1)": {root}/runs/m/latest.ckpt\n"M (λ=0.3)": {root}/arm/checkpoints/last.ckpt\n')
-    cfg_e = compose_config("evaluate", root, [f"paths.output_dir={root}/eval", f"out={root}/eval/table", f"ckpt={arms}"])
+    cfg_e = compose_config("evaluate", root,
+                           [f"paths.output_dir={root}/eval", f"out={root}/eval/table", f"ckpt={arms}"])
     with open_dict(cfg_e):
         cfg_e.n_windows = 6
     out["eval"] = evaluate(cfg_e)
@@ -105,7 +106,8 @@ def test_whole_take_protocol_generates_each_test_take_and_reads_it(pipeline):
     from violin_lightning.whole_takes import COLUMNS, evaluate_takes
 
     root: Path = pipeline["root"]
-    cfg = compose_config("evaluate", root, [f"paths.output_dir={root}/takes", f"out={root}/takes/table", "protocol=takes",
+    cfg = compose_config("evaluate", root,
+                         [f"paths.output_dir={root}/takes", f"out={root}/takes/table", "protocol=takes",
                                             f"ckpt={root}/runs/m/latest.ckpt", "takes.guides=[none,midi]"])  # fmt: skip
     validate.check_evaluate(cfg)
     with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
@@ -122,8 +124,10 @@ def test_whole_take_protocol_generates_each_test_take_and_reads_it(pipeline):
     from omegaconf import OmegaConf
 
     for bad, msg in ((["seeds=[0,1]"], "one seed"), (["takes.guides=[none,piano]"], "takes.guides"),
-                     (["takes.mode=sideways"], "takes.mode"), (["takes.overlap=0"], "takes.overlap"), ([], "one M checkpoint")):  # fmt: skip
-        c = compose_config("evaluate", root, ["protocol=takes", f"ckpt={root}/runs/m/latest.ckpt", "takes.guides=[none]", *bad])
+                     (["takes.mode=sideways"], "takes.mode"), (["takes.overlap=0"], "takes.overlap"),
+                     ([], "one M checkpoint")):  # fmt: skip
+        c = compose_config("evaluate", root,
+                           ["protocol=takes", f"ckpt={root}/runs/m/latest.ckpt", "takes.guides=[none]", *bad])
         if not bad:  # a mapping of rows: the protocol scores one checkpoint
             c.ckpt = OmegaConf.create({"a": f"{root}/runs/m/latest.ckpt"})
         with pytest.raises(InputError, match=msg):

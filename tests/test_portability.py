@@ -2,7 +2,8 @@
 
 A user's CPU is not the one the pins were recorded on. Each variation below makes this machine compute
 the way another one would: torch's kernels without their SIMD paths (``ATEN_CPU_CAPABILITY=default``),
-NumPy without its dispatched AVX2/FMA loops and OpenBLAS on an older core's kernels, torch on one thread. The pinned computations of the synthesiser, the importer and the cache
+NumPy without its dispatched AVX2/FMA loops and OpenBLAS on an older core's kernels, torch on one thread. The pinned
+computations of the synthesiser, the importer and the cache
 (tests/_pins.py) must pass under each; ``docs/results.md`` ("What reproduces") reports the whole suite
 under every variation, numba compiling for a generic CPU among them (``NUMBA_CPU_NAME=generic``, with a
 ``NUMBA_CACHE_DIR`` of its own: numba crashes loading the kernels it cached for this CPU).
@@ -48,8 +49,10 @@ def test_the_pins_hold_under_another_numeric_path(variation):
     variation_env = _variations()[variation]
     env = {k: v for k, v in os.environ.items() if k != "VIOLIN_RECORD_PINS"} | variation_env
     probe = ("import torch; from numpy._core._multiarray_umath import __cpu_features__ as f; "
-             "print(torch.backends.cpu.get_cpu_capability(), torch.get_num_threads(), *sorted(k for k, v in f.items() if v))")
-    seen = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=300).stdout.split()
+             "print(torch.backends.cpu.get_cpu_capability(), torch.get_num_threads(), *sorted(k for k, "
+             "v in f.items() if v))")
+    seen = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True,
+                          timeout=300).stdout.split()
     # the variation is in force in the subprocess (its own settings: the suite itself may run under another)
     if "ATEN_CPU_CAPABILITY" in variation_env:
         assert seen[:2] == ["DEFAULT", "1"], seen

@@ -140,7 +140,8 @@ def test_the_same_draws_give_the_same_audio_and_others_differ():
     # notes [N, 4] play like the score they came from
     notes = np.array([[n.start, n.end, n.pitch, n.velocity] for n in sc.notes])
     np.testing.assert_allclose(rz.render_instrument(notes, SR, d["instrument"]),
-                               rz.render_instrument(Score(list(sc.notes)), SR, d["instrument"]), rtol=0, atol=1e-9)  # fmt: skip
+                               rz.render_instrument(Score(list(sc.notes)), SR, d["instrument"]), rtol=0,
+                               atol=1e-9)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------- room
@@ -243,7 +244,8 @@ def test_mix_at_snr(snr):
     assert np.ptp(g) < 1e-9 * abs(np.mean(g))  # the other signal, only scaled
     y32 = rz.mix_at_snr(s.astype(np.float32), o, snr)
     assert y32.dtype == np.float32
-    assert _power_db(s.astype(np.float32)) - _power_db(y32.astype(np.float64) - s.astype(np.float32)) == pytest.approx(snr, abs=0.1)
+    noise = y32.astype(np.float64) - s.astype(np.float32)
+    assert _power_db(s.astype(np.float32)) - _power_db(noise) == pytest.approx(snr, abs=0.1)
     np.testing.assert_array_equal(rz.mix_at_snr(s, np.zeros(10), snr), s)
 
 
@@ -377,5 +379,6 @@ def test_the_instrument_draws_change_the_sound_as_they_claim():
     assert f[np.argmax(P[: np.searchsorted(f, 20)])] == pytest.approx(6.0, abs=0.45)  # 6 x 0.93-1.07
     still = rz.render_instrument(sc, SR, inst)
     band = sps.sosfiltfilt(sps.butter(4, [380, 500], btype="bandpass", fs=SR, output="sos"), still)
-    semis0 = 12 * np.log2(np.diff(np.unwrap(np.angle(sps.hilbert(band))))[int(1.0 * SR) : int(2.8 * SR)] * SR / (2 * np.pi) / 440)
+    freq = np.diff(np.unwrap(np.angle(sps.hilbert(band))))[int(1.0 * SR) : int(2.8 * SR)] * SR / (2 * np.pi)
+    semis0 = 12 * np.log2(freq / 440)
     assert 0.5 * (np.percentile(semis0, 99) - np.percentile(semis0, 1)) < 0.08  # only the slow drift

@@ -34,9 +34,11 @@ def trained(tmp_path_factory) -> dict:
     root = tmp_path_factory.mktemp("results")
     train(compose_config("train_a", root, [f"paths.output_dir={root}/run_a"]))
     train(compose_config("train_a", root, [f"paths.output_dir={root}/run_judge", "seed=1", "link_name=judge"]))
-    train(compose_config("train_m", root, [f"paths.output_dir={root}/run_m", "model.compute_ard=true", "model.lambda_ard=1.0"]))
+    train(compose_config("train_m", root,
+                         [f"paths.output_dir={root}/run_m", "model.compute_ard=true", "model.lambda_ard=1.0"]))
     return {"root": root, "m": root / "run_m" / "checkpoints" / "last.ckpt",
-            "a": (root / "runs" / "a" / "latest.ckpt").resolve(), "judge": (root / "runs" / "a" / "judge.ckpt").resolve()}  # fmt: skip
+            "a": (root / "runs" / "a" / "latest.ckpt").resolve(),
+            "judge": (root / "runs" / "a" / "judge.ckpt").resolve()}  # fmt: skip
 
 
 def evaluate_rows(trained: dict, name: str, *more: str) -> tuple[dict, dict, Path]:
@@ -99,7 +101,8 @@ def _oracle_reference(trained: dict) -> dict[str, float]:
         ref_i, est_i = np.stack([ref[:, 0], ref[:, 1]], 1), np.stack([est[:, 0], est[:, 1]], 1)
         hz = lambda m: 440.0 * 2.0 ** ((m - 69.0) / 12.0)  # noqa: E731
         _, _, f, _ = mir_eval.transcription.precision_recall_f1_overlap(ref_i, hz(ref[:, 2]), est_i, hz(est[:, 2]),
-                                                                         onset_tolerance=0.05, offset_ratio=None)  # fmt: skip
+                                                                         onset_tolerance=0.05,
+                                                                                 offset_ratio=None)  # fmt: skip
         note.append(float(f))
         onset.append(float(mir_eval.onset.f_measure(np.unique(ref[:, 0]), np.unique(est[:, 0]), window=0.05)[0]))
     assert len(note) >= 4

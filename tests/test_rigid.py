@@ -55,7 +55,8 @@ def test_jittered_bones_become_rigid_along_ms_directions(take):
             for c2 in children[p]:
                 cos = (u_out * _unit(out[0, :, c2] - out[0, :, p])).sum(-1)
                 assert cos.std() < 1e-9, (sk.JOINTS[p], sk.JOINTS[c], sk.JOINTS[c2])
-            assert (u_out * u_m).sum(-1).mean() > np.cos(np.deg2rad(20))  # on average near M's (7 mm of 3-D jitter on 1-3 cm bones)
+            # on average near M's (7 mm of 3-D jitter on 1-3 cm bones)
+            assert (u_out * u_m).sum(-1).mean() > np.cos(np.deg2rad(20))
     np.testing.assert_array_equal(out[0, :, 0], x[0, :, 0])  # the pelvis stays
     np.testing.assert_array_equal(out[0, :, sk.J :], x[0, :, sk.J :])  # the bow rows are not joints
 

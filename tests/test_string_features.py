@@ -32,7 +32,8 @@ def _numpy_reference(tips: np.ndarray) -> np.ndarray:
         for k, p in enumerate(tips):
             rel = p - nut[s]
             d = float(rel @ u)
-            n = float(instrument.semitones_from_distance(np.clip(d, -0.25 * instrument.STRING_LENGTH, 0.9 * instrument.STRING_LENGTH)))
+            n = float(instrument.semitones_from_distance(np.clip(d, -0.25 * instrument.STRING_LENGTH,
+                    0.9 * instrument.STRING_LENGTH)))
             a, b = float(rel @ lat), float(rel @ up)
             out[k, s] = (n, a, b, np.log(np.hypot(a, b) + LOG_DISTANCE_FLOOR))
     return out

@@ -71,7 +71,8 @@ def test_one_at_a_time_finished_checkpoints_reused_and_stopped_ones_resumed(tmp_
     assert torch.load(ckpts[0]) == {"global_step": 10, "old": True}  # finished: not retrained
     resumed = torch.load(ckpts[1])
     assert resumed["global_step"] == 10 and resumed["args"] == [f"ckpt_path={ckpts[1]}"]  # went on from step 4
-    assert torch.load(ckpts[2])["threads"] == os.environ.get("OMP_NUM_THREADS", "unset")  # one run: the caller's threads
+    assert torch.load(ckpts[2])["threads"] == os.environ.get("OMP_NUM_THREADS",
+            "unset")  # one run: the caller's threads
     out = capsys.readouterr().out
     assert "m_old: reusing" in out and "m_stopped: resuming" in out and "at step 4 of 10" in out
     assert not (root / "m_new.log").exists()  # one at a time: its output is the caller's
@@ -99,7 +100,8 @@ def test_seed_spread_is_mean_and_population_std(tmp_path):
     for s, v in vals.items():
         rows.append({"method": f"M seed {s}", "note F1": v / 10, "L1": 0.03 + s * 1e-3})
         rows.append({"method": f"M seed {s} + guide (T)", "note F1": v, "L1": 0.025})
-    write_table(rows, tmp_path / "seeds", COLUMNS, {"sampler": "ddim", "steps": 50, "seeds": [0], "n_windows": 3, "ard_model": "a"},
+    write_table(rows, tmp_path / "seeds", COLUMNS,
+                {"sampler": "ddim", "steps": 50, "seeds": [0], "n_windows": 3, "ard_model": "a"},
                 title="seeds", float_format=FLOAT_FORMAT)
     study.write_spread(tmp_path / "seeds.csv", tmp_path / "summary")
     out, protocol = read_table(tmp_path / "summary.csv")

@@ -239,7 +239,8 @@ def test_bad_scores():
     assert all(55 <= p <= 102 for p in pitches) and pitches == [52 + 12, 110 - 12]
     # Zero-length note dropped; chords thinned to a double stop.
     t = syn.synthesize_take(
-        Score([Note(60, 0.0, 0.0), Note(62, 0.2, 0.8), Note(69, 0.2, 0.8), Note(76, 0.2, 0.8), Note(71, 0.9, 1.2)], "bad"),
+        Score([Note(60, 0.0, 0.0), Note(62, 0.2, 0.8), Note(69, 0.2, 0.8), Note(76, 0.2, 0.8), Note(71, 0.9, 1.2)],
+              "bad"),
         0, 0, audio="silent",
     )  # fmt: skip
     starts = [round(n.start - t.score.notes[0].start, 3) for n in t.score.notes]

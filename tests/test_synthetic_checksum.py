@@ -101,7 +101,8 @@ def test_the_takes_pin_fails_on_a_seed_or_a_constant_changed(tmp_path, monkeypat
         name = mutation.split()[0]
         monkeypatch.setattr(audio_mod, name, getattr(audio_mod, name) * 1.0001)
     got = dataset_pins(tmp_path / "takes", monkeypatch, **kw)
-    failed = {name for name, entries in got.items() if mismatches("synthetic", name, entries, SYNTH_DEPTH, record=False)}
+    failed = {name for name, entries in got.items() if mismatches("synthetic", name, entries, SYNTH_DEPTH,
+            record=False)}
     assert failed == set(got) and len(got) == 12
 
 
@@ -126,7 +127,8 @@ def test_validate_score_repairs_as_recorded():
     notes = np.array([[n.pitch, n.velocity, n.slur] for n in fixed.notes], np.int64)
     times = np.array([[n.start, n.end] for n in fixed.notes], np.float64)
     assert 0 < len(fixed.notes) < len(_messy_score().notes)
-    pin = {"notes": notes, "times": times, "warnings": "\n".join(str(w.message) for w in caught)} | _flat("meta", fixed.meta)
+    pin = {"notes": notes, "times": times, "warnings": "\n".join(str(w.message) for w in caught)} | _flat("meta",
+            fixed.meta)
     assert_pinned("synthetic", "validated_score", pin, SYNTH_DEPTH)
 
 

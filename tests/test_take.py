@@ -324,7 +324,8 @@ def test_stereo_is_downmixed(take_dir: Path, base_take: Take):
 
 
 @pytest.mark.parametrize("delta_s, ok", [(-2 * LENGTH_TOLERANCE_S, False), (2 * LENGTH_TOLERANCE_S, False),
-                                         (-0.5 * LENGTH_TOLERANCE_S, True), (0.5 * LENGTH_TOLERANCE_S, True)])  # fmt: skip
+                                         (-0.5 * LENGTH_TOLERANCE_S, True),
+                                         (0.5 * LENGTH_TOLERANCE_S, True)])  # fmt: skip
 def test_length_tolerance(take_dir: Path, base_take: Take, delta_s: float, ok: bool):
     n = len(base_take.audio) + int(round(delta_s * 8000))
     sf.write(take_dir / AUDIO_FILE, np.zeros(n, np.float32), 8000, subtype="PCM_16")
@@ -359,7 +360,8 @@ def test_midi_longer_than_motion(tmp_path: Path, base_take: Take):
     expect_error(d, MIDI_FILE, "after the motion ends")
 
 
-# --- atomic save -------------------------------------------------------------------------------------------------------
+# --- atomic save
+# -------------------------------------------------------------------------------------------------------
 
 
 def _boom(*args, **kwargs):

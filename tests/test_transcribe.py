@@ -69,7 +69,8 @@ def test_the_file_is_the_transcription_violin_generate_writes(t_ckpt, m_ckpt, tm
     monkeypatch.setattr("shutil.which", lambda name: None)
     listening = save_t(listening_transcriber(), tmp_path / "listening.ckpt")
     audio = write_audio(tmp_path / "a.wav", 2.0)
-    generate.generate(audio, m_ckpt, tmp_path / "gen", steps=2, video=False, progress=False, guide="t", t_ckpt=listening)
+    generate.generate(audio, m_ckpt, tmp_path / "gen", steps=2, video=False, progress=False, guide="t",
+                      t_ckpt=listening)
     r = transcribe(audio, tmp_path / "t.mid", "t", listening, progress=False)
     written = _midi_notes(tmp_path / "t.mid")
     assert len(written) >= 2 and r["repairs"]  # a T that hears many notes: the validator had work to do
@@ -100,14 +101,17 @@ def test_the_console_script_end_to_end(t_ckpt, tmp_path):
     audio = write_audio(tmp_path / "in put.wav", 1.0)
     out = tmp_path / "notes.mid"
     run = subprocess.run([str(BIN / "violin-transcribe"), f"audio='{audio}'", f"t_ckpt={t_ckpt}", f"out={out}",
-                          f"paths.root_dir={tmp_path}"], capture_output=True, text=True, timeout=300, cwd=tmp_path)  # fmt: skip
+                          f"paths.root_dir={tmp_path}"], capture_output=True, text=True, timeout=300,
+                          cwd=tmp_path)  # fmt: skip
     assert run.returncode == 0, run.stderr[-1500:]
     assert [n.pitch for n in pretty_midi.PrettyMIDI(str(out)).instruments[0].notes] == [69]
     assert "violin-transcribe: wrote" in run.stderr and "1 notes" in run.stderr
     again = subprocess.run([str(BIN / "violin-transcribe"), f"audio='{audio}'", f"t_ckpt={t_ckpt}", f"out={out}"],
                            capture_output=True, text=True, timeout=300, cwd=tmp_path)  # fmt: skip
-    assert again.returncode == 2 and again.stderr.strip() == f"violin-transcribe: error: out: {out} exists; choose another out=... or overwrite=true"
-    helped = subprocess.run([str(BIN / "violin-transcribe"), "--help"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    want = f"violin-transcribe: error: out: {out} exists; choose another out=... or overwrite=true"
+    assert again.returncode == 2 and again.stderr.strip() == want
+    helped = subprocess.run([str(BIN / "violin-transcribe"), "--help"], capture_output=True, text=True, timeout=300,
+                            cwd=tmp_path)
     assert helped.returncode == 0 and "source: t" in helped.stdout
 
 
@@ -117,4 +121,5 @@ def test_a_heard_pitch_above_the_fingerings_reach_is_moved_an_octave_not_a_crash
     from violin_lightning.data.guide import guide_from_notes
 
     g = guide_from_notes(np.array([[0.1, 0.6, 101, 80], [0.6, 0.9, 102, 80], [0.9, 1.2, 100, 80]]), 45, FPS, tidy=True)
-    assert g.notes[:, 2].tolist() == [89.0, 90.0, 100.0] and g.repairs == {"transposed by octaves into the violin's range": 2}
+    assert g.notes[:, 2].tolist() == [89.0, 90.0,
+                                      100.0] and g.repairs == {"transposed by octaves into the violin's range": 2}

@@ -38,7 +38,8 @@ def _loader():
 
 
 def _trainer(tmp_path, cb, max_steps):
-    ckpt = L.pytorch.callbacks.ModelCheckpoint(dirpath=tmp_path / "ckpt", every_n_train_steps=1, save_last=True, save_top_k=-1)
+    ckpt = L.pytorch.callbacks.ModelCheckpoint(dirpath=tmp_path / "ckpt", every_n_train_steps=1, save_last=True,
+                                               save_top_k=-1)
     return L.Trainer(
         max_steps=max_steps, callbacks=[cb, ckpt], logger=False, enable_progress_bar=False,
         enable_model_summary=False, accelerator="cpu", default_root_dir=tmp_path,

@@ -125,7 +125,8 @@ def test_note_measures_follow_the_window_rule_against_a_hand_loop(windows):
     p2[-2] = p2[0]
     _close(notes.oracle_window_measures(p2, g, midi, mask, fps=FPS, pitch_min=55), got)
     p2[0] = g[3]
-    assert float(notes.oracle_window_measures(p2, g, midi, mask, fps=FPS, pitch_min=55)["note_f1"]) != float(got["note_f1"])
+    assert float(notes.oracle_window_measures(p2, g, midi, mask, fps=FPS,
+                                              pitch_min=55)["note_f1"]) != float(got["note_f1"])
 
 
 def test_scorer_reads_the_same_numbers_as_the_classes(windows):

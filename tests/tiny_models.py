@@ -45,10 +45,12 @@ class ToyData(L.LightningDataModule):
         mel = torch.cat([it["mel"] for it in items]).numpy()
         self.stats = {"motion_mean": m.mean(0), "motion_std": m.std(0) + 1e-3, "mel_mean": mel.mean(0),
                       "mel_std": mel.std(0)}  # fmt: skip
-        self.fps, self.pitch_min, self.pitch_max, self.n_prev, self.n_mels, self.n_performers = FPS, 55, 102, 4, N_MELS, 2
+        self.fps, self.pitch_min, self.pitch_max, self.n_prev, self.n_mels, self.n_performers = (FPS, 55, 102, 4,
+                N_MELS, 2)
 
     def train_dataloader(self):
-        return DataLoader(self.items, batch_size=2, collate_fn=lambda b: {k: torch.stack([x[k] for x in b]) for k in b[0]})
+        return DataLoader(self.items, batch_size=2,
+                          collate_fn=lambda b: {k: torch.stack([x[k] for x in b]) for k in b[0]})
 
 
 def write_audio(path: Path, seconds: float, sr: int = 44100, stereo: bool = True, amp: float = 0.2) -> Path:

@@ -18,7 +18,8 @@ from violin_lightning.errors import InputError
 def resolve_arms(ckpt) -> dict[str, dict]:
     """``ckpt`` as ``{row name: {"ckpt": path, "guide": {...} or None}}``: a checkpoint path (one row, "M"), a
     mapping, or a ``.yaml``/``.json`` file holding that mapping (names may hold any characters there). A
-    mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}, skeleton: ..., smooth: ...}`` for a
+    mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}, skeleton: ..., smooth: ...}``
+    for a
     guided row (:mod:`violin_lightning.models.guidance`; ``skeleton``: raw, rigid or planted,
     :mod:`violin_lightning.models.rigid`, default ``violin-evaluate``'s ``skeleton``; ``smooth``: the post-filter's
     sigma in frames, :mod:`violin_lightning.models.smoothing`, default ``violin-evaluate``'s); ``ckpt: mean`` with a
@@ -55,7 +56,8 @@ def guidance_for(spec: dict | None, fps: float, pitch_min: int, t=None, context:
 
     takes = dm.full_take if context == "take" else None
     try:
-        return Guidance(source=spec.get("source", "t"), mode=spec.get("mode", "constrain"), rows=spec.get("rows", "hands"),
+        return Guidance(source=spec.get("source", "t"), mode=spec.get("mode", "constrain"),
+                        rows=spec.get("rows", "hands"),
                         fps=fps, pitch_min=pitch_min, transcriber=t, takes=takes, window=int(dm.window),
                         weight=float(spec.get("weight", 1.0)))  # fmt: skip
     except ValueError as err:

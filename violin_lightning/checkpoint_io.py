@@ -79,16 +79,19 @@ def read_checkpoint(path: os.PathLike | str, what: str = "checkpoint") -> dict:
         data = torch.load(p, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
         reason = str(err).strip().splitlines()
-        detail = next((line for line in reason if "GLOBAL" in line or "Unsupported" in line), reason[0] if reason else "")
+        detail = next((line for line in reason if "GLOBAL" in line or "Unsupported" in line),
+                      reason[0] if reason else "")
         if "GLOBAL" not in detail and "global" not in detail:  # not a refused object: bytes that are no pickle at all
-            raise CheckpointError(f"{what} {p} could not be read as a PyTorch checkpoint ({detail.strip()}: the file is "
+            raise CheckpointError(f"{what} {p} could not be read as a PyTorch checkpoint "
+                                  f"({detail.strip()}: the file is "
                                   "damaged or not a checkpoint)") from None
         raise CheckpointError(
             f"{what} {p} was refused: it holds Python objects that the safe loader does not allow ({detail.strip()}); "
             "loading it would run code from the file"
         ) from None
     except Exception as err:  # truncated, not a zip/pickle, ...
-        raise CheckpointError(f"{what} {p} could not be read as a PyTorch checkpoint ({type(err).__name__}: {err})") from None
+        raise CheckpointError(f"{what} {p} could not be read as a PyTorch checkpoint "
+                              f"({type(err).__name__}: {err})") from None
     if not isinstance(data, dict):
         raise CheckpointError(f"{what} {p} holds a {type(data).__name__}, not a checkpoint")
     return data
@@ -116,7 +119,8 @@ def read_resume_checkpoint(path: os.PathLike | str, what: str = "ckpt_path") -> 
         return read_checkpoint(path, what)
     except CheckpointError as err:
         found = newest_readable_beside(path) if Path(path).is_file() else None
-        offer = (f"; the newest readable checkpoint beside it is {found[0]} (step {found[1]}): resume with ckpt_path={found[0]}"
+        offer = (f"; the newest readable checkpoint beside it is {found[0]} (step {found[1]}): resume with "
+                 f"ckpt_path={found[0]}"
                  if found else "; no other readable checkpoint is beside it")  # fmt: skip
         raise CheckpointError(f"{err}{offer}") from None
 
@@ -124,18 +128,21 @@ def read_resume_checkpoint(path: os.PathLike | str, what: str = "ckpt_path") -> 
 def upgrade_hparams(hp: dict, kind: str, path: os.PathLike | str) -> dict:
     """A copy of the hyperparameters ``hp`` of a ``kind`` ("A", "M" or "T") checkpoint at ``path`` with the
     old names of :data:`RENAMED_HPARAMS` replaced by the current ones, in their place, the options of
-    :data:`FOLDED_HPARAMS` gathered into their mapping, and the options of :data:`RETIRED_HPARAMS` dropped. A :class:`CheckpointError` names the file and the key when the
+    :data:`FOLDED_HPARAMS` gathered into their mapping, and the options of :data:`RETIRED_HPARAMS` dropped. A
+    :class:`CheckpointError` names the file and the key when the
     checkpoint holds both a renamed key and its new name, or a retired option at another value than the
     one this version always has."""
     renamed = RENAMED_HPARAMS.get(kind, {})
     both = [f"{old} and {new}" for old, new in renamed.items() if old in hp and new in hp]
     if both:
-        raise CheckpointError(f"{kind} checkpoint {path} holds the renamed hyperparameter and its new name: {'; '.join(both)}")
+        raise CheckpointError(f"{kind} checkpoint {path} holds the renamed hyperparameter and its new "
+                              f"name: {'; '.join(both)}")
     out = {renamed.get(k, k): v for k, v in hp.items()}
     for name, parts in FOLDED_HPARAMS.get(kind, {}).items():
         old = [k for k in parts if k in out]
         if old and name in out:
-            raise CheckpointError(f"{kind} checkpoint {path} holds both {name} and the options it replaced: {', '.join(old)}")
+            raise CheckpointError(f"{kind} checkpoint {path} holds both {name} and the options it "
+                                  f"replaced: {', '.join(old)}")
         if old:  # in the place of the first of them
             folded, gathered = {parts[k]: out[k] for k in old}, {}
             for k, v in out.items():

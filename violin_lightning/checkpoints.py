@@ -7,7 +7,7 @@ the models), with ``torch.load(weights_only=True)`` only; this module builds the
 Public API::
 
     read_checkpoint(path, what="checkpoint") -> dict          # the safe load, or CheckpointError
-    read_resume_checkpoint(path, what) -> dict                 # the same; a refusal offers the newest good one beside it
+    read_resume_checkpoint(path, what) -> dict                 # the same; a refusal offers the newest good one
     checkpoint_kind(ckpt: dict) -> "A" | "M" | None
     load_m(path, device="cpu") -> MotionDiffusionModule        # eval mode, no grad, EMA weights
     load_a(path, device="cpu", layout=None) -> AudioGeneratorModule
@@ -56,7 +56,8 @@ def resolve_device(device: str | torch.device | None = "auto") -> torch.device:
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise CheckpointError(f"device {device!r} was asked for but CUDA is not available")
     if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
-        raise CheckpointError(f"device {device!r} was asked for but this machine has {torch.cuda.device_count()} CUDA device(s)")
+        raise CheckpointError(f"device {device!r} was asked for but this machine has "
+                              f"{torch.cuda.device_count()} CUDA device(s)")
     if dev.type == "mps" and not torch.backends.mps.is_available():
         raise CheckpointError(f"device {device!r} was asked for but Apple's MPS is not available on this machine")
     if dev.type not in ("cpu", "cuda", "mps"):
@@ -78,7 +79,8 @@ def load_m(path: os.PathLike | str, device: str | torch.device = "cpu"):
     accepted = set(inspect.signature(MotionDiffusionModule.__init__).parameters) - {"self"}
     unknown = sorted(set(hp) - accepted)
     if unknown:
-        warnings.warn(f"M checkpoint {path}: ignoring hyperparameters this version does not have: {unknown}", stacklevel=2)
+        warnings.warn(f"M checkpoint {path}: ignoring hyperparameters this version does not have: {unknown}",
+                      stacklevel=2)
     try:
         m = MotionDiffusionModule(**{k: v for k, v in hp.items() if k in accepted})
         m.on_load_checkpoint(ckpt)
@@ -152,7 +154,8 @@ class DataSpec:
                               fmin=f["fmin"], fmax=f["fmax"])  # fmt: skip
         need = max(self.n_prev, 4)
         if mel.shape[0] < need:
-            raise InputError(f"{what} is {1000 * len(audio) / sr:.1f} ms long, {mel.shape[0]} frames at {self.fps:g} fps; "
+            raise InputError(f"{what} is {1000 * len(audio) / sr:.1f} ms long, {mel.shape[0]} frames "
+                             f"at {self.fps:g} fps; "
                              f"at least {need} frames ({1000 * need / self.fps:.0f} ms) are needed")  # fmt: skip
         return mel
 
@@ -176,7 +179,8 @@ def _stored_data_settings(model, kind: str, window: int | None, hint: str = "") 
     for k in ("fps", "n_mels"):
         theirs = found.get(k)
         if theirs is not None and abs(float(theirs) - float(hp[k])) > 1e-6:
-            raise CheckpointError(f"{kind} checkpoint {where}: {kind} has {k}={hp[k]} but its data settings have {theirs}")
+            raise CheckpointError(f"{kind} checkpoint {where}: {kind} has {k}={hp[k]} but its data "
+                                  f"settings have {theirs}")
     feats = {k: found.get(k, cache.DEFAULT_FEATURES[k]) for k in ("sample_rate", "n_fft", "fmin", "fmax")}
     trained = int(found.get("window") or 480)
     win = int(window) if window else trained
@@ -184,8 +188,10 @@ def _stored_data_settings(model, kind: str, window: int | None, hint: str = "") 
         raise CheckpointError(f"window must be >= 1 frame, got {win}")
     if win > trained:
         # attention over a window costs its square, and the model has never seen a longer one
-        raise CheckpointError(f"window={win} is longer than the {trained} frames {kind} checkpoint {where} was trained on "
-                              f"(from {source}); long audio is read window by window, so leave window unset or at most {trained}")  # fmt: skip
+        raise CheckpointError(f"window={win} is longer than the {trained} frames {kind} checkpoint "
+                              f"{where} was trained on "
+                              f"(from {source}); long audio is read window by window, so leave window unset "
+                              f"or at most {trained}")  # fmt: skip
     return feats, win, source
 
 
@@ -210,7 +216,8 @@ def t_data_spec(t, window: int | None = None) -> DataSpec:
     hp = t.hparams
     feats, win, source = _stored_data_settings(t, "T", window)
     return DataSpec(fps=float(hp["fps"]), window=win, n_prev=0, n_mels=int(hp["n_mels"]), n_performers=0,
-                    pitch_min=int(hp["pitch_min"]), pitch_max=int(hp["pitch_max"]), features=feats, source=source)  # fmt: skip
+                    pitch_min=int(hp["pitch_min"]), pitch_max=int(hp["pitch_max"]), features=feats,
+                    source=source)  # fmt: skip
 
 
 def find_a(m, a_ckpt: os.PathLike | str | None = None):
@@ -237,7 +244,9 @@ def find_a(m, a_ckpt: os.PathLike | str | None = None):
     if path is None:
         return None, f"the A checkpoint recorded in {where} ({stored}) does not exist; pass a_ckpt=..."
     if sha and file_sha256(path) != sha:
-        return None, f"the A checkpoint at {path} is not the one recorded in {where} (sha256 differs); pass a_ckpt=... to use it anyway"
+        return (None,
+                f"the A checkpoint at {path} is not the one recorded in {where} (sha256 differs); pass "
+                f"a_ckpt=... to use it anyway")
     try:
         a = load_a(path, next(m.parameters()).device, layout=m.layout())
     except (CheckpointError, LayoutMismatchError) as err:

@@ -32,14 +32,17 @@ from violin_lightning.metrics.functional import REPORT_GROUPS
 log = logging.getLogger(__name__)
 
 #: Table 1's columns, then ours, with the ``test/*`` name each is read from.
-KEYS = {"L1": "l1", "DTW": "dtw", "Jerk": "jerk", "Jerk ×GT": "jerk_ratio", "ARD": "ard", "ARD (judge)": "ard_judge", "note F1": "oracle_note_f1",
+KEYS = {"L1": "l1", "DTW": "dtw", "Jerk": "jerk", "Jerk ×GT": "jerk_ratio", "ARD": "ard", "ARD (judge)": "ard_judge",
+        "note F1": "oracle_note_f1",
         "onset F1": "oracle_onset_f1", "string acc": "oracle_string_accuracy", "semitone err": "oracle_semitone_error",
         "bowing F1": "bowing_f1", "judge note F1": "judge_note_f1", "T note F1": "guide_note_f1",
         "bone std (mm)": "bone_std_mm", "bone std max (mm)": "bone_std_max_mm", "foot speed (mm/s)": "foot_speed_mm_s",
         "foot p95 (mm/s)": "foot_speed_p95_mm_s"}  # fmt: skip
 COLUMNS = ["method", *KEYS, "s/window"]
-FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "Jerk ×GT": ".2f", "ARD": ".4f", "ARD (judge)": ".4f", "note F1": ".3f",
-                "onset F1": ".3f", "string acc": ".3f", "semitone err": ".2f", "bowing F1": ".3f", "judge note F1": ".3f",
+FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "Jerk ×GT": ".2f", "ARD": ".4f", "ARD (judge)": ".4f",
+                "note F1": ".3f",
+                "onset F1": ".3f", "string acc": ".3f", "semitone err": ".2f", "bowing F1": ".3f",
+                "judge note F1": ".3f",
                 "T note F1": ".3f", "bone std (mm)": ".2f", "bone std max (mm)": ".1f", "foot speed (mm/s)": ".1f",
                 "foot p95 (mm/s)": ".1f", "s/window": ".2f"}  # fmt: skip
 GROUP_COLUMNS = ["method", "metric", *REPORT_GROUPS]
@@ -54,6 +57,15 @@ def _row(name: str, res: dict) -> tuple[dict, list[dict]]:
     return row, groups
 
 
+def _baseline_row(trainer, loader, name: str, kind: str, dm, device, base_kw: dict, guidance=None):
+    """The table row and group rows of a baseline (:class:`~violin_lightning.models.baselines.PoseBaseline`
+    ``kind``), snapped onto ``guidance`` when given."""
+    from violin_lightning.models.baselines import PoseBaseline
+
+    extra = {} if guidance is None else {"guidance": guidance}
+    return _row(name, _test(trainer, PoseBaseline(kind, dm.fps, dm.pitch_min, **extra, **base_kw).to(device), loader))
+
+
 def _test(trainer, module, loader) -> dict:
     return {k: float(v) for k, v in trainer.test(module, dataloaders=loader, verbose=False)[0].items()}
 
@@ -64,16 +76,14 @@ def evaluate(cfg: DictConfig) -> dict:
     global rank 0, which write nothing; see the module docstring for DDP)."""
     import lightning as L
 
-    from violin_lightning.metrics.table import format_table
-    from violin_lightning.models.baselines import PoseBaseline
-
     L.seed_everything(int(cfg.seed), workers=True)
     seeds = [int(s) for s in (cfg.seeds if OmegaConf.is_list(cfg.seeds) else [cfg.seeds])]
     arms = resolve_arms(cfg.ckpt)
     # The trainer first: it knows this process's rank and the world size (also in the processes
     # Lightning starts by running the command again), which the device and the loader depend on.
+    callbacks = utils.instantiate_dict(cfg.get("callbacks"))
     trainer = hydra.utils.instantiate(cfg.trainer, logger=False, enable_checkpointing=False, limit_test_batches=None,
-                                      enable_model_summary=False, callbacks=utils.instantiate_dict(cfg.get("callbacks")))  # fmt: skip
+                                      enable_model_summary=False, callbacks=callbacks)  # fmt: skip
     device = _device(cfg, trainer)
     loaded, a, judge, judge_path, t = _load_models(cfg, arms, device)
     first = next(iter(loaded.values()))
@@ -81,14 +91,15 @@ def evaluate(cfg: DictConfig) -> dict:
     sampling = {"sampler": str(cfg.sampler), "steps": int(cfg.steps), "eta": float(cfg.eta)}
     base_kw = dict(mean_pose=dm.stats["motion_mean"], dataset=ds, n_windows=n_win, a=a, judge=judge)
     skeletons = {name: str(spec.get("skeleton") or cfg.get("skeleton", "raw")) for name, spec in arms.items()}
-    smooths = {name: float(cfg.get("smooth", 0.0) if spec.get("smooth") is None else spec["smooth"]) for name, spec in arms.items()}
+    smooths = {name: float(cfg.get("smooth", 0.0) if spec.get("smooth") is None else spec["smooth"])
+               for name, spec in arms.items()}
     rows, group_rows, seed_rows = [], [], []
     for name, spec in arms.items():
         guidance = guidance_for(spec["guide"], dm.fps, dm.pitch_min, t, cfg.get("guide_context", "take"), dm)
         if spec["ckpt"] == "mean":  # the mean pose, snapped onto the guide: what the snap alone buys
             if guidance is None or guidance.mode != "snap":
                 raise InputError(f"ckpt: row {name!r}: 'mean' is the mean pose snapped onto a guide (guide.mode: snap)")
-            row, groups = _row(name, _test(trainer, PoseBaseline("mean", dm.fps, dm.pitch_min, guidance=guidance, **base_kw).to(device), loader))
+            row, groups = _baseline_row(trainer, loader, name, "mean", dm, device, base_kw, guidance)
             rows.append(row)
             group_rows += groups
             continue
@@ -97,25 +108,24 @@ def evaluate(cfg: DictConfig) -> dict:
         m.set_audio_generator(a)
         m.set_judge(judge)
         m.guidance = guidance
-        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, sampling | {"smooth": smooths[name]},
-                                                         skeletons[name])  # fmt: skip
+        settings = sampling | {"smooth": smooths[name]}
+        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, settings, skeletons[name])
         rows.append(row)
         group_rows += groups
         seed_rows += per_seed_rows
     for name, kind in BASELINES.items():
-        row, groups = _row(name, _test(trainer, PoseBaseline(kind, dm.fps, dm.pitch_min, **base_kw).to(device), loader))
+        row, groups = _baseline_row(trainer, loader, name, kind, dm, device, base_kw)
         rows.append(row)
         group_rows += groups
     rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
     if not trainer.is_global_zero:  # every rank holds the same rows; one writes them
         return {"rows": rows, "table": None}
-    protocol = _protocol(cfg, arms, skeletons, smooths, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t)
+    protocol = _protocol(cfg, arms, skeletons, smooths, sampling, seeds, first, dm, ds, split, n_win, a, judge,
+                         judge_path, t)
     if trainer.world_size > 1:
         protocol["ranks"] = (f"{trainer.world_size} (DDP): each scored its shard of the windows, whole batches of "
                              f"{dm.eval_batch_size} dealt out in turn; s/window is rank 0's")  # fmt: skip
-    md, csv = _write_tables(Path(str(cfg.out)), rows, group_rows, seed_rows, protocol, split, len(seeds) > 1)
-    print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
-    print(f"table: {md} ({csv})")
+    md = _write_tables(Path(str(cfg.out)), rows, group_rows, seed_rows, protocol, split, len(seeds) > 1)
     return {"rows": rows, "table": str(md)}
 
 
@@ -160,7 +170,8 @@ def _test_data(cfg: DictConfig, loaded: dict, trainer=None):
     dm = hydra.utils.instantiate(cfg.data)
     if not dm.has_takes():  # evaluation scores the data it is given and never synthesises any
         raise InputError(f"data.data_dir: {dm.data_dir} holds no takes; evaluation never synthesises data: point "
-                         "data.data_dir at the takes M was trained on (make data, or the training run's data folder)")  # fmt: skip
+                         "data.data_dir at the takes M was trained on (make data, or the "
+                         "training run's data folder)")  # fmt: skip
     dm.prepare_data()
     dm.setup("test")
     for m in loaded.values():
@@ -185,7 +196,8 @@ def _score_over_seeds(
         m.test_sampling = sampling | {"seed": seed, "skeleton": skeleton}
         res = _test(trainer, m, loader)
         per_seed.append(res | {"test/s_per_window": m._sample_seconds / n_local})
-        seed_rows.append(_row(f"{name} (seed {seed})", per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
+        seed_rows.append(_row(f"{name} (seed {seed})",
+                              per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
     mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
     row, groups = _row(name, mean)
     if len(seeds) > 1:
@@ -194,15 +206,18 @@ def _score_over_seeds(
     return row | {"s/window": mean["test/s_per_window"]}, groups, seed_rows
 
 
-def _protocol(cfg, arms, skeletons, smooths, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path, t) -> dict:
+def _protocol(cfg, arms, skeletons, smooths, sampling, seeds, first, dm, ds, split, n_win, a, judge, judge_path,
+              t) -> dict:
     """The table's protocol: sampler, seeds, windows, test takes, models, units, arms and guides."""
     from violin_lightning.metrics.table import sampler_protocol
 
     return {
         **sampler_protocol(sampling["sampler"], sampling["steps"], sampling["eta"], int(first.hparams.timesteps)),
         "seeds": seeds, "split": split, "n_windows": n_win, "window_frames": int(dm.window), "fps": float(dm.fps),
-        "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by (seed, window index)",
-        "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}), "ard_model": str(a.checkpoint_path),
+        "windows_that_count": "note measures: windows with at least 8 valid frames; noise seeded by "
+                              "(seed, window index)",
+        "test_takes": sorted({dm.take_names[ds.locate(i)[0]] for i in range(n_win)}),
+        "ard_model": str(a.checkpoint_path),
         "judge_ard_model": str(judge_path) if judge is not None else "none",
         "units": "L1, DTW: metres (mean over coordinates, violin-local frame); Jerk: m/frame^3; ARD: L2 over 3P; "
         "bone std: mm (per bone within a window, mean and max over bones); foot speed: mm/s in the pelvis frame",
@@ -219,18 +234,22 @@ def _protocol(cfg, arms, skeletons, smooths, sampling, seeds, first, dm, ds, spl
 
 
 def _write_tables(
-    out: Path, rows: list[dict], group_rows: list[dict], seed_rows: list[dict], protocol: dict, split: str, several_seeds: bool
-) -> tuple[Path, Path]:
-    """Table 1 at ``out`` (Markdown and CSV, returned), the per-group table at ``<out>_groups`` and,
-    with several seeds, every seed at ``<out>_seeds``."""
-    from violin_lightning.metrics.table import write_table
+    out: Path, rows: list[dict], group_rows: list[dict], seed_rows: list[dict], protocol: dict, split: str,
+    several_seeds: bool
+) -> Path:
+    """Table 1 at ``out`` (Markdown and CSV; the Markdown file is returned, and the table printed), the per-group
+    table at ``<out>_groups`` and, with several seeds, every seed at ``<out>_seeds``."""
+    from violin_lightning.metrics.table import format_table, write_table
 
     md, csv = write_table(rows, out, COLUMNS, protocol, title=f"Table 1 ({split} split)", float_format=FLOAT_FORMAT,
                           notes=["DTW is (1/F)·the warping path's sum of per-frame mean-abs costs (docs/paper.md).",
-                                 "Baselines: the training mean pose; the ground truth of another test take."])  # fmt: skip
+                                 "Baselines: the training mean pose; the ground truth "
+                                 "of another test take."])  # fmt: skip
     write_table(group_rows, out.with_name(out.name + "_groups"), GROUP_COLUMNS, protocol,
                 title="Per-group L1, DTW and Jerk", float_format=".5f")  # fmt: skip
     if several_seeds:
         write_table(seed_rows, out.with_name(out.name + "_seeds"), COLUMNS, protocol, title="Every seed",
                     float_format=FLOAT_FORMAT)  # fmt: skip
-    return md, csv
+    print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
+    print(f"table: {md} ({csv})")
+    return md

@@ -203,8 +203,10 @@ def preempted_message(trainer) -> str:
         return f"stopped by SIGTERM at step {step}, outside a training step; no checkpoint was written"
     saved = getattr(model_checkpoint(trainer), "_last_global_step_saved", None)
     lost = ("nothing is lost" if saved == step else
-            f"it holds step {saved}, the steps after it are lost" if saved is not None else "the steps after it are lost")
-    return f"stopped by SIGTERM after step {step}, during validation; the newest checkpoint is {last} ({lost}): resume with ckpt_path={last}"
+            f"it holds step {saved}, the "
+            f"steps after it are lost" if saved is not None else "the steps after it are lost")
+    return (f"stopped by SIGTERM after step {step}, during validation; the newest checkpoint is {last} ({lost}): "
+            f"resume with ckpt_path={last}")
 
 
 class OutputGuard:
@@ -270,7 +272,8 @@ def _logged_step_values(trainer) -> dict[str, float]:
     for rm in list((results or {}).values()):
         meta = getattr(rm, "meta", None)
         value = getattr(rm, "_forward_cache", None)
-        if meta is not None and getattr(meta, "fx", None) == "training_step" and torch.is_tensor(value) and value.numel() == 1:
+        if meta is not None and getattr(meta, "fx",
+                                        None) == "training_step" and torch.is_tensor(value) and value.numel() == 1:
             out[meta.name] = float(value)
     return out
 
@@ -329,8 +332,10 @@ class NonFiniteLoss(Callback):
             log.warning("%s; step skipped (%d so far)", what, len(self.skipped))
             return
         last = _newest(trainer)
-        kept = f"the newest checkpoint, of an earlier step, is {last}" if last else "no checkpoint was written before it"
-        hint = (f"{len(self.skipped)} steps were skipped before it (max_skips={self.max_skips})" if self.action == "skip"
+        kept = (f"the newest checkpoint, of an "
+                f"earlier step, is {last}" if last else "no checkpoint was written before it")
+        hint = (f"{len(self.skipped)} steps were skipped before it "
+                f"(max_skips={self.max_skips})" if self.action == "skip"
                 else "callbacks.nonfinite.action=skip skips such steps instead")  # fmt: skip
         raise NonFiniteLossError(f"{what}; the run stopped before the optimizer step; {kept}; {hint}")
 
@@ -338,10 +343,12 @@ class NonFiniteLoss(Callback):
         values = _logged_step_values(trainer)
         terms = {k.removeprefix("train/"): v for k, v in values.items() if k.startswith("train/loss")}
         bad = [k for k, v in terms.items() if not math.isfinite(v) and k != "loss"] or ["loss"]
-        shown = ", ".join(f"{k} = {terms[k]:g}" for k in bad if k in terms) or f"loss = {float(loss.detach().float().sum()):g}"
+        shown = (", ".join(f"{k} = {terms[k]:g}" for k in bad if k in terms)
+                 or f"loss = {float(loss.detach().float().sum()):g}")
         rank = f" on rank {trainer.global_rank}" if trainer.world_size > 1 else ""
         takes = ", ".join(self._takes) if self._takes else "unknown"
-        return f"non-finite loss at step {trainer.global_step}{rank}: {shown} (term: {', '.join(bad)}); the batch's takes: {takes}"
+        return (f"non-finite loss at step {trainer.global_step}{rank}: {shown} (term: {', '.join(bad)}); the "
+                f"batch's takes: {takes}")
 
     def state_dict(self) -> dict[str, Any]:
         return {"skipped": list(self.skipped)}

@@ -38,13 +38,15 @@ def _replay(tmp: Path, a, how: str, x: np.ndarray, spec, seed: int) -> tuple[dic
     if a is None:
         return {}, None, f"replay.wav skipped: {how}"
     notes = notes_from_motion_long(a, x, spec.window)
-    return export.write_replay(tmp, notes, len(x) / spec.fps, spec.fps, seed=seed), len(notes), f"replay: {how}; {len(notes)} notes"
+    return export.write_replay(tmp, notes, len(x) / spec.fps, spec.fps,
+                               seed=seed), len(notes), f"replay: {how}; {len(notes)} notes"
 
 
 def generate(
     audio_path, ckpt, out_dir, performer: int = 0, sampler: str = "ddim", steps: int = 50, eta: float = 0.0,
     mode: str = "autoregressive", overlap: float = 0.25, seed: int = 0, device: str = "auto", a_ckpt=None,
-    video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16, blend: float = 0.0,
+    video: bool = True, progress: bool = True, *, window: int | None = None, batch_windows: int = 16,
+    blend: float = 0.0,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
     t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None, skeleton: str = "planted",
     smooth: float = 0.0, inpaint_join: str = "fuse",
@@ -69,7 +71,8 @@ def generate(
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     check_output_dir(out_dir, overwrite)
     t0 = time.perf_counter()
-    audio, sr, m, spec, (a, how), t = _load_inputs(audio_path, ckpt, device, window, guide_mode, a_ckpt, guide, t_ckpt, performer)
+    audio, sr, m, spec, (a, how), t = _load_inputs(audio_path, ckpt, device, window, guide_mode, a_ckpt, guide, t_ckpt,
+                                                   performer)
     timings["load"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     mel = spec.mel(audio, sr, f"audio file {audio_path}")
@@ -86,7 +89,8 @@ def generate(
     timings["transcribe"] = time.perf_counter() - t0
     with atomic_output_dir(out_dir, overwrite) as tmp:
         t0 = time.perf_counter()
-        lf = _sample_motion(m, mel, int(performer), W, SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
+        lf = _sample_motion(m, mel, int(performer), W,
+                            SamplerSettings(sampler, int(steps), float(eta), int(seed), progress),
                             mode, overlap, int(batch_windows), plan, guide_mode, guide_rows, skeleton, float(blend),
                             float(smooth), str(inpaint_join))  # fmt: skip
         timings["sample"] = time.perf_counter() - t0
@@ -97,8 +101,10 @@ def generate(
         smoothed = smooth_seams(x, lf.junctions) if postfilter and lf.junctions else None
         t0 = time.perf_counter()
         meta = dict(performer=int(performer), sampler=sampler, steps=int(steps), eta=float(eta), mode=mode, window=W,
-                    guide=guide, guide_mode=guide_mode, guide_rows=guide_rows, guided=plan is not None, skeleton=skeleton,
-                    smooth=float(smooth), inpaint_join=str(inpaint_join), overlap_frames=lf.overlap, seed=int(seed), window_starts=np.asarray(lf.starts, np.int64),
+                    guide=guide, guide_mode=guide_mode, guide_rows=guide_rows, guided=plan is not None,
+                    skeleton=skeleton,
+                    smooth=float(smooth), inpaint_join=str(inpaint_join), overlap_frames=lf.overlap, seed=int(seed),
+                    window_starts=np.asarray(lf.starts, np.int64),
                     junctions=np.asarray(lf.junctions, np.int64), checkpoint=str(ckpt), audio=str(audio_path),
                     audio_sample_rate=int(sr))  # fmt: skip
         if smoothed is not None:
@@ -123,7 +129,8 @@ def generate(
     return result
 
 
-def _load_inputs(audio_path: Path, ckpt: Path, device: str, window, guide_mode: str, a_ckpt, guide: str, t_ckpt, performer):
+def _load_inputs(audio_path: Path, ckpt: Path, device: str, window, guide_mode: str, a_ckpt, guide: str, t_ckpt,
+                 performer):
     """``(audio, sr, M, data spec, (A, how A was found), T)``: the audio file, the M checkpoint with
     its data settings, the A that replays the motion and, for ``guide="t"``, the transcriber; a window,
     guide mode or performer that M does not have is an :class:`InputError`."""
@@ -143,7 +150,8 @@ def _load_inputs(audio_path: Path, ckpt: Path, device: str, window, guide_mode: 
 
 
 def _sample_motion(
-    m, mel: np.ndarray, performer: int, W: int, settings: SamplerSettings, mode: str, overlap: float, batch_windows: int,
+    m, mel: np.ndarray, performer: int, W: int, settings: SamplerSettings, mode: str, overlap: float,
+    batch_windows: int,
     plan, guide_mode: str, guide_rows: str, skeleton: str, blend: float = 0.0, smooth: float = 0.0,
     inpaint_join: str = "impose",
 ):

@@ -94,7 +94,8 @@ def metric_value(metrics: dict, name: str | None) -> float | None:
     if not name:
         return None
     if name not in metrics:
-        log.warning("optimized_metric %s was not logged by this run; logged: %s", name, ", ".join(sorted(metrics)) or "nothing")
+        log.warning("optimized_metric %s was not logged by this run; logged: %s", name,
+                    ", ".join(sorted(metrics)) or "nothing")
         return None
     v = metrics[name]
     return float(v.item() if hasattr(v, "item") else v)
@@ -129,7 +130,8 @@ def check_output_dir(out_dir: Path, overwrite: bool = False) -> None:
         raise InputError(f"output path {out_dir} exists and is not a folder")
     if any(out_dir.iterdir()):
         if not overwrite:
-            raise InputError(f"output folder {out_dir} exists and is not empty; choose another out=... or overwrite=true")
+            raise InputError(f"output folder {out_dir} exists and is not empty; choose another "
+                             f"out=... or overwrite=true")
         here, target = Path.cwd().resolve(), out_dir.resolve()
         if here == target or target in here.parents:
             raise InputError(f"output folder {out_dir} holds the current folder ({here}); overwrite=true would replace "

@@ -33,7 +33,8 @@ def _number(name: str, v: Any, *, integer: bool = False, low: float | None = Non
     """``v`` must be a number (an integer when ``integer``) in the given bounds; ``name`` names it."""
     if v is None and allow_none:
         return
-    ok_type = isinstance(v, int) and not isinstance(v, bool) if integer else isinstance(v, (int, float)) and not isinstance(v, bool)
+    ok_type = isinstance(v, int) and not isinstance(v, bool) if integer else isinstance(v,
+            (int, float)) and not isinstance(v, bool)
     if not ok_type or (not integer and not math.isfinite(float(v))):
         raise InputError(f"{name} must be {'an integer' if integer else 'a finite number'}, got {v!r}")
     if low is not None and (v <= low if low_open else v < low):
@@ -119,7 +120,8 @@ def check_data(data: DictConfig) -> None:
     root = Path(str(data.data_dir))
     if data.get("source", "synthetic") == "takes":
         if not root.is_dir():
-            raise InputError(f"data.data_dir: {root} does not exist (data=takes reads recorded takes; nothing is synthesised)")
+            raise InputError(f"data.data_dir: {root} does not exist (data=takes reads recorded takes; "
+                             f"nothing is synthesised)")
         if not any(p for p in root.rglob("meta.json") if not p.parent.name.startswith(".")):
             raise InputError(f"data.data_dir: {root} holds no takes (no <take>/meta.json; see the README, 'Takes')")
 
@@ -196,7 +198,8 @@ def check_train(cfg: DictConfig) -> None:
                                  "train A first with `make train-a`")  # fmt: skip
             if not Path(str(cfg.model.a_checkpoint)).is_file():
                 raise InputError(f"model.a_checkpoint: A checkpoint {cfg.model.a_checkpoint} does not exist; train A "
-                                 "first with `make train-a`, or run with model.compute_ard=false model.lambda_ard=0")  # fmt: skip
+                                 "first with `make train-a`, or run with "
+                                 "model.compute_ard=false model.lambda_ard=0")  # fmt: skip
             _checkpoint("model.a_checkpoint", cfg.model.a_checkpoint, "A")
         if two and two.get("switch_step") is not None:
             _number("callbacks.two_phase.switch_step", two.switch_step, integer=True, low=0)
@@ -214,7 +217,8 @@ def _ranks(trainer: DictConfig, data: DictConfig) -> None:
     _number("trainer.accumulate_grad_batches", acc, integer=True, low=1)
     parts = devices * nodes * acc
     if data.batch_size % parts:
-        raise InputError(f"data.batch_size={data.batch_size} is the global batch and must divide over the ranks and the "
+        raise InputError(f"data.batch_size={data.batch_size} is the global batch and must divide "
+                         f"over the ranks and the "
                          f"gradient accumulation: trainer.devices={devices} x trainer.num_nodes={nodes} x "
                          f"trainer.accumulate_grad_batches={acc} = {parts} does not divide it")  # fmt: skip
 
@@ -405,11 +409,13 @@ def check_generate(cfg: DictConfig) -> None:
     _writable_dir("out", out)
     if out.is_dir() and any(out.iterdir()):
         if not cfg.overwrite:
-            raise InputError(f"out: output folder {out} exists and is not empty; choose another out=... or overwrite=true")
-        _not_replacing("out", out, {"the current folder": Path.cwd(), "the audio file": cfg.audio,
-                                    "the M checkpoint": cfg.ckpt, "the A checkpoint": cfg.get("a_ckpt"),
-                                    "the T checkpoint": cfg.get("t_ckpt") if cfg.guide == "t" else None,
-                                    "the guide MIDI": cfg.get("guide_midi") if cfg.guide == "midi" else None})  # fmt: skip
+            raise InputError(f"out: output folder {out} exists and is not empty; choose another "
+                             f"out=... or overwrite=true")
+        inputs = {"the current folder": Path.cwd(), "the audio file": cfg.audio, "the M checkpoint": cfg.ckpt,
+                  "the A checkpoint": cfg.get("a_ckpt"),
+                  "the T checkpoint": cfg.get("t_ckpt") if cfg.guide == "t" else None,
+                  "the guide MIDI": cfg.get("guide_midi") if cfg.guide == "midi" else None}  # fmt: skip
+        _not_replacing("out", out, inputs)
 
 
 def _out_path(name: str, out: Any, what: str) -> Path:
@@ -531,7 +537,8 @@ def check_guide_mode(mode: str, m, what: str) -> None:
 def check_window(window: int, n_prev: int, what: str) -> None:
     """A generation window must hold more frames than the clean prefix."""
     if window <= n_prev:
-        raise InputError(f"window={window} is too short for {what}: it must be longer than its {n_prev} previous frames")
+        raise InputError(f"window={window} is too short for {what}: it must be longer than its "
+                         f"{n_prev} previous frames")
 
 
 def check_steps(sampler: str, steps: int, m: Any, what: str) -> None:
@@ -564,7 +571,8 @@ def check_prepare(args: Any) -> None:
     for k in ("val_fraction", "test_fraction"):
         _number(f"--{k.replace('_', '-')}", getattr(args, k), low=0, high=1, high_open=True)
     if args.val_fraction + args.test_fraction >= 1:
-        raise InputError(f"--val-fraction + --test-fraction must be < 1, got {args.val_fraction + args.test_fraction:g}")
+        raise InputError(f"--val-fraction + --test-fraction must be < 1, got "
+                         f"{args.val_fraction + args.test_fraction:g}")
     if args.split_file:
         _file("--split-file", args.split_file, "split file")
     _mel_filters("--n-mels", args.n_mels, args.sample_rate, args.fps, args.n_fft, args.fmin, args.fmax)

@@ -42,7 +42,8 @@ FLOAT_FORMAT = {"note F1": ".3f", "onset F1": ".3f", "string acc": ".3f", "semit
                 "transcription note F1": ".3f", "Jerk": ".6f", "seam ratio": ".2f", "blend ratio": ".2f",
                 "seam ratio max": ".2f", "blend ratio max": ".2f"}  # fmt: skip
 #: The guide sources of the rows, and each row's name.
-LABELS = {"t": "M + guide (T)", "tracker": "M + guide (tracker)", "none": "M (unguided)", "midi": "M + guide (true MIDI)"}
+LABELS = {"t": "M + guide (T)", "tracker": "M + guide (tracker)", "none": "M (unguided)",
+          "midi": "M + guide (true MIDI)"}
 
 
 def evaluate_takes(cfg: DictConfig, generate_defaults: DictConfig) -> dict:
@@ -73,7 +74,8 @@ def evaluate_takes(cfg: DictConfig, generate_defaults: DictConfig) -> dict:
                 r = generate(data_dir / name / "audio.wav", ckpt, out, sampler=str(cfg.sampler), steps=int(cfg.steps),
                              eta=float(cfg.eta), seed=seed, mode=mode, blend=blend, overlap=overlap, inpaint_join=join,
                              performer=int(dm.performers.index(take.performer)), video=False, bvh=False, progress=False,
-                             device=str(cfg.device), guide=str(g), t_ckpt=t_ckpt, guide_midi=data_dir / name / "score.mid")  # fmt: skip
+                             device=str(cfg.device), guide=str(g), t_ckpt=t_ckpt,
+                             guide_midi=data_dir / name / "score.mid")  # fmt: skip
                 d = np.load(out / "motion.npz")
                 x = d["x_local"].astype(np.float64)[: len(gt)]
                 trans = _transcription(out, ref) if g not in ("none", "midi") else None
@@ -84,9 +86,11 @@ def evaluate_takes(cfg: DictConfig, generate_defaults: DictConfig) -> dict:
     rows = [{"method": k, **{c: _summary(c, [v[c.removesuffix(" max")] for v in vals]) for c in COLUMNS[1:]}}
             for k, vals in acc.items()]  # fmt: skip
     joins = {"blend": blend} if mode == "autoregressive" else {"overlap": overlap, "join": join}
-    protocol = {"sampler": f"{str(cfg.sampler).upper()}-{int(cfg.steps)} (eta {float(cfg.eta):g})", "steps": int(cfg.steps),
+    protocol = {"sampler": f"{str(cfg.sampler).upper()}-{int(cfg.steps)} (eta {float(cfg.eta):g})",
+                "steps": int(cfg.steps),
                 "seeds": [seed], "n_windows": "whole takes", "takes": len(names), "mode": mode, **joins,
-                "ard_model": "n/a", "checkpoint": ckpt, "transcriber": t_ckpt, "elapsed_s": round(time.time() - t0)}  # fmt: skip
+                "ard_model": "n/a", "checkpoint": ckpt, "transcriber": t_ckpt,
+                "elapsed_s": round(time.time() - t0)}  # fmt: skip
     md, _ = write_table(rows, Path(str(cfg.out)), COLUMNS, protocol, title="Whole test takes, long-form",
                         float_format=FLOAT_FORMAT)  # fmt: skip
     return {"rows": rows, "table": md}
@@ -118,4 +122,5 @@ def _row(dec, dec_gt, ref, x, trans, seams: dict) -> dict:
     jerk = float(fn.jerk(torch.from_numpy(x)[None], fps=30.0))
     return {"note F1": om["note_f1"], "onset F1": onset_f1(ref, dec.notes), "string acc": om["string_accuracy"],
             "semitone err": om["semitone_error"], "transcription note F1": np.nan if trans is None else trans,
-            "Jerk": jerk, "seam ratio": seams.get("ratio", np.nan), "blend ratio": seams.get("blend_ratio", np.nan)}  # fmt: skip
+            "Jerk": jerk, "seam ratio": seams.get("ratio", np.nan),
+            "blend ratio": seams.get("blend_ratio", np.nan)}  # fmt: skip

@@ -92,7 +92,8 @@ class TwoPhaseFineTuning(Callback):
             old = self._restored.get("lambda_ard")
             if self.phase(step) == 2 and step == self.switch_step and old is not None and old != self.lambda_ard:
                 log.info(
-                    "branching at step %d from a phase-1 checkpoint: phase 2 with λ_ARD=%g (the checkpoint's run had %g)",
+                    "branching at step %d from a phase-1 checkpoint: phase 2 with λ_ARD=%g (the "
+                    "checkpoint's run had %g)",
                     step, self.lambda_ard, old,
                 )  # fmt: skip
             elif old is not None and old != self.lambda_ard:
@@ -103,7 +104,8 @@ class TwoPhaseFineTuning(Callback):
         self._phase2_started = self.phase(step) == 2 and step > self.switch_step
         pl_module.lambda_ard = self.lambda_at(step)
 
-    def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch: Any, batch_idx: int) -> None:
+    def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch: Any,
+                             batch_idx: int) -> None:
         step = trainer.global_step
         lam = self.lambda_at(step)
         if self.phase(step) == 2 and not self._phase2_started:
@@ -116,7 +118,8 @@ class TwoPhaseFineTuning(Callback):
         # The module logs train/lambda_ard with its losses; the phase is logged here.
         pl_module.log("train/phase", float(self.phase(step)), on_step=True, on_epoch=False)
 
-    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any,
+                           batch_idx: int) -> None:
         if trainer.global_step == self.switch_step and self.switch_step > 0:
             self._save_phase1(trainer)
 

@@ -95,7 +95,8 @@ def guided_rows(arms: dict[str, Path], main_arm: str) -> dict:
         rows[f"{main_arm} + {label}, raw joints"] = {"ckpt": ckpt, "guide": guide, "skeleton": "raw"}
     rows |= {f"{k} + {label}": {"ckpt": str(v.resolve()), "guide": guide, "skeleton": skel} for k, v in arms.items()
              if k != main_arm}  # fmt: skip
-    rows[f"{main_arm} + {guide_label(**guide | {'source': 'midi'})}"] = {"ckpt": ckpt, "guide": guide | {"source": "midi"},
+    rows[f"{main_arm} + {guide_label(**guide | {'source': 'midi'})}"] = {"ckpt": ckpt,
+            "guide": guide | {"source": "midi"},
                                                                          "skeleton": skel}  # fmt: skip
     snap = {"source": "t", "mode": "snap", "rows": "contact"}
     rows[f"{main_arm} + snap (T)"] = {"ckpt": ckpt, "guide": snap, "skeleton": skel}
@@ -148,7 +149,8 @@ def ablate(overrides: list[str], lambdas: str, phase1: Path | None = None, retra
         if guided and t_ckpt.exists():
             rows |= guided_rows(arms, main_arm)
         else:
-            print(f"guided rows: none ({'not asked for' if not guided else f'no T at {t_ckpt}; make train-t'})", flush=True)
+            print(f"guided rows: none ({'not asked for' if not guided else f'no T at {t_ckpt}; make train-t'})",
+                  flush=True)
         OmegaConf.save(OmegaConf.create(rows), spec)
         run(hydra_job("violin-evaluate", [*overrides, f"ckpt={spec}", f"out={sweep / 'table'}"], sweep / "evaluate"))
     return sweep

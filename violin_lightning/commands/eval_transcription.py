@@ -99,10 +99,13 @@ def fluidsynth_soundfonts() -> tuple[list[str], str | None]:
     """``(soundfonts, notice)``: the soundfonts FluidSynth can render with, or none and the one line that
     says why (no ``fluidsynth`` command, or no soundfont)."""
     if shutil.which("fluidsynth") is None:
-        return [], "no fluidsynth command (apt install fluidsynth fluid-soundfont-gm): the FluidSynth conditions are skipped"
+        return ([],
+                "no fluidsynth command (apt install fluidsynth fluid-soundfont-gm): the FluidSynth "
+                "conditions are skipped")
     found = find_soundfonts()
     if not found:
-        return [], "no FluidSynth soundfont found (apt install fluid-soundfont-gm): the FluidSynth conditions are skipped"
+        return ([],
+                "no FluidSynth soundfont found (apt install fluid-soundfont-gm): the FluidSynth conditions are skipped")
     return found, None
 
 
@@ -183,7 +186,8 @@ def conditions(cfg, soundfonts: list[str]) -> list[Condition]:
         b = _sf_name(base)
         for d in cfg.room_distances:
             for rt in cfg.rooms:
-                out.append(Condition(f"{b} + room RT60 {float(rt):g} s, {d} mic", "room", base, float(rt), {"distance": str(d)}))
+                out.append(Condition(f"{b} + room RT60 {float(rt):g} s, {d} mic", "room", base, float(rt),
+                                     {"distance": str(d)}))
         for snr in cfg.noise_snr_db:
             out.append(Condition(f"{b} + {cfg.noise_kind} noise {float(snr):g} dB SNR", "noise", base, float(snr),
                                  {"kind": str(cfg.noise_kind)}))  # fmt: skip
@@ -410,7 +414,8 @@ def evaluate_transcription(cfg) -> dict:
                         float_format=fmt)  # fmt: skip
     md_on, _ = write_table(onset_rows, out / "onsets", ["method", *note_cols], protocol,
                            title="Onset F1 by condition (mean over whole takes)", float_format=fmt)  # fmt: skip
-    take_cols = [*note_cols, *(f"{k} onset" for k in note_cols), *(c for c in MOTION_COLUMNS if cfg.motion and c != "L1 ×training")]
+    take_cols = [*note_cols, *(f"{k} onset" for k in note_cols),
+                 *(c for c in MOTION_COLUMNS if cfg.motion and c != "L1 ×training")]
     write_table([{"method": f"{r['condition']} / {r['take']}", **r} for r in per_take], out / "per_take",
                 ["method", *take_cols], protocol, float_format=".4f")  # fmt: skip
     _say(f"wrote {md}, {md_on} and {out / 'per_take.csv'} ({len(names)} takes x {len(conds)} conditions, "
@@ -427,7 +432,8 @@ def generate_defaults() -> dict:
     from violin_lightning.config import CONFIG_PATH
 
     g = OmegaConf.load(Path(CONFIG_PATH) / "generate.yaml")  # plain values: no composition needed
-    return {"mode": str(g.mode), "blend": float(g.blend), "overlap": float(g.overlap), "inpaint_join": str(g.inpaint_join),
+    return {"mode": str(g.mode), "blend": float(g.blend), "overlap": float(g.overlap),
+            "inpaint_join": str(g.inpaint_join),
             "guide_mode": str(g.guide_mode), "guide_rows": str(g.guide_rows), "skeleton": str(g.skeleton),
             "smooth": float(g.smooth), "sampler": str(g.sampler), "eta": float(g.eta)}  # fmt: skip
 
@@ -456,7 +462,8 @@ def _guided_motion(cfg, y: np.ndarray, sr: int, stem: Path, performer: int, gt, 
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m violin_lightning.commands.eval_transcription [overrides]`` (Hydra; ``conf/eval_transcription.yaml``)."""
+    """``python -m violin_lightning.commands.eval_transcription [overrides]`` (Hydra;
+    ``conf/eval_transcription.yaml``)."""
     import hydra
 
     from violin_lightning import validate

@@ -49,7 +49,8 @@ def _run(cfg: DictConfig) -> dict:
 def _hydra_main(cfg: DictConfig) -> None:
     out = Path(str(cfg.out))
     # The tables this run writes (<out>, <out>_groups, <out>_seeds): removed again if it is stopped.
-    written = faults.OutputGuard(out.parent, [f"{out.name}.*", f"{out.name}_groups.*", f"{out.name}_seeds.*"])  # fmt: skip
+    written = faults.OutputGuard(out.parent,
+                                 [f"{out.name}.*", f"{out.name}_groups.*", f"{out.name}_seeds.*"])  # fmt: skip
     try:
         with faults.sigterm_raises():
             _run(cfg)
@@ -58,7 +59,8 @@ def _hydra_main(cfg: DictConfig) -> None:
         raise SystemExit(2) from None
     except Terminated as err:
         gone = written.remove_written()
-        cli.say_error("violin-evaluate", f"{err}; no table was kept at {out}" + (f" ({len(gone)} partial files removed)" if gone else ""))
+        cli.say_error("violin-evaluate",
+                      f"{err}; no table was kept at {out}" + (f" ({len(gone)} partial files removed)" if gone else ""))
         raise SystemExit(faults.EXIT_SIGTERM) from None
 
 

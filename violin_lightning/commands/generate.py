@@ -13,7 +13,8 @@ is computed exactly as training computed it, with the data settings stored in M'
 **Outputs** (in a temporary sibling folder renamed to ``out`` at the end, so a failure never leaves a
 folder that looks complete): ``motion.npz``, ``motion.bvh``, ``transcription.mid`` (the notes the motion was
 guided by: the default ``guide=t`` transcribes the audio with T, ``t_ckpt=...``), ``preview.mp4`` (with the
-ffmpeg of ``imageio-ffmpeg`` or the one on PATH; without either, a ``preview.png`` contact sheet) with ``preview_frame.png``, and ``replay.wav`` /
+ffmpeg of ``imageio-ffmpeg`` or the one on PATH; without either, a ``preview.png`` contact sheet) with
+``preview_frame.png``, and ``replay.wav`` /
 ``replay.mid``: the notes A reads from the generated motion, sonified, so one can hear whether the
 motion plays the music.
 """
@@ -29,7 +30,8 @@ __all__ = ["SILENCE_PEAK", "GenerateError", "generate", "main"]
 
 def _run(cfg) -> dict:
     cli.checked(validate.check_generate, cfg)
-    return generate(cfg.audio, cfg.ckpt, cfg.out, performer=int(cfg.performer), sampler=cfg.sampler, steps=int(cfg.steps),
+    return generate(cfg.audio, cfg.ckpt, cfg.out, performer=int(cfg.performer), sampler=cfg.sampler,
+                    steps=int(cfg.steps),
                     eta=float(cfg.eta), mode=cfg.mode, overlap=float(cfg.overlap), seed=int(cfg.seed),
                     blend=float(cfg.get("blend", 0.0)),
                     device=str(cfg.device), a_ckpt=cfg.get("a_ckpt"), video=bool(cfg.video), window=cfg.get("window"),

@@ -33,7 +33,8 @@ from violin_lightning.config import CONFIG_PATH
 def compose_task(task: str, experiment: str, overrides: list[str] | None = None) -> DictConfig:
     """``train_<task> experiment=<experiment>`` composed (outputs to ``.``)."""
     with initialize_config_dir(config_dir=CONFIG_PATH, version_base="1.3"):
-        return compose(f"train_{task}", overrides=[f"experiment={experiment}", "paths.output_dir=.", *(overrides or [])])
+        return compose(f"train_{task}",
+                       overrides=[f"experiment={experiment}", "paths.output_dir=.", *(overrides or [])])
 
 
 def _identity_stats(module: torch.nn.Module, n_mels: int | None = None) -> None:
@@ -71,7 +72,8 @@ def random_batch(cfg: DictConfig, batch: int, device: torch.device | str = "cpu"
     b = {
         "motion": r(B, F, skeleton.N_ROWS, 3) * 0.1, "prev": r(B, n_prev, skeleton.N_ROWS, 3) * 0.1,
         "prev_mask": torch.ones(B, n_prev, dtype=torch.bool), "mel": r(B, F, n_mels),
-        "midi": (torch.rand(B, F, 3, P, generator=g) > 0.97).float(), "performer": torch.randint(0, n_perf, (B,), generator=g),
+        "midi": (torch.rand(B, F, 3, P, generator=g) > 0.97).float(),
+        "performer": torch.randint(0, n_perf, (B,), generator=g),
         "mask": torch.ones(B, F, dtype=torch.bool),
     }  # fmt: skip
     return {k: v.to(device) for k, v in b.items()}
@@ -185,7 +187,8 @@ def check(steps: int = 20, batch: int | None = None, device: str = "cuda", preci
                "peak_mem_gib": round(torch.cuda.max_memory_allocated(dev) / 2**30, 2) if dev.type == "cuda" else None,
                "gflop_per_step": _sig(flops / 1e9), "achieved_tflops": _sig(flops / (ms / 1000) / 1e12),
                "matmul_peak_tflops": _sig(peak / 1e12), "mfu": _sig(flops / (ms / 1000) / peak),
-               "device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu", "precision": precision}  # fmt: skip
+               "device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
+               "precision": precision}  # fmt: skip
         print(json.dumps(res), flush=True)
         results.append(res)
     return results

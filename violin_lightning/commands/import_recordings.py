@@ -52,7 +52,9 @@ def find_recordings(inputs: list[Path]) -> list[Path]:
     names = [q.stem for q in chosen]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        raise RecordingError(inputs[0], f"two recordings in different folders share the name {dup[0]!r}: import them separately with --name")
+        raise RecordingError(inputs[0],
+                             f"two recordings in different folders share the name {dup[0]!r}: import them "
+                             f"separately with --name")
     return chosen
 
 
@@ -66,8 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
         "(then: violin-train-a data=takes data.data_dir=data/imported)",
     )
     ap.add_argument("recordings", nargs="*", type=Path, help="marker/BVH files, or folders of them")
-    ap.add_argument("-o", "--out", type=Path, default=Path("data/imported"), help="folder for the takes (default data/imported)")
-    ap.add_argument("--map", default=None, help="marker map: a name in conf/import or a YAML file (default vl_fullbody_hands)")
+    ap.add_argument("-o", "--out", type=Path, default=Path("data/imported"),
+                    help="folder for the takes (default data/imported)")
+    ap.add_argument("--map", default=None,
+                    help="marker map: a name in conf/import or a YAML file (default vl_fullbody_hands)")
     ap.add_argument("--list-maps", action="store_true", help="list the shipped maps and exit")
     ap.add_argument("--static", type=Path, default=None, help="static trial to calibrate the violin and bow templates")
     ap.add_argument("--no-static", action="store_true", help="use the map's templates even if <stem>_static.* exists")
@@ -76,25 +80,33 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--performer", default=None, help="performer name (default: the sidecar's, or the C3D subject)")
     ap.add_argument("--piece", default=None, help="piece name (default: the sidecar's, or the file name)")
     ap.add_argument("--name", default=None, help="take folder name (one recording only; default the file's stem)")
-    ap.add_argument("--units", default=None, help="length unit: mm, cm, m (over the file's own declaration, which is read otherwise)")
+    ap.add_argument("--units", default=None,
+                    help="length unit: mm, cm, m (over the file's own declaration, which is read otherwise)")
     ap.add_argument("--up", default=None, help="up axis for files that do not declare one: +z, +y, -y, ...")
     ap.add_argument("--fps", type=int, default=60, help="frame rate of the take (default 60, the data config's)")
     ap.add_argument(
         "--max-gap-frames", type=int, default=12,
-        help="marker gaps up to this many take frames are filled (default 12, as data.max_gap_frames); longer ones are masked",
+        help="marker gaps up to this many take frames are filled (default 12, as data.max_gap_frames); "
+             "longer ones are masked",
     )  # fmt: skip
-    ap.add_argument("--lowpass-hz", type=float, default=0.0, help="low-pass the markers at this cut-off (default 0: off)")
-    ap.add_argument("--max-residual-mm", type=float, default=None, help="rigid-fit RMS residual over which a frame is a gap (default: the map's)")
+    ap.add_argument("--lowpass-hz", type=float, default=0.0,
+                    help="low-pass the markers at this cut-off (default 0: off)")
+    ap.add_argument("--max-residual-mm", type=float, default=None,
+                    help="rigid-fit RMS residual over which a frame is a gap (default: the map's)")
     g = ap.add_argument_group("clocks (MIDI and mocap are put on the audio's clock; see docs/importer.md)")
     g.add_argument("--no-align", action="store_true", help="take audio, MIDI and mocap as starting together")
     g.add_argument("--max-offset-s", type=float, default=10.0, help="alignment search range, ± seconds (default 10)")
     g.add_argument("--offset-midi", type=float, default=None, help="audio time (s) of the MIDI's zero: skips its fit")
-    g.add_argument("--drift-midi-ppm", type=float, default=None, help="the MIDI clock's drift (ppm; t_audio = offset + (1 + drift) t_midi)")
-    g.add_argument("--offset-mocap", type=float, default=None, help="audio time (s) of the mocap's first frame: skips its fit")
+    g.add_argument("--drift-midi-ppm", type=float, default=None,
+                   help="the MIDI clock's drift (ppm; t_audio = offset + (1 + drift) t_midi)")
+    g.add_argument("--offset-mocap", type=float, default=None,
+                   help="audio time (s) of the mocap's first frame: skips its fit")
     g.add_argument("--drift-mocap-ppm", type=float, default=None, help="the mocap clock's drift (ppm)")
     b = ap.add_argument_group("BVH recordings")
-    b.add_argument("--bvh-map", default=None, help="BVH map: a name in conf/import or a YAML file (default bvh_violin_lightning)")
-    b.add_argument("--instruments", type=Path, default=None, help="violin and bow markers of a BVH recording (default <stem>_instruments.c3d)")
+    b.add_argument("--bvh-map", default=None,
+                   help="BVH map: a name in conf/import or a YAML file (default bvh_violin_lightning)")
+    b.add_argument("--instruments", type=Path, default=None,
+                   help="violin and bow markers of a BVH recording (default <stem>_instruments.c3d)")
     ap.add_argument("--overwrite", action="store_true", help="replace takes that exist")
     ap.add_argument("-q", "--quiet", action="store_true", help="print only errors and a summary")
     return ap
@@ -125,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for opt in ("audio", "midi", "name", "instruments"):
         if getattr(args, opt) is not None and not single:
-            print(f"violin-import: error: --{opt} names one file but {len(files)} recordings were given", file=sys.stderr)
+            print(f"violin-import: error: --{opt} names one file but {len(files)} recordings were given",
+                  file=sys.stderr)
             return 2
     opts = ImportOptions(
         marker_map=args.map, static=args.static, use_static=not args.no_static, audio=args.audio, midi=args.midi,

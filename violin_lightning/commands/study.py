@@ -13,7 +13,8 @@ writer, and ``study.json`` records the wall time of each stage):
             clean or a jittered training guide), the contact losses in training, and λ_ARD on top.
 
 Usage: ``python -m violin_lightning.commands.study [--experiment demo] [--only seeds scaling levers]
-[--runs-dir runs] [--steps 1800] [--scaling 1 3 9] [--jobs N] [hydra overrides]``; it needs A, the judge A and T (``make demo`` trains
+[--runs-dir runs] [--steps 1800] [--scaling 1 3 9] [--jobs N] [hydra overrides]``; it needs A, the judge A and T (``make
+demo`` trains
 them). Hydra overrides after the options go to every run, e.g. ``hydra/launcher=submitit_slurm`` to train
 and score on a cluster (docs/cluster.md); every run is given absolute paths.
 """
@@ -44,8 +45,10 @@ SCALING = (1, 3, 9)  # multiples of the base steps: 1,800, 5,400 and 16,200 at t
 
 
 def _m_job(name: str, root: Path, overrides: list[str], steps: int, extra: list[str]) -> list[str]:
-    return hydra_job("violin-train-m", [*overrides, f"trainer.max_steps={steps}", f"callbacks.two_phase.switch_step={steps}",
-                                        "model.lambda_ard=0", "link_name=null", "callbacks.two_phase.link=null", *extra],
+    return hydra_job("violin-train-m",
+                     [*overrides, f"trainer.max_steps={steps}", f"callbacks.two_phase.switch_step={steps}",
+                                        "model.lambda_ard=0", "link_name=null", "callbacks.two_phase.link=null",
+                                        *extra],
                      root / name)  # fmt: skip
 
 
@@ -90,7 +93,8 @@ def train_all(jobs: list[tuple[str, int, list[str]]], root: Path, overrides: lis
             print(f"[study] {name}: not started (another run failed)", flush=True)
             return
         log = root / f"{name}.log"
-        print(f"[study] {name}: training (threads {env['OMP_NUM_THREADS']}; log {log})\n+ " + shlex.join(cmd), flush=True)
+        print(f"[study] {name}: training (threads {env['OMP_NUM_THREADS']}; log {log})\n+ " + shlex.join(cmd),
+              flush=True)
         t0 = time.time()
         with open(log, "w") as fh:
             rc = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env).returncode
@@ -115,7 +119,8 @@ def score(rows: dict, root: Path, name: str, overrides: list[str]) -> Path:
 
 def _pair(ckpt: Path, tag: str) -> dict:
     guide = default_guide()
-    return {tag: str(ckpt), f"{tag} + {guide_label(**guide)}": {"ckpt": str(ckpt), "guide": guide, "skeleton": default_skeleton()}}
+    return {tag: str(ckpt),
+            f"{tag} + {guide_label(**guide)}": {"ckpt": str(ckpt), "guide": guide, "skeleton": default_skeleton()}}
 
 
 def stage_seeds(root: Path, ov: list[str], steps: int, jobs: int = 1) -> None:
@@ -199,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=1800, help="M's training steps at equal compute (default 1800)")
     p.add_argument("--scaling", type=int, nargs="+", default=list(SCALING), metavar="K",
                    help="the scaling stage's training steps, as multiples of --steps (default 1 3 9)")
-    p.add_argument("--jobs", type=lambda v: max(1, int(v)), default=1, help="Ms of a stage trained at once, the cores shared out (default 1)")
+    p.add_argument("--jobs", type=lambda v: max(1, int(v)), default=1,
+                   help="Ms of a stage trained at once, the cores shared out (default 1)")
     p.add_argument("overrides", nargs="*", help="Hydra overrides for every run, e.g. hydra/launcher=submitit_slurm")
     a = p.parse_intermixed_args(argv)  # options and Hydra overrides in any order
     runs = Path(a.runs_dir).absolute()
@@ -215,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     for stage in a.only or STAGES:
         t0 = time.time()
         print(f"[study] {stage} ...", flush=True)
-        {"seeds": lambda: stage_seeds(root, ov, a.steps, a.jobs), "scaling": lambda: stage_scaling(root, ov, a.steps, a.jobs, tuple(a.scaling)),
+        {"seeds": lambda: stage_seeds(root, ov, a.steps, a.jobs),
+         "scaling": lambda: stage_scaling(root, ov, a.steps, a.jobs, tuple(a.scaling)),
          "levers": lambda: stage_levers(root, ov, a.steps, runs, a.jobs)}[stage]()  # fmt: skip
         timings[stage] = time.time() - t0
         old = json.loads(log.read_text()) if log.exists() else {}

@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "FluidSynth from their MIDI (the same motion, another timbre); needs fluidsynth and a GM soundfont")
     ap.add_argument("--suffix", default="_fs", help="--retimbre: appended to each copied take's name (default _fs)")
     ap.add_argument("--only-pieces", nargs="*", default=None, help="--retimbre: copy only these pieces")
-    ap.add_argument("--with-originals", action="store_true", help="--retimbre: also hard-link the original takes into OUT_DIR")
+    ap.add_argument("--with-originals", action="store_true",
+                    help="--retimbre: also hard-link the original takes into OUT_DIR")
     return ap
 
 

@@ -70,14 +70,16 @@ def train(cfg: DictConfig) -> dict:
 
 def _fit_or_stop(trainer, fn: str, *args, **kwargs) -> None:
     """``trainer.fit`` or ``trainer.test``; a SIGTERM stops it at the end of the current step
-    (:class:`faults.PreemptionCheckpoint` writes last.ckpt there) and raises :class:`~violin_lightning.errors.Terminated`."""
+    (:class:`faults.PreemptionCheckpoint` writes last.ckpt there) and raises
+    :class:`~violin_lightning.errors.Terminated`."""
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     try:
         with faults.sigterm_deferred():
             getattr(trainer, fn)(*args, **kwargs)
     except SIGTERMException:
-        what = faults.preempted_message(trainer) if fn == "fit" else "stopped by SIGTERM while testing (training had finished)"
+        what = (faults.preempted_message(trainer) if fn == "fit" else "stopped by SIGTERM while testing "
+                                                                      "(training had finished)")
         raise Terminated(what) from None
 
 

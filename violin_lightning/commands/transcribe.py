@@ -43,7 +43,8 @@ def _say(msg: str) -> None:
 
 
 def transcribe(audio_path, out, source: str = "t", t_ckpt=None, *, window: int | None = None, fps: float = 30.0,
-               device: str = "auto", progress: bool = True, overwrite: bool = False, quiet: bool = False) -> dict:  # fmt: skip
+               device: str = "auto", progress: bool = True, overwrite: bool = False,
+               quiet: bool = False) -> dict:  # fmt: skip
     """Transcribe ``audio_path`` into the MIDI file ``out`` (options as in ``conf/transcribe.yaml``).
     Returns ``out``, ``notes [N, 4]`` (onset_s, offset_s, pitch, velocity: the notes written),
     ``n_notes``, ``duration_s``, ``fps``, ``source``, ``message``, ``repairs`` (what the tidying and the

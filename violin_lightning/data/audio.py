@@ -400,7 +400,8 @@ def render_fluidsynth(
             raise RuntimeError(f"fluidsynth ran past {timeout_s} s on score {score.name!r}") from e
         if proc.returncode != 0 or not os.path.exists(wav):
             raise RuntimeError(
-                f"fluidsynth failed on score {score.name!r} (rc {proc.returncode}): {proc.stderr.decode(errors='ignore')[-500:]}"
+                f"fluidsynth failed on score {score.name!r} (rc {proc.returncode}): "
+                f"{proc.stderr.decode(errors='ignore')[-500:]}"
             )
         y, sr = sf.read(wav, dtype="float32", always_2d=True)
     if sr != sample_rate:

@@ -121,8 +121,10 @@ def split_config(split: dict | None = None) -> dict:
     out["seed"] = int(out["seed"])
     if out["split_file"] is not None:
         out["split_file"] = str(Path(out["split_file"]).resolve())
-    if not (0 <= out["val_fraction"] < 1 and 0 <= out["test_fraction"] < 1 and out["val_fraction"] + out["test_fraction"] < 1):
-        raise ValueError(f"split fractions val={out['val_fraction']} test={out['test_fraction']} must be in [0, 1) and sum < 1")
+    val, test = out["val_fraction"], out["test_fraction"]
+    if not (0 <= val < 1 and 0 <= test < 1 and val + test < 1):
+        raise ValueError(f"split fractions val={out['val_fraction']} test={out['test_fraction']} must be "
+                         f"in [0, 1) and sum < 1")
     return out
 
 
@@ -241,7 +243,8 @@ def _expected_shapes(n: int, cfg: dict) -> dict[str, tuple[tuple[int, ...], np.d
 def compute_entry(take: Take, cfg: dict) -> tuple[dict[str, np.ndarray], dict]:
     """The arrays of one entry and its gap report. Raises ``ValueError`` on unusable data."""
     if take.fps != cfg["fps"]:
-        raise ValueError(f"take has {take.fps} fps but the feature config asks for {cfg['fps']} (motion is not resampled)")
+        raise ValueError(f"take has {take.fps} fps but the feature config asks for {cfg['fps']} "
+                         f"(motion is not resampled)")
     F = take.n_frames
     joints, violin, bow, valid, rep = fill_gaps(take.joints, take.violin, take.bow, cfg["max_gap_frames"])
     motion = geometry.to_model_tensor(joints, bow, violin).astype(np.float32)
@@ -252,7 +255,8 @@ def compute_entry(take: Take, cfg: dict) -> tuple[dict[str, np.ndarray], dict]:
     notes = features.notes_array(take.midi)
     rolls = features.midi_rolls(notes, F, cfg["fps"], cfg["pitch_min"], cfg["pitch_max"])
     rep["notes"] = int(notes.shape[0])
-    rep["notes_in_range"] = int(((np.rint(notes[:, 2]) >= cfg["pitch_min"]) & (np.rint(notes[:, 2]) <= cfg["pitch_max"])).sum())
+    pitch = np.rint(notes[:, 2])
+    rep["notes_in_range"] = int(((pitch >= cfg["pitch_min"]) & (pitch <= cfg["pitch_max"])).sum())
     arrays = {"motion": motion, "violin": violin, "mel": mel, "midi": rolls, "valid": valid}
     arrays["guide"], arrays["guide_points"] = guide_mod.training_arrays(notes, F, cfg["fps"])
     for k, a in arrays.items():
@@ -344,7 +348,8 @@ def open_entry(entry: Path, cfg: dict, name: str = "") -> dict[str, np.ndarray]:
 
 
 def make_splits(
-    takes: list[dict], val_fraction: float = 0.15, test_fraction: float = 0.15, seed: int = 0, split_file: str | None = None
+    takes: list[dict], val_fraction: float = 0.15, test_fraction: float = 0.15, seed: int = 0,
+    split_file: str | None = None
 ) -> dict[str, list[str]]:
     """Pieces per split: ``{"train": [...], "val": [...], "test": [...]}`` (sorted piece names).
 
@@ -577,7 +582,8 @@ def _dataset_takes(data_dir: Path, on_error: str) -> tuple[list[Path], list[tupl
     partial = incomplete_takes(data_dir)
     if partial and on_error == "raise":
         folder, files = partial[0]
-        raise PrepareError(f"take folder {folder} has {', '.join(files)} but no meta.json ({len(partial)} such folders); "
+        raise PrepareError(f"take folder {folder} has {', '.join(files)} but no meta.json "
+                           f"({len(partial)} such folders); "
                            "add it or run with --on-error skip")  # fmt: skip
     if not take_dirs:
         raise PrepareError(f"dataset {data_dir}: no takes found (no */meta.json)")
@@ -673,7 +679,8 @@ def _split_takes(
     kept = [n for n in sorted(infos)]
     if not kept:
         raise PrepareError(f"dataset {data_dir}: no usable takes ({n_skipped} skipped)")
-    splits = make_splits([infos[n] for n in kept], scfg["val_fraction"], scfg["test_fraction"], scfg["seed"], scfg["split_file"])
+    splits = make_splits([infos[n] for n in kept], scfg["val_fraction"], scfg["test_fraction"], scfg["seed"],
+                         scfg["split_file"])
     split_of = {p: s for s in SPLITS for p in splits[s]}
     takes = [
         TakeEntry(
@@ -735,7 +742,8 @@ def _owner_gone(tmp: Path) -> bool:
 
 
 def load_manifest(
-    data_dir: os.PathLike | str, cache_dir: os.PathLike | str, feature_cfg: dict | None = None, split: dict | None = None
+    data_dir: os.PathLike | str, cache_dir: os.PathLike | str, feature_cfg: dict | None = None,
+    split: dict | None = None
 ) -> Manifest:
     """Read the manifest :func:`prepare` wrote for this (data_dir, config, split), checking that it
     is not stale (same takes, same file sizes and mtimes, every entry complete). Cheap: no hashing.
@@ -743,7 +751,8 @@ def load_manifest(
     cfg, scfg = feature_config(feature_cfg), split_config(split)
     path = manifest_path(Path(data_dir), Path(cache_dir), cfg, scfg)
     if not path.is_file():
-        raise PrepareError(f"no prepared cache for {data_dir} in {cache_dir} with this config; run violin-prepare (or prepare_data())")
+        raise PrepareError(f"no prepared cache for {data_dir} in {cache_dir} with this config; run "
+                           f"violin-prepare (or prepare_data())")
     try:
         man = Manifest.from_json(json.loads(path.read_text()))
     except Exception as e:
@@ -754,7 +763,8 @@ def load_manifest(
         raise PrepareError(f"dataset {data_dir}: {e.problem}") from e
     have = {t.name for t in man.takes} | {s["name"] for s in man.skipped}
     if now != have:
-        raise PrepareError(f"cache {path} is stale: takes added {sorted(now - have)} / removed {sorted(have - now)}; run violin-prepare")
+        raise PrepareError(f"cache {path} is stale: takes added {sorted(now - have)} / removed "
+                           f"{sorted(have - now)}; run violin-prepare")
     for t in man.takes:
         try:
             stamps = file_stamps(Path(t.take_dir))
@@ -771,12 +781,14 @@ def load_manifest(
 
 def format_report(man: Manifest, status: dict[str, str] | None = None, build_s: float | None = None) -> str:
     status = status or {}
-    lines = [f"{'take':<28} {'performer':<10} {'piece':<14} {'split':<5} {'frames':>7} {'filled':>7} {'masked':>7} {'notes':>6}  status"]
+    lines = [f"{'take':<28} {'performer':<10} {'piece':<14} {'split':<5} {'frames':>7} {'filled':>7} {'masked':>7} "
+             f"{'notes':>6}  status"]
     for t in man.takes:
         r = t.report
         lines.append(
             f"{t.name:<28} {t.performer:<10} {t.piece:<14} {t.split:<5} {t.n_frames:>7} "
-            f"{r.get('filled_frames', 0):>7} {r.get('masked_frames', 0):>7} {r.get('notes', 0):>6}  {status.get(t.name, '')}"
+            f"{r.get('filled_frames', 0):>7} {r.get('masked_frames', 0):>7} {r.get('notes', 0):>6}  "
+            f"{status.get(t.name, '')}"
         )
     for s in man.skipped:
         lines.append(f"{s['name']:<28} DROPPED: {s['error']}")

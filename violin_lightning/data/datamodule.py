@@ -310,7 +310,8 @@ class TrainSampler(DistributedSampler):
     to the end of the current virtual epoch. A ``DistributedSampler`` so that Lightning does not wrap
     it (each rank already takes its own share of every global batch)."""
 
-    def __init__(self, dataset: TrainWindows, partition: Partition, batches_per_epoch: int, position_fn, start: int = 0) -> None:
+    def __init__(self, dataset: TrainWindows, partition: Partition, batches_per_epoch: int, position_fn,
+                 start: int = 0) -> None:
         super().__init__(dataset, num_replicas=1, rank=0, shuffle=False, drop_last=True)
         self.partition, self.position_fn = partition, position_fn
         #: micro-batches per virtual epoch (global batches x accumulation)
@@ -428,7 +429,8 @@ class ViolinDataModule(L.LightningDataModule):
         self.synthesize = dict(synthesize) if synthesize and source == "synthetic" else None
         self.prepare_workers, self.on_error = int(prepare_workers), on_error
         if int(renderings) < 0 or not 0 <= float(plain_share) <= 1:
-            raise InputError(f"data.renderings must be >= 0 (got {renderings}) and data.plain_share in [0, 1] (got {plain_share})")
+            raise InputError(f"data.renderings must be >= 0 (got {renderings}) and data.plain_share in [0, "
+                             f"1] (got {plain_share})")
         # T's randomised renderings (data/renderings.py): K per training take; 0 for A and M
         self.renderings, self.renderings_seed = int(renderings), int(renderings_seed)
         self.plain_share = float(plain_share) if self.renderings else 1.0
@@ -478,7 +480,8 @@ class ViolinDataModule(L.LightningDataModule):
             known = set(self._performers)
             for t in takes:
                 if t.performer not in known:
-                    raise ValueError(f"take {t.name}: unknown performer {t.performer!r} (configured performers: {self.performers})")
+                    raise ValueError(f"take {t.name}: unknown performer {t.performer!r} (configured "
+                                     f"performers: {self.performers})")
         else:
             self._performers = sorted({t.performer for t in takes})
         pidx = {p: i for i, p in enumerate(self.performers)}
@@ -519,7 +522,8 @@ class ViolinDataModule(L.LightningDataModule):
                 self.batch_size, self.batches_per_epoch * self.batch_size, self.seed, rendered, self.plain_share,
             )  # fmt: skip
         for s in ("val", "test"):
-            self._datasets[s] = EvalWindows(self.store, takes, self.perf_idx, self.take_idx, evals[s], self.window, self.n_prev)
+            self._datasets[s] = EvalWindows(self.store, takes, self.perf_idx, self.take_idx, evals[s], self.window,
+                                            self.n_prev)
 
     def _trainer_position(self) -> int | None:
         """The micro-batch a Trainer is at: ``global_step * accumulate_grad_batches`` (None without a

@@ -135,7 +135,8 @@ def notes_array(notes: np.ndarray | Score | pretty_midi.PrettyMIDI) -> np.ndarra
     Accepts that array, a :class:`Score` or a ``PrettyMIDI`` (all non-drum instruments).
     """
     if isinstance(notes, pretty_midi.PrettyMIDI):
-        rows = [[n.start, n.end, n.pitch, n.velocity] for inst in notes.instruments if not inst.is_drum for n in inst.notes]
+        rows = [[n.start, n.end, n.pitch,
+                 n.velocity] for inst in notes.instruments if not inst.is_drum for n in inst.notes]
         return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
     if isinstance(notes, Score):
         return np.asarray([[n.start, n.end, n.pitch, n.velocity] for n in notes.notes], dtype=np.float64).reshape(-1, 4)
@@ -252,7 +253,8 @@ def check_recording(audio: np.ndarray, sr: int, what: str) -> np.ndarray:
 
     if sr < MIN_RECORDING_RATE:
         raise InputError(f"{what} is sampled at {sr} Hz; at least {MIN_RECORDING_RATE} Hz is needed (below it the "
-                         "mel's upper bands are empty, and T was trained on 16-96 kHz): use the original recording")  # fmt: skip
+                         "mel's upper bands are empty, and T was trained on 16-96 kHz): use "
+                         "the original recording")  # fmt: skip
     y = audio
     if y.ndim == 2 and y.shape[1] > 1:
         ch = np.sqrt(np.mean(np.square(y, dtype=np.float64), axis=0))
@@ -280,7 +282,8 @@ def check_recording(audio: np.ndarray, sr: int, what: str) -> np.ndarray:
     peak = float(np.abs(y).max())
     lowest = REFERENCE_PEAK * 10 ** ((RANGES["chain"]["gain_db"][0] - 6.0) / 20)
     if peak > 1.0 or 1e-4 <= peak < lowest:
-        how = "above full scale" if peak > 1.0 else f"under the quietest level T trained on ({20 * np.log10(lowest):.0f} dBFS)"
+        how = ("above full scale" if peak > 1.0 else f"under the quietest level T trained on "
+                                                     f"({20 * np.log10(lowest):.0f} dBFS)")
         warnings.warn(f"{what}: its peak is {20 * np.log10(peak):+.1f} dBFS, {how}; scaled to "
                       f"{20 * np.log10(REFERENCE_PEAK):.0f} dBFS", stacklevel=2)  # fmt: skip
         y = (y * (REFERENCE_PEAK / peak)).astype(np.float32)

@@ -253,7 +253,8 @@ def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np
         warnings.simplefilter("always", ScoreWarning)
         try:
             # the fingering reaches E5 + MAX_STOP (MIDI 100); the score range (to 102) would let 101-102 through
-            score = validate_score(Score.from_array(n, name=name, slur=slur), pitch_max=ins.OPEN_STRINGS[-1] + ins.MAX_STOP)
+            score = validate_score(Score.from_array(n, name=name, slur=slur),
+                                   pitch_max=ins.OPEN_STRINGS[-1] + ins.MAX_STOP)
         except ScoreError:
             return None, {"outside the frames": dropped, "unplayable": len(n)}
     repairs = {str(k): int(v) for k, v in (score.meta.get("validation") or {}).items() if k != "policy"}
@@ -265,7 +266,8 @@ def _validated(notes: np.ndarray, n_frames: int, fps: float, name: str, slur: np
 
 
 def guide_from_notes(notes: np.ndarray, n_frames: int, fps: float, style=None, seed: int = 0,
-                     name: str = "guide", slur: np.ndarray | None = None, tidy: bool = False) -> Guide | None:  # fmt: skip
+                     name: str = "guide", slur: np.ndarray | None = None,
+                     tidy: bool = False) -> Guide | None:  # fmt: skip
     """The :class:`Guide` for ``notes [N, 4]`` (onset_s, offset_s, pitch, velocity) on ``n_frames`` frames
     at ``fps``; ``style``: a :class:`~.synthetic.PerformerStyle` (default :func:`~.synthetic.neutral_style`);
     ``seed`` seeds the small planned variations (vibrato phase); ``slur``: a slur group per note (-1: none),

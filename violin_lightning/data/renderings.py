@@ -95,7 +95,8 @@ def _build(take_dir: str, name: str, entry: str, cfg: dict, k: int, seed: int) -
         draws = [rz.draw_conditions(s) for s in seeds]
         mel = np.stack([render_take(take, cfg, d) for d in draws]).astype(np.float32)
     except Exception as e:
-        raise cache_mod.PrepareError(f"take {name} ({take_dir}): randomised rendering failed: {type(e).__name__}: {e}") from e
+        raise cache_mod.PrepareError(f"take {name} ({take_dir}): randomised rendering failed: "
+                                     f"{type(e).__name__}: {e}") from e
     if not np.isfinite(mel).all():
         raise cache_mod.PrepareError(f"take {name} ({take_dir}): non-finite values in a randomised rendering's mel")
     out = Path(entry)
@@ -187,6 +188,7 @@ def load_renderings(man: cache_mod.Manifest, k: int, seed: int = 0) -> dict[str,
         if entry is None or entry.name != f"{Path(t.entry).name}-{entry_key(t.entry, k, seed)}" or not _entry_ok(
             entry, t.n_frames, k, man.feature_cfg["n_mels"]
         ):
-            raise cache_mod.PrepareError(f"take {t.name}: its randomised renderings are missing or stale; run prepare_data()")
+            raise cache_mod.PrepareError(f"take {t.name}: its randomised renderings are missing or "
+                                         f"stale; run prepare_data()")
         out[t.name] = entry
     return out

@@ -98,7 +98,8 @@ class Take:
             f"  performer {self.performer!r}, piece {self.piece!r}, source {self.source!r}",
             f"  motion: {self.n_frames} frames at {self.fps} fps = {self.duration:.3f} s",
             f"  audio: {len(self.audio)} samples at {self.sample_rate} Hz = {len(self.audio) / self.sample_rate:.3f} s",
-            f"  midi: {sum(len(i.notes) for i in self.midi.instruments)} notes, ends at {self.midi.get_end_time():.3f} s",
+            f"  midi: {sum(len(i.notes) for i in self.midi.instruments)} notes, ends at "
+            f"{self.midi.get_end_time():.3f} s",
         ]
         if not gaps:
             lines.append("  gaps: none")

@@ -100,7 +100,8 @@ def hair_string_geometry(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.n
     return np.linalg.norm(diff, axis=-1), a, beta
 
 
-def _line_closest(t: np.ndarray, b: np.ndarray, B: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _line_closest(t: np.ndarray, b: np.ndarray, B: np.ndarray,
+                  u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest approach of hair lines ``t + a·b`` to lines ``B + beta·u`` (all ``[F,3]``, unit
     directions): ``(distance, a, beta)`` each ``[F]``."""
     w0 = t - B

@@ -120,7 +120,8 @@ def plan_fingering(
                 fing[e, sl_, 0] = k1
                 fing[e, sl_, 1] = k2
         if not np.isfinite(emit[e]).any():
-            raise ValueError(f"event {e}: pitches {ps} cannot be played on the violin (strings G3..E5, stops <= {MAX_STOP})")
+            raise ValueError(f"event {e}: pitches {ps} cannot be played on the violin (strings G3..E5, "
+                             f"stops <= {MAX_STOP})")
     dh = np.abs(st_h[:, None] - st_h[None, :]).astype(np.float64)
     ds = np.abs(st_s[:, None] - st_s[None, :]).astype(np.float64)
     shift_base = costs.shift * dh + costs.shift_fixed * (dh > 0)

@@ -244,13 +244,14 @@ def decode(x: np.ndarray, fps: float, min_run: int = MIN_RUN) -> OracleResult:
     contact = dist < floor + CONTACT_MARGIN + 3.0 * noise
     v, a_fixed = _bow_velocity_and_travel(position, fps)
     stops, semi, semi_up = _pitches(xs, lower, upper, double)
-    label = state * 10000 + np.rint(semi).astype(np.int64) * 100 + np.where(double, np.rint(np.nan_to_num(semi_up)), 0).astype(np.int64)
+    upper_label = np.where(double, np.rint(np.nan_to_num(semi_up)), 0).astype(np.int64)
+    label = state * 10000 + np.rint(semi).astype(np.int64) * 100 + upper_label
     notes = _segment_strokes(v, a_fixed, contact, label, noise, w, fps, min_run)
     return OracleResult(
         notes=_read_notes(notes, state, v, beta, stops, fps), string=np.where(contact, lower, -1),
         semitone=np.where(contact, semi, np.nan), bow_velocity=v, bow_position=np.where(contact, position, np.nan),
-        contact=contact, fps=float(fps), double_stop=double & contact, semitone_upper=np.where(contact, semi_up, np.nan),
-        beta=beta, inclination=psi, noise_std=noise,
+        contact=contact, fps=float(fps), double_stop=double & contact,
+        semitone_upper=np.where(contact, semi_up, np.nan), beta=beta, inclination=psi, noise_std=noise,
     )  # fmt: skip
 
 
@@ -308,7 +309,8 @@ def _string_states(psi_deg: np.ndarray) -> np.ndarray:
     return state
 
 
-def _hair_on_played_string(psi_deg: np.ndarray, t: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _hair_on_played_string(psi_deg: np.ndarray, t: np.ndarray,
+                           R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(dist, position, beta)`` of the hair line against the played string, a continuous string
     coordinate from the inclination (between strings during a crossing): see :func:`_line_closest`."""
     sigma = np.interp(-psi_deg, -np.asarray(STRING_INCLINATION_DEG), [0.0, 1.0, 2.0, 3.0])

@@ -80,8 +80,10 @@ def stop_point(string: int | np.ndarray, n: np.ndarray | float) -> np.ndarray:
 
 # Outline of the violin body in the x-y plane of V (m), for drawing: (x, half-width) pairs from
 # the lower bout (tail end, -x) to the upper bout (+x); the neck and scroll follow.
-BODY_OUTLINE_X = np.array([-0.165, -0.150, -0.120, -0.080, -0.040, -0.010, 0.020, 0.050, 0.080, 0.110, 0.140, 0.170, 0.190])
-BODY_OUTLINE_HALF_WIDTH = np.array([0.030, 0.080, 0.102, 0.100, 0.085, 0.060, 0.056, 0.070, 0.082, 0.083, 0.072, 0.045, 0.020])
+BODY_OUTLINE_X = np.array([-0.165, -0.150, -0.120, -0.080, -0.040, -0.010, 0.020, 0.050, 0.080, 0.110, 0.140, 0.170,
+                           0.190])
+BODY_OUTLINE_HALF_WIDTH = np.array([0.030, 0.080, 0.102, 0.100, 0.085, 0.060, 0.056, 0.070, 0.082, 0.083, 0.072, 0.045,
+                                    0.020])
 BODY_TOP_Z = -0.033  # the top plate lies below the bridge top (bridge height about 33 mm)
 NECK_END_X = STRING_LENGTH + 0.010
 SCROLL_END_X = STRING_LENGTH + 0.075

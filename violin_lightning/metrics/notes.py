@@ -349,7 +349,8 @@ def _transcription_update(
     out = []
     for i, keep in counting_windows(mask, pr.shape[0], pr.shape[1]):
         ref = rolls_to_notes(gt[i][keep], fps, pitch_min)
-        est = rolls_to_notes(pr[i][keep], fps, pitch_min, onset_threshold=onset_threshold, frame_threshold=frame_threshold)
+        est = rolls_to_notes(pr[i][keep], fps, pitch_min, onset_threshold=onset_threshold,
+                             frame_threshold=frame_threshold)
         out.append(note_measures(ref, est))
     return _sums(out, TRANSCRIPTION_MEASURES)
 
@@ -397,7 +398,8 @@ def oracle_window_measures(pred: Any, target: Any, midi: Any, mask: Any = None, 
 def _bowing_update(pred: Any, target: Any, mask: Any = None, fps: float = 60.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Sum and count of :func:`bowing_f1` over the counting windows."""
     p, g = _np(pred).astype(np.float64), _np(target).astype(np.float64)
-    out = [{"bowing_f1": bowing_f1(p[i][keep], g[i][keep], fps)} for i, keep in counting_windows(mask, p.shape[0], p.shape[1])]
+    out = [{"bowing_f1": bowing_f1(p[i][keep], g[i][keep], fps)} for i, keep in counting_windows(mask, p.shape[0],
+            p.shape[1])]
     return _sums(out, ("bowing_f1",))
 
 

@@ -71,7 +71,8 @@ class MotionScorer(nn.Module):
         self.guide_notes = TranscriptionMeasures(fps, pitch_min)
 
     @torch.no_grad()
-    def update(self, pred: Tensor, batch: dict, a: Any = None, judge: Any = None, guide_notes: list | None = None) -> None:
+    def update(self, pred: Tensor, batch: dict, a: Any = None, judge: Any = None,
+               guide_notes: list | None = None) -> None:
         """Score ``pred`` against ``batch``; ``a``/``judge``: the A's that score ARD (None: not scored);
         ``guide_notes``: the notes the motion was guided by, one array per window."""
         target, midi = batch["motion"].to(pred), batch["midi"]
@@ -90,7 +91,8 @@ class MotionScorer(nn.Module):
             self.oracle.update(pred, target, midi, mask)
             self.bowing.update(pred, target, mask)
         if judge is not None:
-            self.judge_notes.update(judge.midi_from_motion(pred.to(next(judge.parameters()).device), mask=mask.to(next(judge.parameters()).device)), midi, mask)
+            self.judge_notes.update(judge.midi_from_motion(pred.to(next(judge.parameters()).device),
+                                                           mask=mask.to(next(judge.parameters()).device)), midi, mask)
         if guide_notes is not None:
             self.guide_notes.update(list(guide_notes), midi, mask)
 
@@ -122,7 +124,8 @@ class MotionScorer(nn.Module):
         return out
 
     def reset(self) -> None:
-        for m in (self.l1, self.dtw, self.jerk, self.jerk_gt, self.bones, self.feet, self.ard, self.ard_judge, self.oracle, self.bowing, self.judge_notes,
+        for m in (self.l1, self.dtw, self.jerk, self.jerk_gt, self.bones, self.feet, self.ard, self.ard_judge,
+                  self.oracle, self.bowing, self.judge_notes,
                   self.guide_notes):  # fmt: skip
             if m is not None:
                 m.reset()

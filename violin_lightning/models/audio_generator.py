@@ -89,7 +89,8 @@ VELOCITY_STD_FLOOR = 1e-3
 #: The type of each of A's hyperparameters (:func:`plain_hparams`), in the order of its arguments.
 _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
-    max_len=int, attn_window=optional(int), attention=str, dropout_kind=str, pitch_min=int, pitch_max=int, fps=float, input_rows=list,
+    max_len=int, attn_window=optional(int), attention=str, dropout_kind=str, pitch_min=int, pitch_max=int, fps=float,
+    input_rows=list,
     use_velocity_features=bool, string_features=bool, pitch_candidates=bool, candidate_sigma=float,
     gate_velocity=bool, onset_weight=float, frame_weight=float, midi_velocity_weight=float,
     onset_pos_weight=float, onset_threshold=float, frame_threshold=float, lr=float, weight_decay=float,
@@ -233,7 +234,8 @@ class AudioGeneratorModule(L.LightningModule):
             missing = [skeleton.JOINTS[r] for r in skeleton.FINGERTIPS_LEFT if r not in rows]
             if missing:
                 which = "string_features" if hp["string_features"] else "pitch_candidates"
-                raise ValueError(f"AudioGeneratorModule: {which} needs the left fingertips in input_rows; missing {missing}")
+                raise ValueError(f"AudioGeneratorModule: {which} needs the left fingertips in "
+                                 f"input_rows; missing {missing}")
             tips = [rows.index(r) for r in skeleton.FINGERTIPS_LEFT]
             self.register_buffer("tip_index", torch.tensor(tips, dtype=torch.long), persistent=False)
             self.string_coords = StringCoordinates()
@@ -244,7 +246,8 @@ class AudioGeneratorModule(L.LightningModule):
         return d_in
 
     def _build_network(self, hp: dict, d_in: int) -> None:
-        """The input projection (Linear -> GELU -> Linear), the trunk, the roll head (at the priors) and the candidate gates (in this
+        """The input projection (Linear -> GELU -> Linear), the trunk, the roll head (at the priors) and the candidate
+        gates (in this
         order: seeded initialisation and the ``state_dict`` keys depend on it)."""
         d = hp["d_model"]
         drop = make_dropout(hp["dropout"], hp["dropout_kind"])
@@ -479,7 +482,8 @@ class AudioGeneratorModule(L.LightningModule):
         return out
 
     def probabilities(self, logits: Tensor) -> Tensor:
-        """Logits ``[..., 3, P]`` -> the MIDI vector (:func:`~violin_lightning.models.components.rolls.roll_probabilities`,
+        """Logits ``[..., 3, P]`` -> the MIDI vector
+        (:func:`~violin_lightning.models.components.rolls.roll_probabilities`,
         the velocity gated by the frame probability with ``gate_velocity``)."""
         return roll_probabilities(logits, self.hparams.gate_velocity)
 
@@ -490,12 +494,14 @@ class AudioGeneratorModule(L.LightningModule):
         return self.probabilities(self(self.normalize_input(x), mask))
 
     # ------------------------------------------------------------------ losses
-    def compute_losses(self, logits: Tensor, midi: Tensor, mask: Tensor | None = None, counts=None) -> dict[str, Tensor]:
+    def compute_losses(self, logits: Tensor, midi: Tensor, mask: Tensor | None = None,
+                       counts=None) -> dict[str, Tensor]:
         """Loss terms for ``logits [B,F,3,P]`` against the rolls ``midi [B,F,3,P]``
         (:func:`~violin_lightning.models.components.rolls.roll_losses` with A's weights; ``counts``
         as there)."""
         hp = self.hparams
-        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight, hp.midi_velocity_weight,
+        return roll_losses(logits, midi, mask, hp.onset_pos_weight, hp.onset_weight, hp.frame_weight,
+                           hp.midi_velocity_weight,
                            counts=counts)  # fmt: skip
 
     def _step(self, batch: dict, counts=None) -> tuple[Tensor, dict[str, Tensor]]:
@@ -509,7 +515,8 @@ class AudioGeneratorModule(L.LightningModule):
         _, losses = self._step(batch, counts)
         bs = batch["motion"].shape[0]
         self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs, sync_dist=counts is not None)
-        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs, sync_dist=counts is not None)
+        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs,
+                      sync_dist=counts is not None)
         return losses["loss"]
 
     # ------------------------------------------------------------------ evaluation

@@ -36,16 +36,19 @@ def other_take_index(takes: list[int]) -> list[int]:
 class PoseBaseline(L.LightningModule):
     """A baseline predictor (``kind`` in :data:`KINDS`) scored like M. ``mean_pose [77, 3]``: the
     training mean (``"mean"``); ``dataset``: the test windows, of which the first ``n_windows`` (None: all)
-    are scored (``"other_take"`` reads the other take's window among them). ``a``/``judge``: the A's that score ARD (borrowed, never states)."""
+    are scored (``"other_take"`` reads the other take's window among them). ``a``/``judge``: the A's that score ARD
+    (borrowed, never states)."""
 
     def __init__(self, kind: str, fps: float, pitch_min: int, mean_pose: Any = None, dataset: Any = None,
-                 n_windows: int | None = None, a: Any = None, judge: Any = None, guidance: Any = None) -> None:  # fmt: skip
+                 n_windows: int | None = None, a: Any = None, judge: Any = None,
+                 guidance: Any = None) -> None:  # fmt: skip
         super().__init__()
         if kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
         self.kind = kind
         self.scorer = MotionScorer(fps, pitch_min, REPORT_GROUPS)
-        self.register_buffer("mean_pose", torch.as_tensor(mean_pose, dtype=torch.float32) if mean_pose is not None else None)
+        self.register_buffer("mean_pose",
+                             torch.as_tensor(mean_pose, dtype=torch.float32) if mean_pose is not None else None)
         self.dataset = dataset
         if kind == "other_take":
             takes = [dataset.locate(i)[0] for i in range(n_windows or len(dataset))]
@@ -68,7 +71,8 @@ class PoseBaseline(L.LightningModule):
         if self.guidance is not None:
             guides, notes = self.guidance.batch_guides(batch)
             pred = self.guidance.snap(pred, guides)
-        self.scorer.update(pred, batch, a=a, judge=judge, guide_notes=notes if notes is not None and self.guidance.source != "midi" else None)
+        self.scorer.update(pred, batch, a=a, judge=judge,
+                           guide_notes=notes if notes is not None and self.guidance.source != "midi" else None)
 
     def on_test_epoch_end(self) -> None:
         for k, v in self.scorer.compute().items():

@@ -84,10 +84,12 @@ class Guidance:
 
         mask = batch["mask"].bool()
         if self.source == "t":
-            return self.transcriber.notes(batch["mel"].to(self.transcriber.head.weight.device), mask.to(self.transcriber.head.weight.device))
+            return self.transcriber.notes(batch["mel"].to(self.transcriber.head.weight.device),
+                                          mask.to(self.transcriber.head.weight.device))
         if self.source == "midi":
             rolls, keep = batch["midi"].float().cpu().numpy(), mask.cpu().numpy()
-            return [rolls_to_notes(rolls[b][keep[b]], self.fps, self.pitch_min, sustained_start=True) for b in range(len(rolls))]
+            return [rolls_to_notes(rolls[b][keep[b]], self.fps, self.pitch_min,
+                                   sustained_start=True) for b in range(len(rolls))]
         raise ValueError("the tracker reads audio: it guides long-form generation, not a batch of windows")
 
     def guides(self, notes: list[np.ndarray], n_frames: int) -> list:
@@ -238,7 +240,8 @@ def reading_mismatch(n_notes: int, audio: np.ndarray, sr: int) -> str | None:
 
 
 def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray | None, fps: float, window: int | None,
-                    transcriber=None, seed: int = 0, midi=None, progress: bool = False, n_frames: int | None = None):  # fmt: skip
+                    transcriber=None, seed: int = 0, midi=None, progress: bool = False,
+                    n_frames: int | None = None):  # fmt: skip
     """The guide of a whole piece for long-form generation: ``(Guide or None, notes [N, 4], message)``, the
     notes being those the guide plays (a transcription tidied, :func:`~violin_lightning.data.guide.tidy_transcription`).
     ``source``: ``"t"``, ``"tracker"`` or ``"midi"`` (:func:`notes_from_audio`) or ``"none"``; the guide
@@ -266,4 +269,5 @@ def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray | N
         warnings.warn(f"guide_midi: {midi}: only {len(guide.notes)} of its {len(notes)} notes can be played over the "
                       f"audio's {F / fps:.1f} s ({guide.repairs}); is it the MIDI of this recording, aligned to it?",
                       stacklevel=2)  # fmt: skip
-    return guide, guide.notes, f"guided by {'the transcription of ' if source != 'midi' else ''}{how}: {len(guide.notes)} notes{fixed}"
+    return (guide, guide.notes,
+            f"guided by {'the transcription of ' if source != 'midi' else ''}{how}: {len(guide.notes)} notes{fixed}")

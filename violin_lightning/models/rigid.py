@@ -42,7 +42,8 @@ _FEET = {_J[f"{s}_{part}"] for s in "lr" for part in ("ankle", "heel", "toe")}
 #: Joints in rebuilding order: parents before children, and the joints of the pelvis frame (spine1 and
 #: the hips) before everything else, so that planted feet are placed in the rebuilt pelvis frame.
 _CHILDREN = {i: [c for c in range(sk.J) if sk.PARENT_INDEX[c] == i] for i in range(sk.J)}
-_ORDER = [_J["spine1"], _J["l_hip"], _J["r_hip"]] + [j for j in range(1, sk.J) if j not in (_J["spine1"], _J["l_hip"], _J["r_hip"])]
+_ORDER = [_J["spine1"], _J["l_hip"],
+          _J["r_hip"]] + [j for j in range(1, sk.J) if j not in (_J["spine1"], _J["l_hip"], _J["r_hip"])]
 
 
 def fit_skeleton(x: Tensor, skeleton: str = "raw", pinned: Tensor | None = None) -> Tensor:
@@ -54,7 +55,8 @@ def fit_skeleton(x: Tensor, skeleton: str = "raw", pinned: Tensor | None = None)
     return rigid_bones(x, pinned, plant_feet=skeleton == "planted")
 
 
-def rigid_bones(x: Tensor, pinned: Tensor | None = None, lengths: Tensor | None = None, plant_feet: bool = False) -> Tensor:
+def rigid_bones(x: Tensor, pinned: Tensor | None = None, lengths: Tensor | None = None,
+                plant_feet: bool = False) -> Tensor:
     """``x [B, F, 77, 3]`` (metres) with every bone at one length per sequence (see the module docstring).
 
     ``pinned [B, F, 77]`` (or ``[B, F, 77, 1]``) bool: rows imposed by a guide, kept where they are;
@@ -68,7 +70,8 @@ def rigid_bones(x: Tensor, pinned: Tensor | None = None, lengths: Tensor | None 
         raise ValueError(f"rigid_bones: x must be [B, F, {sk.N_ROWS}, 3], got {list(x.shape)}")
     B, F = x.shape[:2]
     src = x.detach().cpu().double().numpy()
-    pin = np.zeros((B, F, sk.N_ROWS), bool) if pinned is None else pinned.detach().cpu().numpy().reshape(B, F, -1).astype(bool)
+    pin = np.zeros((B, F, sk.N_ROWS), bool) if pinned is None else pinned.detach().cpu().numpy().reshape(B, F,
+            -1).astype(bool)
     L = (bone_lengths(x.double()).median(dim=1).values if lengths is None else lengths).detach().cpu().double().numpy()
     out = src.copy()
     bone_of = {c: k for k, (_, c) in enumerate(sk.BONES)}
@@ -129,7 +132,8 @@ def _planted_feet(src: np.ndarray, out: np.ndarray, L: np.ndarray, bone_of: dict
         for part in ("heel", "toe"):
             j = _J[f"{s}_{part}"]
             d = np.median(local[:, :, j] - local[:, :, ankle], axis=1)
-            fixed[:, j] = fixed[:, ankle] + L[:, bone_of[j], None] * d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+            fixed[:, j] = fixed[:, ankle] + L[:, bone_of[j], None] * d / np.maximum(np.linalg.norm(d, axis=-1,
+                    keepdims=True), 1e-12)
     world = np.zeros_like(src[:, :, : sk.J])
     world[:] = np.einsum("bfij,bkj->bfki", R_out, fixed) + o_out[:, :, None]
     return world

@@ -69,7 +69,8 @@ class TranscriberModule(L.LightningModule):
             b[0].fill_(-4.0)
             b[1].fill_(-3.0)
             b[2].zero_()
-        kw = dict(fps=self.fps, pitch_min=self.pitch_min, onset_threshold=onset_threshold, frame_threshold=frame_threshold)
+        kw = dict(fps=self.fps, pitch_min=self.pitch_min, onset_threshold=onset_threshold,
+                  frame_threshold=frame_threshold)
         self.val_notes, self.test_notes = TranscriptionMeasures(**kw), TranscriptionMeasures(**kw)
         self.val_frame_f1, self.test_frame_f1 = BinaryF1Score(frame_threshold), BinaryF1Score(frame_threshold)
 
@@ -78,7 +79,8 @@ class TranscriberModule(L.LightningModule):
         """Logits ``[B, F, 3, P]`` from the log-mel ``mel [B, F, n_mels]`` (not normalised)."""
         x = self.mel_normalizer.normalize(mel)
         feats = [x, first_differences(x, mask)] if self.hparams.mel_deltas else [x]
-        h = self.transformer(self.input_proj(torch.cat(feats, -1)), key_padding_mask=None if mask is None else ~mask.bool())
+        h = self.transformer(self.input_proj(torch.cat(feats, -1)),
+                             key_padding_mask=None if mask is None else ~mask.bool())
         return self.head(h).view(*mel.shape[:2], 3, self.n_pitches)
 
     @torch.no_grad()
@@ -113,14 +115,16 @@ class TranscriberModule(L.LightningModule):
 
     def _losses(self, batch: dict, counts=None) -> tuple[Tensor, dict[str, Tensor]]:
         logits = self(batch["mel"], batch.get("mask"))
-        return logits, roll_losses(logits, batch["midi"], batch.get("mask"), self.hparams.onset_pos_weight, counts=counts)
+        return logits, roll_losses(logits, batch["midi"], batch.get("mask"), self.hparams.onset_pos_weight,
+                                   counts=counts)
 
     def training_step(self, batch: dict, batch_idx: int) -> Tensor:
         counts = ddp_counts(self)  # under DDP: global masked means, as in A
         _, losses = self._losses(batch, counts)
         bs = batch["mel"].shape[0]
         self.log("train/loss", losses["loss"], prog_bar=True, batch_size=bs, sync_dist=counts is not None)
-        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs, sync_dist=counts is not None)
+        self.log_dict({f"train/{k}": v for k, v in losses.items() if k != "loss"}, batch_size=bs,
+                      sync_dist=counts is not None)
         return losses["loss"]
 
     def _eval_step(self, batch: dict, stage: str) -> None:
@@ -130,7 +134,8 @@ class TranscriberModule(L.LightningModule):
         mask = batch.get("mask")
         mask = torch.ones(probs.shape[:2], dtype=torch.bool, device=probs.device) if mask is None else mask.bool()
         getattr(self, f"{stage}_notes").update(probs, batch["midi"], mask)
-        getattr(self, f"{stage}_frame_f1").update(probs[:, :, 1][mask].reshape(-1), (batch["midi"][:, :, 1][mask] > 0.5).long().reshape(-1))
+        getattr(self, f"{stage}_frame_f1").update(probs[:, :, 1][mask].reshape(-1),
+                                                  (batch["midi"][:, :, 1][mask] > 0.5).long().reshape(-1))
 
     def _log_epoch(self, stage: str) -> None:
         notes, frame = getattr(self, f"{stage}_notes"), getattr(self, f"{stage}_frame_f1")

@@ -106,7 +106,8 @@ class ClockFit:
 
     def describe(self) -> str:
         d = self.details
-        bits = [f"{self.clock} -> audio: offset {self.offset_s:+.4f} s, drift {self.drift * 1e6:+.0f} ppm ({self.method}"]
+        bits = [f"{self.clock} -> audio: offset {self.offset_s:+.4f} s, drift "
+                f"{self.drift * 1e6:+.0f} ppm ({self.method}"]
         if self.drift_method != "none":
             bits[0] += f", drift from {self.drift_method}"
         bits[0] += ")"
@@ -324,7 +325,8 @@ def fit_clock(
     # The local offset o(t) = t_audio - t = a + b t, so t_audio = a + (1 + b) t.
     return ClockFit(
         clock, float(a), float(b), method="correlation" if fixed_offset is None else "sync", drift_method="windows",
-        confidence=float(np.clip(min(share / MIN_INLIER_SHARE, margin / (2 * MIN_MARGIN), matched / MIN_INLIER_SHARE), 0, 1)),
+        confidence=float(np.clip(min(share / MIN_INLIER_SHARE, margin / (2 * MIN_MARGIN), matched / MIN_INLIER_SHARE),
+                                 0, 1)),
         low_confidence=share < MIN_INLIER_SHARE or margin < MIN_MARGIN or matched < MIN_MATCHED_SHARE,
         details={
             "peak_r": round(float(np.median(r[inl])) if inl.any() else 0.0, 3), "margin": round(margin, 3),

@@ -87,7 +87,8 @@ class BvhMap:
             raise RecordingError(p, f"joints: unknown joint {unknown[0]!r}")
         missing = [j for j in sk.JOINTS if j not in jr]
         if missing:
-            raise RecordingError(p, f"joints: {len(missing)} of the {sk.J} joints have no rule: {', '.join(missing[:12])}")
+            raise RecordingError(p,
+                                 f"joints: {len(missing)} of the {sk.J} joints have no rule: {', '.join(missing[:12])}")
         joints = {j: _rule(p, j, jr[j]) for j in sk.JOINTS}
         extra = sorted(set(raw) - {"kind", "name", "description", "units", "up", "forward", "joints", "prefix"})
         if extra:
@@ -116,7 +117,9 @@ def _rule(path: Path, joint: str, v) -> dict[str, float]:
             if abs(total - 1.0) > 1e-6:
                 raise RecordingError(path, f"{where}.blend: weights sum to {total:g}, not 1")
             return {str(n): float(w) for n, w in x.items()}
-    raise RecordingError(path, f"{where}: expected a BVH joint name, {{joint: N}}, {{mean: [..]}} or {{blend: {{N: w}}}}, got {v!r}")
+    raise RecordingError(path,
+                         f"{where}: expected a BVH joint name, {{joint: N}}, {{mean: [..]}} or "
+                         f"{{blend: {{N: w}}}}, got {v!r}")
 
 
 @dataclass
@@ -164,7 +167,8 @@ def _check_header(path: Path) -> tuple[int, float]:
     except ValueError as e:
         raise RecordingError(path, f"unreadable MOTION header ({e})") from e
     if not np.isfinite(dt) or dt <= 0:
-        raise RecordingError(path, f"BVH 'Frame Time' is {frame_time[1]} (line {frame_time[0]}): it must be > 0 s (1 / fps)")
+        raise RecordingError(path,
+                             f"BVH 'Frame Time' is {frame_time[1]} (line {frame_time[0]}): it must be > 0 s (1 / fps)")
     if n < 2:
         raise RecordingError(path, f"BVH has {n} frames (line {frames[0]}); a take needs at least 2")
     return n, dt

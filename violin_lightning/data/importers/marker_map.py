@@ -142,11 +142,13 @@ class MarkerMap:
         if not isinstance(raw, dict):
             raise RecordingError(path, f"marker map must be a YAML mapping, got {type(raw).__name__}")
         if raw.get("kind") == "bvh":
-            raise RecordingError(path, "this is a BVH map (kind: bvh): give it with --bvh-map, and a marker map with --map")
+            raise RecordingError(path,
+                                 "this is a BVH map (kind: bvh): give it with --bvh-map, and a marker map with --map")
         known = {"name", "description", "units", "up", "residual_threshold_mm", "frames", "joints", "rigid", "sync"}
         extra = sorted(set(raw) - known)
         if extra:
-            raise RecordingError(path, f"unknown top-level key(s) {', '.join(extra)} (known: {', '.join(sorted(known))})")
+            raise RecordingError(path,
+                                 f"unknown top-level key(s) {', '.join(extra)} (known: {', '.join(sorted(known))})")
         units = raw.get("units")
         up = raw.get("up")
         if units is not None:
@@ -222,7 +224,8 @@ class MarkerMap:
             return
         users = self._users(missing[0])
         hint = difflib.get_close_matches(missing[0], labels, n=1)
-        more = f" ({len(missing) - 1} more missing: {', '.join(missing[1:6])}{' ...' if len(missing) > 6 else ''})" if len(missing) > 1 else ""
+        more = (f" ({len(missing) - 1} more missing: "
+                f"{', '.join(missing[1:6])}{' ...' if len(missing) > 6 else ''})" if len(missing) > 1 else "")
         raise RecordingError(
             path,
             f"label {missing[0]!r} of marker map {self.path} (used by {users}) is not in the file"
@@ -395,7 +398,9 @@ def _rigid(path: Path, obj: str, v) -> RigidSpec:
         if key == "template":
             out.markers = tuple(pts)
     if not out.template and not out.landmarks:
-        raise RecordingError(path, f"{where}: a template given as nulls needs 'landmarks' to calibrate it from a static trial")
+        raise RecordingError(path,
+                             f"{where}: a template given as nulls needs 'landmarks' to calibrate "
+                             f"it from a static trial")
     return out
 
 

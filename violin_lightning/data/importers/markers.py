@@ -65,7 +65,8 @@ class MarkerData:
             return None
         from violin_lightning.data.importers.align import parse_timecode
 
-        return parse_timecode(self.timecode, self.timecode_rate, self.path) + self.timecode_subframe / self.timecode_rate
+        return parse_timecode(self.timecode, self.timecode_rate,
+                              self.path) + self.timecode_subframe / self.timecode_rate
 
     @property
     def n_frames(self) -> int:
@@ -191,7 +192,8 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
     fps = float(c["header"]["points"]["frame_rate"] or (_param(params, "POINT", "RATE") or [0])[0])
     if not fps > 0:
         raise RecordingError(path, "C3D has no point rate (POINT:RATE)")
-    unit, units_from = _resolve(_first_str(_param(params, "POINT", "UNITS")), units, path, "units", "units", force_units)
+    unit, units_from = _resolve(_first_str(_param(params, "POINT", "UNITS")), units, path, "units", "units",
+                                force_units)
     up_axis, up_from = _resolve(_first_str(_param(params, "POINT", "Y_SCREEN")), up, path, "up axis", "up")
     declared = _c3d_declared_frames(path)
     if declared is not None and declared > pts.shape[2]:
@@ -212,7 +214,8 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
     return MarkerData(
         path=path, labels=labels, points=world, fps=fps, units=unit, up=_normalise_axis(up_axis, path),
         units_from=units_from, up_from=up_from, first_frame=first, subject=subject, events=events,
-        timecode=timecode, timecode_rate=float(np.ravel(tc_rate)[0]) if tc_rate is not None and np.size(tc_rate) else 30.0,
+        timecode=timecode,
+        timecode_rate=float(np.ravel(tc_rate)[0]) if tc_rate is not None and np.size(tc_rate) else 30.0,
         timecode_subframe=float(np.ravel(tc_sub)[0]) if tc_sub is not None and np.size(tc_sub) else 0.0,
     )  # fmt: skip
 
@@ -275,7 +278,8 @@ def _c3d_declared_frames(path: Path) -> int | None:
 def _truncated(path: Path, kind: str, declared: int, found: int, fps: float) -> None:
     warnings.warn(RecordingWarning(
         f"{path}: its {kind} header declares {declared} frames but the file holds {found} "
-        f"({found / fps:.2f} of {declared / fps:.2f} s; a truncated file?); importing the frames it holds"), stacklevel=3)  # fmt: skip
+        f"({found / fps:.2f} of {declared / fps:.2f} s; a truncated file?); importing the frames it holds"),
+        stacklevel=3)  # fmt: skip
 
 
 def write_c3d(

@@ -162,7 +162,9 @@ def rigid_templates(mmap: MarkerMap, static: MarkerData | None) -> tuple[dict[st
             tpl, res = pr.calibrate_template(P, len(labels), np.stack(list(spec.landmarks.values())))
             if np.isnan(tpl).any():
                 bad = labels[int(np.flatnonzero(np.isnan(tpl).any(1))[0])]
-                raise RecordingError(static.path, f"static trial: {obj} marker {bad!r} could not be calibrated (missing in every frame)")
+                raise RecordingError(static.path,
+                                     f"static trial: {obj} marker {bad!r} could not be calibrated "
+                                     f"(missing in every frame)")
             if res * 1e3 > mmap.residual_threshold_mm:
                 raise RecordingError(
                     static.path,
@@ -180,7 +182,8 @@ def rigid_templates(mmap: MarkerMap, static: MarkerData | None) -> tuple[dict[st
             rep[obj] = {"template": f"from the map {mmap.path.name}{why}"}
         else:
             raise RecordingError(
-                mmap.path, f"rigid.{obj}: its template has no positions; a static trial is needed to calibrate it (--static)"
+                mmap.path,
+                f"rigid.{obj}: its template has no positions; a static trial is needed to calibrate it (--static)"
             )
     return out, rep
 
@@ -227,7 +230,8 @@ def solve_motion(
     threshold = (max_residual_mm if max_residual_mm is not None else mmap.residual_threshold_mm) * 1e-3
     poses, rigid_rep, residuals = {}, {}, {}
     for obj, spec in mmap.rigid.items():
-        poses[obj], rigid_rep[obj], obj_residuals = _fit_rigid_object(obj, list(spec.markers), pts, templates[obj], threshold, path)
+        poses[obj], rigid_rep[obj], obj_residuals = _fit_rigid_object(obj, list(spec.markers), pts, templates[obj],
+                threshold, path)
         residuals.update(obj_residuals)
     joint_gaps = {j: int(np.isnan(joints[:, sk.JOINT_INDEX[j]]).any(-1).sum()) for j in sk.JOINTS} if body else {}
     report = {
@@ -237,7 +241,8 @@ def solve_motion(
         "rigid": rigid_rep,
         "joint_gap_frames": {j: n for j, n in joint_gaps.items() if n},
     }
-    return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report, residuals=residuals)
+    return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report,
+                  residuals=residuals)
 
 
 def _used_markers(md: MarkerData, mmap: MarkerMap, body: bool) -> tuple[list[str], np.ndarray]:
@@ -256,7 +261,8 @@ def _used_markers(md: MarkerData, mmap: MarkerMap, body: bool) -> tuple[list[str
             dead = [lab for lab in mmap.joint_labels(j) if lab in never]
             if dead:
                 raise RecordingError(
-                    path, f"joint {j}: marker(s) {', '.join(dead)} are missing (NaN) in every frame (map {mmap.path.name})"
+                    path,
+                    f"joint {j}: marker(s) {', '.join(dead)} are missing (NaN) in every frame (map {mmap.path.name})"
                 )
     return used, P
 
@@ -277,7 +283,8 @@ def _solve_joints_on_grid(mmap: MarkerMap, pts: dict[str, np.ndarray], F: int, p
 def _units_hint(X: np.ndarray, template: np.ndarray, threshold: float) -> str | None:
     """Where the markers fit their template once scaled by a unit's factor (a file in metres read as
     millimetres, ...): the advice to give, else None."""
-    for factor, what in ((1000.0, "read as 1000 times too small: the file is in metres, not millimetres? try --units m"),
+    for factor, what in ((1000.0,
+                          "read as 1000 times too small: the file is in metres, not millimetres? try --units m"),
                          (0.001, "read as 1000 times too large: the file is in millimetres? try --units mm"),
                          (10.0, "read as 10 times too small: the file is in centimetres? try --units cm"),
                          (0.1, "read as 10 times too large: try --units mm")):  # fmt: skip
@@ -310,10 +317,13 @@ def _check_markers_seen(obj: str, labels: list[str], X: np.ndarray, template: np
     kept = ", ".join(lab for lab, k in zip(labels, seen) if k)
     if deg > MAX_DEGREES_PER_MM:
         raise RecordingError(path, f"{obj}: marker(s) {missing} are missing in every frame, and the others ({kept}) "
-                             f"lie almost on a line: they fix its rotation about that line to {deg:.0f} degrees per mm of "
-                             "marker noise, so its pose cannot be fitted; check the labels, or add the marker")  # fmt: skip
+                             f"lie almost on a line: they fix its rotation about that line to "
+                             f"{deg:.0f} degrees per mm of "
+                             "marker noise, so its pose cannot be fitted; check the "
+                             "labels, or add the marker")  # fmt: skip
     warnings.warn(RecordingWarning(f"{path}: {obj}: marker(s) {missing} are missing in every frame; its pose is fitted "
-                                   f"on {kept}, which fix its rotation to about {deg:.1f} degrees per mm of marker noise"), stacklevel=2)  # fmt: skip
+                                   f"on {kept}, which fix its rotation to about {deg:.1f} degrees "
+                                   f"per mm of marker noise"), stacklevel=2)  # fmt: skip
 
 
 def _fit_rigid_object(
@@ -411,7 +421,8 @@ def take_gaps(joints: np.ndarray, violin: np.ndarray, bow: np.ndarray, max_gap_f
 
 
 def read_audio(path: Path) -> tuple[np.ndarray, int]:
-    """Mono float32 audio of a recording (any format the project reads, :func:`~violin_lightning.data.features.read_audio`)."""
+    """Mono float32 audio of a recording (any format the project reads,
+    :func:`~violin_lightning.data.features.read_audio`)."""
     from violin_lightning.data.features import read_audio as read_any
 
     y, sr = read_any(path)
@@ -440,7 +451,8 @@ def map_midi(
             if s < 0 or s >= t_end:
                 dropped += 1
                 continue
-            new.notes.append(pretty_midi.Note(velocity=n.velocity, pitch=n.pitch, start=s, end=min(e, t_end + MIDI_TAIL_S)))
+            new.notes.append(pretty_midi.Note(velocity=n.velocity, pitch=n.pitch, start=s,
+                                              end=min(e, t_end + MIDI_TAIL_S)))
             kept += 1
         if new.notes:
             out.instruments.append(new)
@@ -567,7 +579,8 @@ def _check_clock_spans(
             raise RecordingError(
                 midi_path,
                 f"MIDI has no notes in the audio's span ({audio_path.name}: 0 to {dur_audio:.1f} s, search range "
-                f"±{R:g} s); its notes lie at {onsets[0]:.1f} to {onsets[-1]:.1f} s. Check the file, or give --offset-midi",
+                f"±{R:g} s); its notes lie at {onsets[0]:.1f} to {onsets[-1]:.1f} s. Check the file, "
+                f"or give --offset-midi",
             )
     if opts.align and opts.offset_mocap is None and abs(dur_audio - mocap_duration) > R:
         raise RecordingError(
@@ -619,7 +632,8 @@ def _mocap_sync_event(
             t_a, strength = align.audio_clap_time(audio, sr, c[0] - R, c[0] + R)
             if np.isfinite(t_a):
                 return ("clap", t_a - c[0], {"clap_mocap_s": round(c[0], 4), "clap_audio_s": round(t_a, 4),
-                                             "clap_distance_mm": round(c[1] * 1e3, 1), "clap_strength": round(strength, 1)})  # fmt: skip
+                                             "clap_distance_mm": round(c[1] * 1e3, 1),
+                                             "clap_strength": round(strength, 1)})  # fmt: skip
     return None
 
 
@@ -637,7 +651,8 @@ def _fit_mocap_clock(
         return align.ClockFit("mocap", 0.0, method="none")
     fixed = sync[1] if sync is not None else None
     if len(events) >= 2:
-        mocap_fit = align.fit_clock("mocap", env, rate, events, (0.0, mocap_duration), float(opts.max_offset_s), fixed_offset=fixed)
+        mocap_fit = align.fit_clock("mocap", env, rate, events, (0.0, mocap_duration), float(opts.max_offset_s),
+                                    fixed_offset=fixed)
     else:
         mocap_fit = align.ClockFit("mocap", fixed or 0.0, method="none", confidence=0.0 if fixed is None else 1.0,
                                    low_confidence=fixed is None, details={"reason": "no bow changes"})  # fmt: skip
@@ -651,7 +666,8 @@ def _fit_mocap_clock(
     return mocap_fit
 
 
-def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str, opts: ImportOptions | None = None) -> ImportResult:
+def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str,
+                     opts: ImportOptions | None = None) -> ImportResult:
     """Import one recording (a ``.c3d``/``.trc`` marker file, or a ``.bvh`` with its instruments'
     markers) into ``out_dir / <name>`` (see the module doc)."""
     opts = opts or ImportOptions()
@@ -727,12 +743,14 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
                 RecordingWarning, stacklevel=2,
             )  # fmt: skip
     if gaps["fraction"] > 0.5:
-        warnings.warn(f"{final}: {100 * gaps['fraction']:.0f}% of the take's frames are gaps", RecordingWarning, stacklevel=2)
+        warnings.warn(f"{final}: {100 * gaps['fraction']:.0f}% of the take's frames are gaps", RecordingWarning,
+                      stacklevel=2)
     save_take_with_report(take, final, text, opts.overwrite, motion.residuals)
     return ImportResult(take=take, take_dir=final, report=report, text=text)
 
 
-def _take_midi(midi: pretty_midi.PrettyMIDI, midi_fit, t0: float, t_end: float, midi_path: Path) -> tuple[pretty_midi.PrettyMIDI, dict]:
+def _take_midi(midi: pretty_midi.PrettyMIDI, midi_fit, t0: float, t_end: float,
+               midi_path: Path) -> tuple[pretty_midi.PrettyMIDI, dict]:
     """The MIDI on the take's clock, ``t_take = midi_offset + (1 + drift) t_midi - t0`` (see
     :func:`map_midi`); no note in the take's span is an error."""
     midi_take, midi_rep = map_midi(midi, midi_fit.offset_s - t0, 1.0 + midi_fit.drift, t_end)
@@ -754,7 +772,8 @@ def _sources_report(
     return {
         "source": str(markers_path),
         "map": str(mmap.path),
-        "marker_file": {"file": str(md.path), "frames": md.n_frames, "fps": md.fps, "units": f"{md.units} ({md.units_from})",
+        "marker_file": {"file": str(md.path), "frames": md.n_frames, "fps": md.fps,
+                        "units": f"{md.units} ({md.units_from})",
                         "up": f"{md.up} ({md.up_from})", "labels": len(md.labels)},  # fmt: skip
         "static": str(static_path) if static_path else None,
         "templates": tpl_rep,
@@ -829,7 +848,8 @@ def _instruments_path(bvh_path: Path, opts: ImportOptions) -> Path:
             return p
     raise RecordingError(
         bvh_path.with_name(f"{bvh_path.stem}_instruments.c3d"),
-        "a BVH holds no violin or bow: their markers are needed (looked for this file and .trc); give them with --instruments",
+        "a BVH holds no violin or bow: their markers are needed (looked for this file and .trc); give "
+        "them with --instruments",
     )
 
 
@@ -842,7 +862,8 @@ def _marker_gap_lines(mg: dict, frames_filled: int) -> list[str]:
     filled = sum(v["filled_runs"] for v in body.values())
     n_rigid = len(mg) - len(body)
     lines = [
-        f"  marker gaps (file frames): {len(body)} body markers, {runs} runs, {sum(v['frames'] for v in body.values())} "
+        f"  marker gaps (file frames): {len(body)} body markers, {runs} runs, "
+        f"{sum(v['frames'] for v in body.values())} "
         f"frames; {filled} runs filled ({frames_filled} frames), {runs - filled} left as gaps"
         + (f"; {n_rigid} instrument markers (left out of their fits, never filled)" if n_rigid else "")
     ]
@@ -861,7 +882,8 @@ def format_report(rep: dict, take_dir: Path) -> str:
     ]
     if "bvh" in rep:
         b = rep["bvh"]
-        lines.append(f"  bvh: {b['frames']} frames at {b['fps']:g} fps, map {b['map']}; instruments from {b['instruments']}")
+        lines.append(f"  bvh: {b['frames']} frames at {b['fps']:g} fps, map {b['map']}; instruments "
+                     f"from {b['instruments']}")
     lines += [
         f"  markers: {mf['labels']} labels ({rep['markers_used']} used), {mf['frames']} frames at {mf['fps']:g} fps, "
         f"units {mf['units']}, up {mf['up']}",
@@ -869,14 +891,16 @@ def format_report(rep: dict, take_dir: Path) -> str:
         f"  audio: {rep['audio']['file']} ({rep['audio']['seconds']} s at {rep['audio']['sample_rate']} Hz"
         + (f", {rep['audio']['trimmed_s']} s trimmed)" if rep["audio"]["trimmed_s"] > 0 else ")"),
         f"  midi: {rep['midi']['file']} ({rep['midi']['notes']} notes"
-        + (f", {rep['midi']['notes_dropped_outside_the_take']} outside the take dropped)" if rep["midi"]["notes_dropped_outside_the_take"] else ")"),
+        + (f", {rep['midi']['notes_dropped_outside_the_take']} "
+           f"outside the take dropped)" if rep["midi"]["notes_dropped_outside_the_take"] else ")"),
     ]
     if "alignment" in rep:
         for line in rep.get("alignment_text", []):
             lines.append("  " + line)
     for obj, t in rep["templates"].items():
         extra = f", landmark RMS {t['landmark_rms_mm']} mm" if "landmark_rms_mm" in t else ""
-        extra += f", differs from the map's by up to {t['differs_from_map_mm']} mm" if "differs_from_map_mm" in t else ""
+        extra += (f", differs from the map's by up to "
+                  f"{t['differs_from_map_mm']} mm" if "differs_from_map_mm" in t else "")
         lines.append(f"  {obj} template: {t['template']}{extra}")
     for obj, r in rep["rigid"].items():
         q = r["rms_mm"]

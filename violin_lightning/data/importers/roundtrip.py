@@ -97,7 +97,8 @@ def format_comparison(c: dict) -> str:
         f"translation mean {v['translation_mm']['mean']:.3f} mm (p95 {v['translation_mm']['p95']:.3f}); "
         f"{100 * v['frames_fitted']:.2f}% of frames fitted",
         f"bow: translation mean {b['translation_mm']['mean']:.3f} mm (p95 {b['translation_mm']['p95']:.3f}); "
-        f"rotation about the stick mean {b['about_stick_deg']['mean']:.3f} deg (p95 {b['about_stick_deg']['p95']:.3f}), "
+        f"rotation about the stick mean {b['about_stick_deg']['mean']:.3f} deg (p95 "
+        f"{b['about_stick_deg']['p95']:.3f}), "
         f"about y {b['about_y_deg']['mean']:.3f} (p95 {b['about_y_deg']['p95']:.3f}), "
         f"about z {b['about_z_deg']['mean']:.3f} (p95 {b['about_z_deg']['p95']:.3f}); "
         f"{100 * b['frames_fitted']:.2f}% of frames fitted",
@@ -105,6 +106,7 @@ def format_comparison(c: dict) -> str:
     if "note_f1" in c:
         n = c["note_f1"]
         lines.append(
-            f"oracle note F1: original {n['original']:.4f}, imported {n['imported']:.4f}, difference {n['difference']:+.4f}"
+            f"oracle note F1: original {n['original']:.4f}, imported {n['imported']:.4f}, difference "
+            f"{n['difference']:+.4f}"
         )
     return "\n".join(lines)

@@ -170,7 +170,8 @@ def _segment_frames(J: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             ("z", (f"{side}_heel",), (f"{side}_heel_up",)),
         )  # fmt: skip
         # y: toward the ulnar side on the left hand, the radial side on the right, so z is dorsal.
-        a, b = (f"{side}_index_mcp", f"{side}_little_mcp") if side == "l" else (f"{side}_little_mcp", f"{side}_index_mcp")
+        a, b = (f"{side}_index_mcp", f"{side}_little_mcp") if side == "l" else (f"{side}_little_mcp",
+                f"{side}_index_mcp")
         specs[f"{side}_hand"] = FrameSpec(
             f"{side}_hand", (f"{side}_hand_back",), ("x", (f"{side}_wrist",), (f"{side}_hand_back",)), ("y", (a,), (b,))
         )
@@ -284,13 +285,15 @@ def degrade(
     return out, deg
 
 
-def static_trial(take: Take, seconds: float = 2.0, noise_mm: float = 1.0, seed: int = 0) -> tuple[list[str], np.ndarray]:
+def static_trial(take: Take, seconds: float = 2.0, noise_mm: float = 1.0,
+                 seed: int = 0) -> tuple[list[str], np.ndarray]:
     """A static trial: the instruments held still in the take's first pose, their tracking markers
     and calibration landmarks (``[F, M, 3]``, with noise)."""
     n = max(int(round(seconds * take.fps)), 2)
     rng = np.random.default_rng([int(seed), 0x57A])
     labels, cols = [], []
-    for tpl, lm, pose in ((VIOLIN_TEMPLATE, VIOLIN_LANDMARKS, take.violin[0]), (BOW_TEMPLATE, BOW_LANDMARKS, take.bow[0])):
+    for tpl, lm, pose in ((VIOLIN_TEMPLATE, VIOLIN_LANDMARKS, take.violin[0]),
+                          (BOW_TEMPLATE, BOW_LANDMARKS, take.bow[0])):
         T = np.array([*tpl.values(), *lm.values()])
         W = geometry.points_to_world(T, np.asarray(pose, np.float64))
         labels += [*tpl, *lm]
@@ -439,7 +442,8 @@ def _plant_clap(
     clean = np.concatenate([clean, arm[:, None], board[:, None]], 1)
     i = int(round(t_clap * sr))
     burst = int(0.015 * sr)
-    audio[i : i + burst] += (0.8 * rng.standard_normal(burst) * np.exp(-np.arange(burst) / (0.004 * sr))).astype(np.float32)
+    click = 0.8 * rng.standard_normal(burst) * np.exp(-np.arange(burst) / (0.004 * sr))
+    audio[i : i + burst] += click.astype(np.float32)
     return labels + list(CLAP_LABELS), clean
 
 
@@ -480,7 +484,8 @@ def _midi_on_clock(midi, lead_s: float, offset_s: float, drift: float):
         for n in inst.notes:
             s = (n.start + lead_s - offset_s) / (1 + drift)
             e = (n.end + lead_s - offset_s) / (1 + drift)
-            new.notes.append(pretty_midi.Note(velocity=n.velocity, pitch=n.pitch, start=max(s, 0.0), end=max(e, s + 1e-3)))
+            new.notes.append(pretty_midi.Note(velocity=n.velocity, pitch=n.pitch, start=max(s, 0.0),
+                                              end=max(e, s + 1e-3)))
         out.instruments.append(new)
     return out
 

@@ -17,7 +17,8 @@ def adamw_with_warmup(
     """Lightning's ``configure_optimizers`` result: AdamW over the parameters that require gradients,
     its learning rate ramped linearly from ``lr / warmup_steps`` to ``lr`` over ``warmup_steps``
     optimiser steps and constant after (no warm-up when ``warmup_steps <= 0``)."""
-    opt = torch.optim.AdamW([p for p in params if p.requires_grad], lr=lr, weight_decay=weight_decay, betas=tuple(betas))
+    opt = torch.optim.AdamW([p for p in params if p.requires_grad], lr=lr, weight_decay=weight_decay,
+                            betas=tuple(betas))
     warm = max(int(warmup_steps), 0)
 
     def factor(step: int) -> float:

@@ -60,5 +60,6 @@ def roll_losses(
         "loss_frame": (bce_fr * m).sum() / n,
         "loss_midi_velocity": (se_vel * active).sum() / n_active,
     }
-    out["loss"] = onset_weight * out["loss_onset"] + frame_weight * out["loss_frame"] + midi_velocity_weight * out["loss_midi_velocity"]
+    out["loss"] = (onset_weight * out["loss_onset"] + frame_weight * out["loss_frame"]
+                   + midi_velocity_weight * out["loss_midi_velocity"])
     return out

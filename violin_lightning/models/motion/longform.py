@@ -192,7 +192,8 @@ def generate_autoregressive(m, mel: np.ndarray, performer: int, window: int, set
                 cm, cv = _targets_window(targets, s, W)
                 cons = (torch.from_numpy(cm)[None], torch.from_numpy(cv)[None])
             x0, _ = _sample(m, settings, mw[None], performer, [k], bar, prev=prev, prev_mask=pmask,
-                            mask=torch.from_numpy(valid)[None], constraint=cons, guide=_stream_windows(stream, [s], W))  # fmt: skip
+                            mask=torch.from_numpy(valid)[None], constraint=cons,
+                            guide=_stream_windows(stream, [s], W))  # fmt: skip
             if k == 0:
                 out[s : s + W] = x0[0]
             else:
@@ -260,7 +261,8 @@ def generate_inpaint(
     evals = m.sampling_evaluations(settings.sampler, settings.steps)
     with _bar(len(rounds) * evals, f"inpaint, {K} windows in {len(rounds)} rounds", settings.progress) as bar:
         for r, ks in enumerate(rounds):
-            mels, kw = _inpaint_round(mel, [starts[k] for k in ks], W, ov, npv, stream, targets, join, out if r > 0 else None)
+            mels, kw = _inpaint_round(mel, [starts[k] for k in ks], W, ov, npv, stream, targets, join,
+                                      out if r > 0 else None)
             x0, free = _sample(m, settings, np.stack(mels), performer, ks, bar, **kw)
             for b, k in enumerate(ks):
                 s = starts[k]

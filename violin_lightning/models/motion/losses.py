@@ -227,8 +227,9 @@ def compute_losses(
     return out
 
 
-def draw_timesteps_and_noise(diffusion, x0: Tensor, t: Tensor | None, noise: Tensor | None,
-                             generator: torch.Generator | GlobalBatchDraws | None) -> tuple[Tensor, Tensor]:  # fmt: skip
+def draw_timesteps_and_noise(
+    diffusion, x0: Tensor, t: Tensor | None, noise: Tensor | None, generator: torch.Generator | GlobalBatchDraws | None
+) -> tuple[Tensor, Tensor]:
     """The timesteps ``[B]`` and noise (``x0``'s shape) of one batch: those given, else uniform timesteps of
     ``diffusion`` and Gaussian noise, from ``generator`` when given (a ``torch.Generator``, or the
     :class:`GlobalBatchDraws` of the global batch), else from the global RNG."""
@@ -255,7 +256,8 @@ def training_guide_source(m) -> str:
     the contact losses."""
     hp = m.hparams
     uses = [u for u, on in (("as a condition", hp.guide_conditioning),
-                            ("in the contact losses", hp.loss_weights["contact"] > 0 or hp.loss_weights["bow_contact"] > 0)) if on]  # fmt: skip
+                            ("in the contact losses",
+                             hp.loss_weights["contact"] > 0 or hp.loss_weights["bow_contact"] > 0)) if on]  # fmt: skip
     if not uses:
         return "none"
     jitter = f", jittered by up to {hp.guide_jitter:g} frames" if hp.guide_conditioning and hp.guide_jitter else ""
@@ -280,7 +282,8 @@ def training_guide(m, batch: dict, generator: torch.Generator | GlobalBatchDraws
         if isinstance(generator, GlobalBatchDraws):
             shifts = generator.randint(-j, j + 1, (B,), dev)
         else:
-            shifts = torch.randint(-j, j + 1, (B,), generator=generator, device=generator.device if generator is not None else dev)
+            shifts = torch.randint(-j, j + 1, (B,), generator=generator,
+                                   device=generator.device if generator is not None else dev)
         g = torch.stack([torch.roll(g[b], int(shifts[b]), dims=0) for b in range(B)])
     flag = torch.ones(B, Fr, 1, dtype=g.dtype, device=dev)
     return torch.cat([g, flag], -1) * keep[:, None, None]

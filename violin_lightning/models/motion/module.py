@@ -59,7 +59,8 @@ _HPARAM_KINDS = dict(
     d_model=int, n_heads=int, d_ff=int, n_enc=int, n_dec=int, dropout=float, norm_first=bool, positions=str,
     max_len=int, n_performers=int, n_prev=int, n_mels=int, fps=float, pitch_min=int,
     pitch_max=int, timesteps=int, schedule=str, linear_start=float, linear_end=float, lambda_ard=float,
-    ard_weighting=str, ard_gamma=float, loss_weights=parse_loss_weights, a_checkpoint=optional(str), a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
+    ard_weighting=str, ard_gamma=float, loss_weights=parse_loss_weights, a_checkpoint=optional(str),
+    a_sha256=optional(str), compute_ard=bool, lr=float, weight_decay=float,
     warmup_steps=int, adam_betas=float_list, val_sample_batches=int, val_sampler_steps=int, val_seed=int,
     oracle_measures=bool, noise_seed=optional(int), guide_conditioning=bool, guide_dropout=float,
     guide_jitter=float, compile=bool,
@@ -75,7 +76,8 @@ class MotionDiffusionModule(BorrowsAudioGenerator, L.LightningModule):
     the data module and A at fit start, stored for generation), the noise schedule (``timesteps``, ``schedule``,
     ``linear_start``, ``linear_end``: :class:`GaussianDiffusion`), the named loss terms and their weights
     (``loss_weights``, :mod:`~violin_lightning.models.motion.losses`; ``lambda_ard`` is the initial λ_ARD, a plain
-    attribute afterwards that a callback may change; ``ard_weighting``, ``ard_gamma``), A (``a_checkpoint``, ``a_sha256``, ``compute_ard``:
+    attribute afterwards that a callback may change; ``ard_weighting``, ``ard_gamma``), A (``a_checkpoint``,
+    ``a_sha256``, ``compute_ard``:
     :mod:`~violin_lightning.models.motion.borrowed`), AdamW with linear warm-up (``lr``, ``weight_decay``,
     ``warmup_steps``, ``adam_betas``), validation sampling (``val_sample_batches`` batches at DDIM-
     ``val_sampler_steps``, noise seeded by ``val_seed``; ``oracle_measures``), the seed of each training step's
@@ -207,7 +209,8 @@ class MotionDiffusionModule(BorrowsAudioGenerator, L.LightningModule):
     # ------------------------------------------------------------------ losses
     def compute_losses(
         self, batch: dict, t: Tensor | None = None, noise: Tensor | None = None,
-        generator: torch.Generator | GlobalBatchDraws | None = None, lambda_ard: float | None = None, counts: Counts = None,
+        generator: torch.Generator | GlobalBatchDraws | None = None, lambda_ard: float | None = None,
+        counts: Counts = None,
     ) -> dict[str, Tensor]:  # fmt: skip
         """Loss terms of one batch (:func:`~violin_lightning.models.motion.losses.compute_losses`): ``loss_pose``,
         ``loss`` and, when computed, ``loss_ard``, ``loss_motion_velocity``, ``loss_acceleration``, ``loss_bone``,
@@ -280,7 +283,8 @@ class MotionDiffusionModule(BorrowsAudioGenerator, L.LightningModule):
         self._sample_seconds += time.perf_counter() - t0
         scorer = self.val_scorer if stage == "val" else self.test_scorer
         a = self._audio_generator if self._audio_generator is not None or not hp.compute_ard else self._require_a()
-        scorer.update(pred, batch, a=a, judge=self._judge, guide_notes=notes if guidance and guidance.source != "midi" else None)
+        scorer.update(pred, batch, a=a, judge=self._judge,
+                      guide_notes=notes if guidance and guidance.source != "midi" else None)
 
     def _log_scores(self, stage: str) -> None:
         scorer = self.val_scorer if stage == "val" else self.test_scorer

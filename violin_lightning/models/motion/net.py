@@ -75,7 +75,8 @@ class MotionFusionNet(nn.Module):
         nn.init.zeros_(self.out.bias)
 
     def encode_context(
-        self, mel: Tensor, prev: Tensor | None, prev_mask: Tensor | None, mask: Tensor | None, guide: Tensor | None = None
+        self, mel: Tensor, prev: Tensor | None, prev_mask: Tensor | None, mask: Tensor | None,
+        guide: Tensor | None = None
     ) -> dict[str, Tensor | None]:
         """The parts that do not depend on ``x_t`` or ``t`` (reused over sampling steps). ``guide [B, F,
         guide_dim + 1]``: guide features and a presence flag (zeros: no guide)."""

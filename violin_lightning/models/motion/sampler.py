@@ -32,12 +32,14 @@ from violin_lightning.models.rigid import fit_skeleton
 from violin_lightning.models.smoothing import smooth_motion
 from violin_lightning.seeding import window_generators
 
-#: How :meth:`~violin_lightning.models.motion.module.MotionDiffusionModule.sample`'s window chain joins overlapping windows (``chain_join``).
+#: How :meth:`~violin_lightning.models.motion.module.MotionDiffusionModule.sample`'s window chain joins overlapping
+#: windows (``chain_join``).
 CHAIN_JOINS = ("fuse", "impose")
 
 
 class WindowChain:
-    """The chain of :meth:`~violin_lightning.models.motion.module.MotionDiffusionModule.sample` (``chain = O`` frames, windows of ``W``):
+    """The chain of :meth:`~violin_lightning.models.motion.module.MotionDiffusionModule.sample` (``chain = O`` frames,
+    windows of ``W``):
     window ``b``'s clean prefix is window ``b−1``'s current estimate of the ``n_prev`` frames before
     their overlap (``context``), and the overlap is joined at every step (``impose``):
 
@@ -45,7 +47,8 @@ class WindowChain:
       last ``O``. Window ``b−1`` never sees window ``b``, and window ``b`` changes course where the
       imposed frames end.
     * ``join="fuse"``: both windows' estimates of the overlap become one cross-fade of them
-      (:func:`~violin_lightning.models.motion.longform.raised_cosine`, from window ``b−1``'s to window ``b``'s), so each window continues into
+      (:func:`~violin_lightning.models.motion.longform.raised_cosine`, from window ``b−1``'s to window ``b``'s), so each
+      window continues into
       the other's frames and the change of source is spread over the overlap. ``lead [O, 77, 3]``
       (normalised): finished frames that window 0's first ``O`` are fused with in the same way.
 
@@ -234,7 +237,8 @@ def sample_batch(m, batch: dict, batch_idx: int, cfg: dict, guidance) -> tuple[T
     if guidance is not None:  # the guide is read from the batch's audio (or, as the upper bound, its MIDI)
         guides, notes = guidance.batch_guides(batch)
         cons = guidance.constraint(guides, batch["motion"]) if guidance.mode == "constrain" else None
-    feats = guidance.features(guides, batch["motion"]) if guidance is not None and m.hparams.guide_conditioning else None
+    feats = guidance.features(guides,
+                              batch["motion"]) if guidance is not None and m.hparams.guide_conditioning else None
     pred = m.sample(
         batch["mel"], batch["performer"], batch.get("prev"), batch.get("prev_mask"), steps=int(cfg["steps"]),
         sampler=str(cfg["sampler"]), eta=float(cfg["eta"]), mask=mask,
