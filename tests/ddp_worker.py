@@ -6,8 +6,7 @@ The config is ``conf/train_<task>.yaml`` with ``experiment=smoke`` (composed as 
 every path under ``--root``); ``--devices 2`` trains with Lightning's ``strategy="ddp"`` (gloo on CPU:
 Lightning starts the second process by running this script again). The global batch is
 ``data.batch_size`` whatever the device count. Rank 0 writes ``params0.pt`` and ``params.pt`` (the state dict at the
-start and after
-``--steps`` steps) and ``metrics.json`` (``trainer.validate`` on the whole validation split); every
+start and after ``--steps`` steps) and ``metrics.json`` (``trainer.validate`` on the whole validation split); every
 rank writes ``val_index_rank<r>.json`` (the windows it validated) and ``train_index_rank<r>.json``
 (the global sample numbers it trained on, per step).
 

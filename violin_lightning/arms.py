@@ -19,8 +19,7 @@ def resolve_arms(ckpt) -> dict[str, dict]:
     """``ckpt`` as ``{row name: {"ckpt": path, "guide": {...} or None}}``: a checkpoint path (one row, "M"), a
     mapping, or a ``.yaml``/``.json`` file holding that mapping (names may hold any characters there). A
     mapping's value is a checkpoint path, or ``{ckpt: path, guide: {source, mode, rows}, skeleton: ..., smooth: ...}``
-    for a
-    guided row (:mod:`violin_lightning.models.guidance`; ``skeleton``: raw, rigid or planted,
+    for a guided row (:mod:`violin_lightning.models.guidance`; ``skeleton``: raw, rigid or planted,
     :mod:`violin_lightning.models.rigid`, default ``violin-evaluate``'s ``skeleton``; ``smooth``: the post-filter's
     sigma in frames, :mod:`violin_lightning.models.smoothing`, default ``violin-evaluate``'s); ``ckpt: mean`` with a
     guide in ``snap`` mode is the mean pose snapped onto the guide."""

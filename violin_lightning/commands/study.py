@@ -14,8 +14,7 @@ writer, and ``study.json`` records the wall time of each stage):
 
 Usage: ``python -m violin_lightning.commands.study [--experiment demo] [--only seeds scaling levers]
 [--runs-dir runs] [--steps 1800] [--scaling 1 3 9] [--jobs N] [hydra overrides]``; it needs A, the judge A and T (``make
-demo`` trains
-them). Hydra overrides after the options go to every run, e.g. ``hydra/launcher=submitit_slurm`` to train
+demo`` trains them). Hydra overrides after the options go to every run, e.g. ``hydra/launcher=submitit_slurm`` to train
 and score on a cluster (docs/cluster.md); every run is given absolute paths.
 """
 

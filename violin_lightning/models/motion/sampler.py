@@ -39,8 +39,7 @@ CHAIN_JOINS = ("fuse", "impose")
 
 class WindowChain:
     """The chain of :meth:`~violin_lightning.models.motion.module.MotionDiffusionModule.sample` (``chain = O`` frames,
-    windows of ``W``):
-    window ``b``'s clean prefix is window ``b−1``'s current estimate of the ``n_prev`` frames before
+    windows of ``W``): window ``b``'s clean prefix is window ``b−1``'s current estimate of the ``n_prev`` frames before
     their overlap (``context``), and the overlap is joined at every step (``impose``):
 
     * ``join="impose"`` (EDGE's replacement): window ``b``'s first ``O`` frames are window ``b−1``'s
@@ -48,8 +47,7 @@ class WindowChain:
       imposed frames end.
     * ``join="fuse"``: both windows' estimates of the overlap become one cross-fade of them
       (:func:`~violin_lightning.models.motion.longform.raised_cosine`, from window ``b−1``'s to window ``b``'s), so each
-      window continues into
-      the other's frames and the change of source is spread over the overlap. ``lead [O, 77, 3]``
+      window continues into the other's frames and the change of source is spread over the overlap. ``lead [O, 77, 3]``
       (normalised): finished frames that window 0's first ``O`` are fused with in the same way.
 
     ``O = 0``, or a single window without ``lead``: the context as encoded, nothing joined."""
