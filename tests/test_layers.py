@@ -256,3 +256,29 @@ def test_the_layout_check_finds_a_room_that_imports_what_it_may_not(tmp_path):
     skel.write_text(skel.read_text() + "\n\ndef _late():\n    from violin_lightning import render  # noqa\n")
     assert layout_violations(tmp_path) == ["violin_lightning.skeleton (skeleton.py) imports "
                                            "violin_lightning.render (render.py)"]
+
+
+# ------------------------------------------------------------------ sizes
+
+
+def _function_lengths(root: Path) -> list[tuple[int, str]]:
+    """``(end_lineno - lineno + 1, where)`` of every function and method under ``root/violin_lightning``."""
+    out = []
+    for path in modules(root).values():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                out.append((node.end_lineno - node.lineno + 1, f"{path.relative_to(root)}:{node.lineno} {node.name}"))
+    return out
+
+
+def test_at_most_five_functions_over_sixty_lines():
+    long = sorted((n, w) for n, w in _function_lengths(ROOT) if n > 60)
+    assert len(long) <= 5, long
+
+
+def test_m_s_lightning_module_only_orchestrates():
+    path = ROOT / PKG / "models" / "motion" / "module.py"
+    tree = ast.parse(path.read_text())
+    (cls,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "MotionDiffusionModule"]
+    methods = [f for f in cls.body if isinstance(f, ast.FunctionDef)]
+    assert len(path.read_text().splitlines()) <= 350 and len(methods) <= 25, (len(methods),)

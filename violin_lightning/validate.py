@@ -155,17 +155,17 @@ def check_model(model: DictConfig, task: str) -> None:
 
 def _loss_weights(weights: Any) -> None:
     """``model.loss_weights``: a mapping of the named loss terms of M to weights >= 0."""
-    from violin_lightning.models.motion.losses import LOSS_TERMS
+    from violin_lightning.models.motion.losses import LOSS_TERMS, parse_loss_weights
 
     if weights is None:
         return
     if not OmegaConf.is_dict(weights) and not isinstance(weights, dict):
         raise InputError(f"model.loss_weights must be a mapping of loss terms to weights ({', '.join(LOSS_TERMS)}), "
                          f"got {weights!r}")  # fmt: skip
-    for name, w in weights.items():
-        if name not in LOSS_TERMS:
-            raise InputError(f"model.loss_weights.{name}: not a loss term of M (the terms: {', '.join(LOSS_TERMS)})")
-        _number(f"model.loss_weights.{name}", w, low=0)
+    try:
+        parse_loss_weights(weights)  # the module's own check: known terms, finite weights >= 0
+    except ValueError as err:
+        raise InputError(f"model.{err}") from None
 
 
 def check_train(cfg: DictConfig) -> None:

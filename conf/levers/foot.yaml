@@ -1,5 +1,5 @@
 # @package _global_
-# A research arm (docs/natural_motion.md, "Levers"): the feet's velocity in the pelvis frame against the take's.
+# A research arm (docs/natural_motion.md, "Measured"): the feet's velocity in the pelvis frame against the take's.
 model:
   loss_weights:
     foot: 1.0

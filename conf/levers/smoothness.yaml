@@ -1,5 +1,5 @@
 # @package _global_
-# A research arm (docs/natural_motion.md, "Levers"): losses on x0's first and second differences along time.
+# A research arm (docs/natural_motion.md, "Measured"): losses on x0's first and second differences along time.
 model:
   loss_weights:
     motion_velocity: 1.0

@@ -22,7 +22,7 @@ ard_gamma: 1.0
 # models/motion/losses.py): smoothness losses on x0's first and second differences (motion_velocity,
 # acceleration), the bone-length loss (bone), the feet's velocity in the pelvis frame (foot), and the contact
 # losses (contact, bow_contact; ELGAR's HICL and BICL) pulling the stopping fingertip onto its stop point and the
-# bow hair onto the played string against each take's own guide. conf/experiment/levers/ composes them.
+# bow hair onto the played string against each take's own guide. conf/levers/ composes them (levers=contact).
 loss_weights:
   motion_velocity: 0.0
   acceleration: 0.0

@@ -66,7 +66,7 @@ from violin_lightning.metrics.scorer import updated
 from violin_lightning.models.components.compute import compile_trunk
 from violin_lightning.models.components.ddp import ddp_counts, first_differences
 from violin_lightning.models.components.dropout import make_dropout
-from violin_lightning.models.components.hparams import optional, plain_hparams
+from violin_lightning.models.components.hparams import data_mismatches, optional, plain_hparams
 from violin_lightning.models.components.normalizer import Normalizer
 from violin_lightning.models.components.optim import adamw_with_warmup
 from violin_lightning.models.components.rolls import roll_losses, roll_probabilities
@@ -420,14 +420,10 @@ class AudioGeneratorModule(L.LightningModule):
         stats = getattr(dm, "stats", None)
         if stats is not None:
             self.set_input_stats(stats["motion_mean"], stats["motion_std"])
-            for key in ("fps", "pitch_min", "pitch_max"):
-                if hasattr(dm, key) and getattr(dm, key) is not None:
-                    theirs = getattr(dm, key)
-                    if abs(float(theirs) - float(getattr(self, key))) > 1e-6:
-                        raise LayoutMismatchError(
-                            f"AudioGeneratorModule: {key} is {getattr(self, key)} in the model config but "
-                            f"{theirs} in the data module"
-                        )
+            keys = ("fps", "pitch_min", "pitch_max")
+            problems = data_mismatches({k: getattr(self, k) for k in keys}, dm, keys)
+            if problems:
+                raise LayoutMismatchError(f"AudioGeneratorModule: {problems[0]}")
         elif not bool(self.normalizer.initialized):
             raise RuntimeError(
                 "AudioGeneratorModule: no normalisation statistics; fit with a datamodule that has "
