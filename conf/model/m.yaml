@@ -1,35 +1,20 @@
-# M, the motion generator: an x0-predicting DDPM over violin-local motion.
+# M, the motion generator: an x0-predicting DDPM over violin-local motion. It composes three nodes, each a config
+# group beside this file: net (conf/model/net/), diffusion (conf/model/diffusion/: cosine or linear) and loss
+# (conf/model/loss/). Their files say `# @package model`, so every key keeps its name (model.d_model,
+# model.schedule, model.lambda_ard, model.loss_weights.bone) and a node is swapped whole: model/diffusion=linear.
+defaults:
+  - net: long_skip
+  - diffusion: cosine
+  - loss: paper
+  - _self_
+
 _target_: violin_lightning.models.motion.module.MotionDiffusionModule
-d_model: 512
-n_heads: 8
-d_ff: 1024
-n_enc: 5
-n_dec: 4
-dropout: 0.1
 n_performers: 6
 n_prev: ${data.n_prev}
 n_mels: ${data.n_mels}
 fps: ${data.fps}
 pitch_min: ${data.pitch_min}
 pitch_max: ${data.pitch_max}
-timesteps: 1000
-schedule: cosine
-lambda_ard: 0.0
-# L_ARD's weight per sample: none, or alpha_bar (alpha_bar_t ** ard_gamma: x0_hat is blurry at high noise).
-ard_weighting: none
-ard_gamma: 1.0
-# The loss terms beyond L_pose and λ_ARD·L_ARD, by name, each with its weight (0 = off, the paper's M;
-# models/motion/losses.py): smoothness losses on x0's first and second differences (motion_velocity,
-# acceleration), the bone-length loss (bone), the feet's velocity in the pelvis frame (foot), and the contact
-# losses (contact, bow_contact; ELGAR's HICL and BICL) pulling the stopping fingertip onto its stop point and the
-# bow hair onto the played string against each take's own guide. conf/levers/ composes them (levers=contact).
-loss_weights:
-  motion_velocity: 0.0
-  acceleration: 0.0
-  bone: 0.0
-  foot: 0.0
-  contact: 0.0
-  bow_contact: 0.0
 # Beyond the paper (off by default; docs/guided.md): the guide as a second input stream, dropped for
 # guide_dropout of the training windows (classifier-free) and shifted by up to guide_jitter frames. Each take's
 # training guide comes from its own MIDI (the prepared cache).
@@ -48,13 +33,6 @@ val_sampler_steps: 50
 val_sample_batches: 1
 # torch.compile of the skip-transformer trunk in place (state_dict keys unchanged; docs/cluster.md).
 compile: false
-# The trunk's layer norm placement and positions (learned positions are bounded by max_len frames).
-norm_first: true
-positions: sinusoidal
-max_len: 2048
-# The linear schedule's endpoints (schedule: linear; the cosine schedule ignores them).
-linear_start: 1.0e-4
-linear_end: 0.02
 # The sha256 of the A checkpoint M trains against: filled in when A is loaded, checked on a resume; null
 # trains against whatever a_checkpoint holds.
 a_sha256: null

@@ -17,7 +17,7 @@ All masked by ``batch["mask"]``:
 * ``loss_foot`` (beyond the paper; default off): :func:`foot_velocity_loss`, the feet's velocity in the
   performer's pelvis frame in M's x0 estimate against the take's.
 * ``loss`` = ``loss_pose + lambda_ard · loss_ard + Σ w_name · loss_name`` over the named terms of
-  ``loss_weights`` (:data:`LOSS_TERMS`, ``conf/model/m.yaml``'s ``loss_weights`` node; a weight of 0 leaves the
+  ``loss_weights`` (:data:`LOSS_TERMS`, ``conf/model/loss/``'s ``loss_weights`` node; a weight of 0 leaves the
   term out).
 
 Under DDP every masked mean divides by the all-reduced count of valid elements over the world size

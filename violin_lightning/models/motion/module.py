@@ -70,19 +70,20 @@ _HPARAM_KINDS = dict(
 class MotionDiffusionModule(BorrowsAudioGenerator, L.LightningModule):
     """M: x0-predicting DDPM with ``L_pose + λ_ARD · L_ARD`` through a frozen A.
 
-    The arguments are ``conf/model/m.yaml``'s keys (the comments there say what each does): the trunk
-    (``d_model`` ... ``max_len``, :class:`~violin_lightning.models.motion.net.MotionFusionNet`), the data layout M
-    is trained on (``n_performers``, ``n_prev``, ``n_mels``, ``fps``, ``pitch_min``, ``pitch_max``; checked against
-    the data module and A at fit start, stored for generation), the noise schedule (``timesteps``, ``schedule``,
-    ``linear_start``, ``linear_end``: :class:`GaussianDiffusion`), the named loss terms and their weights
-    (``loss_weights``, :mod:`~violin_lightning.models.motion.losses`; ``lambda_ard`` is the initial λ_ARD, a plain
-    attribute afterwards that a callback may change; ``ard_weighting``, ``ard_gamma``), A (``a_checkpoint``,
-    ``a_sha256``, ``compute_ard``:
-    :mod:`~violin_lightning.models.motion.borrowed`), AdamW with linear warm-up (``lr``, ``weight_decay``,
-    ``warmup_steps``, ``adam_betas``), validation sampling (``val_sample_batches`` batches at DDIM-
-    ``val_sampler_steps``, noise seeded by ``val_seed``; ``oracle_measures``), the seed of each training step's
-    draws (``noise_seed``: by ``(noise_seed, global_step)`` for the whole global batch, so that a resume continues
-    exactly and DDP draws what one process draws; None: the global RNG) and ``compile``.
+    The arguments are the keys of ``conf/model/m.yaml`` and its net, diffusion and loss nodes (the comments there
+    say what each does): the trunk (``d_model`` ... ``max_len``, the net node:
+    :class:`~violin_lightning.models.motion.net.MotionFusionNet`), the data layout M is trained on
+    (``n_performers``, ``n_prev``, ``n_mels``, ``fps``, ``pitch_min``, ``pitch_max``; checked against the data
+    module and A at fit start, stored for generation), the noise schedule (``timesteps``, ``schedule``,
+    ``linear_start``, ``linear_end``, the diffusion node: :class:`GaussianDiffusion`), the loss node's named terms
+    and their weights (``loss_weights``, :mod:`~violin_lightning.models.motion.losses`; ``lambda_ard`` is the
+    initial λ_ARD, a plain attribute afterwards that a callback may change; ``ard_weighting``, ``ard_gamma``), A
+    (``a_checkpoint``, ``a_sha256``, ``compute_ard``: :mod:`~violin_lightning.models.motion.borrowed`), AdamW with
+    linear warm-up (``lr``, ``weight_decay``, ``warmup_steps``, ``adam_betas``), validation sampling
+    (``val_sample_batches`` batches at DDIM-``val_sampler_steps``, noise seeded by ``val_seed``;
+    ``oracle_measures``), the seed of each training step's draws (``noise_seed``: by ``(noise_seed, global_step)``
+    for the whole global batch, so that a resume continues exactly and DDP draws what one process draws; None: the
+    global RNG) and ``compile``.
     """
 
     def __init__(
