@@ -18,7 +18,7 @@ ARGS ?=
 AUDIO ?=
 CKPT ?= runs/m/latest.ckpt
 
-.PHONY: help setup demo data prepare import train-a train-t train-m ablate study evaluate generate transcribe \
+.PHONY: help setup demo data prepare import train-a train-t train-m ablate study results evaluate generate transcribe \
         eval-transcription basic-pitch tensorboard \
         test test-full bench lint format gpu-check lock clean
 
@@ -68,6 +68,9 @@ ablate: setup ## λ_ARD ablation: phase-2 arms branched from one phase-1 checkpo
 
 study: setup ## Guided generation in depth (hours on 2 cores; after make demo): seeds, compute scaling, every lever
 	$(PY) -m violin_lightning.commands.study --experiment $(EXPERIMENT) $(ARGS)
+
+results: setup ## Regenerate docs/results.md's marked tables from runs/ (ARGS="--check" compares, "--partial" skips absent runs)
+	$(VENV)/bin/violin-results $(ARGS)
 
 evaluate: setup ## Evaluate an M checkpoint on the test split (Table 1 layout): CKPT=...
 	$(VENV)/bin/violin-evaluate experiment=$(EXPERIMENT) ckpt=$(CKPT) $(ARGS)
