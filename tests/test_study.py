@@ -155,6 +155,9 @@ def test_every_stage_s_training_overrides_compose_with_the_real_config(tmp_path,
     study.stage_levers(root, [], 100, tmp_path)
     names = [n for n, _, _ in jobs]
     assert {"m_cond_100", "m_cond_jitter_100", "m_contact_100", "m_seed2_100", "m_seed0_900"} <= set(names)
+    # the levers stage trains every research arm of conf/levers/
+    arms = {o.split("=", 1)[1] for _, _, extra in jobs for o in extra if o.startswith("levers=")}
+    assert arms == {p.stem for p in (Path(__file__).parents[1] / "conf" / "levers").glob("*.yaml")}
     for name, steps, extra in jobs:
         cmd = study._m_job(name, root, [], steps, extra)
         over = [c for c in cmd[1:] if not c.startswith("hydra.")]

@@ -10,7 +10,8 @@ writer, and ``study.json`` records the wall time of each stage):
             how much is compute.
 3. levers   every way M may follow the guide, at equal steps: constrained while sampling (the fingertips
             and bow, or both hands), the post-hoc snap, the guide as a condition (classifier-free, with a
-            clean or a jittered training guide), the contact losses in training, and λ_ARD on top.
+            clean or a jittered training guide), the contact, smoothness, bone and foot losses in training
+            (every arm of conf/levers/), and λ_ARD on top.
 
 Usage: ``python -m violin_lightning.commands.study [--experiment demo] [--only seeds scaling levers]
 [--runs-dir runs] [--steps 1800] [--scaling 1 3 9] [--jobs N] [hydra overrides]``; it needs A, the judge A and T (``make
@@ -168,11 +169,14 @@ def stage_scaling(root: Path, ov: list[str], steps: int, jobs: int = 1, multiple
 
 
 def stage_levers(root: Path, ov: list[str], steps: int, runs: Path, jobs: int = 1) -> None:
-    base, cond, jit, contact = train_all([
+    base, cond, jit, contact, smooth, bone, foot = train_all([
         (f"m_seed0_{steps}", steps, []),
         (f"m_cond_{steps}", steps, ["levers=guide_conditioning"]),
         (f"m_cond_jitter_{steps}", steps, ["levers=guide_jitter"]),
         (f"m_contact_{steps}", steps, ["levers=contact"]),
+        (f"m_smoothness_{steps}", steps, ["levers=smoothness"]),
+        (f"m_bone_{steps}", steps, ["levers=bone"]),
+        (f"m_foot_{steps}", steps, ["levers=foot"]),
     ], root, ov, jobs)  # fmt: skip
     t = {"source": "t"}
     rows = {
@@ -187,6 +191,12 @@ def stage_levers(root: Path, ov: list[str], steps: int, runs: Path, jobs: int = 
         "M cond jitter + condition (T)": {"ckpt": str(jit), "guide": t | {"mode": "condition"}},
         "M contact loss (unguided)": str(contact),
         "M contact loss + guide (T)": {"ckpt": str(contact), "guide": t | {"mode": "constrain"}},
+        "M smoothness losses (unguided)": str(smooth),
+        "M smoothness losses + guide (T)": {"ckpt": str(smooth), "guide": t | {"mode": "constrain"}},
+        "M bone loss (unguided)": str(bone),
+        "M bone loss + guide (T)": {"ckpt": str(bone), "guide": t | {"mode": "constrain"}},
+        "M foot loss (unguided)": str(foot),
+        "M foot loss + guide (T)": {"ckpt": str(foot), "guide": t | {"mode": "constrain"}},
         "Mean pose + snap (T)": {"ckpt": "mean", "guide": t | {"mode": "snap"}},
     }
     lam1 = sorted(runs.glob("m/ablate/*/lambda_ard_1.0/checkpoints/last.ckpt"))
