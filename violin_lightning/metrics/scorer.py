@@ -16,7 +16,10 @@ Keys of :meth:`MotionScorer.compute` (the names M logs under ``val/`` and ``test
   ``bowing_f1`` (when ``oracle``);
 * ``judge_note_f1``: the judge A's reading of the motion against the true notes (when a judge is given);
 * ``guide_note_f1``: the note F1 of the notes the motion was guided by (a transcription's) against the
-  true notes (when ``guide_notes`` are given).
+  true notes (when ``guide_notes`` are given);
+* the field's measures (:data:`~violin_lightning.metrics.field_classes.FIELD_KEYS`), when a
+  :class:`~violin_lightning.metrics.field_classes.FieldScorer` is attached (:meth:`MotionScorer.attach_field`;
+  ``violin-evaluate measures=field`` does).
 """
 
 from __future__ import annotations
@@ -69,6 +72,12 @@ class MotionScorer(nn.Module):
         self.bowing = BowingF1(fps) if oracle else None
         self.judge_notes = TranscriptionMeasures(fps, pitch_min)
         self.guide_notes = TranscriptionMeasures(fps, pitch_min)
+        self.field = None
+
+    def attach_field(self, field: nn.Module | None) -> None:
+        """Score the field's measures with ``field`` (a :class:`~violin_lightning.metrics.field_classes.FieldScorer`)
+        too, from the next update on; None detaches it."""
+        self.field = field
 
     @torch.no_grad()
     def update(self, pred: Tensor, batch: dict, a: Any = None, judge: Any = None,
@@ -95,6 +104,8 @@ class MotionScorer(nn.Module):
                                                            mask=mask.to(next(judge.parameters()).device)), midi, mask)
         if guide_notes is not None:
             self.guide_notes.update(list(guide_notes), midi, mask)
+        if self.field is not None:
+            self.field.update(pred, batch)
 
     def compute(self) -> dict[str, float]:
         """The measures of every window scored since the last :meth:`reset` (see the module docstring).
@@ -121,11 +132,13 @@ class MotionScorer(nn.Module):
         for key, metric in (("judge_note_f1", self.judge_notes), ("guide_note_f1", self.guide_notes)):
             if updated(metric):
                 out[key] = float(metric.compute()["note_f1"])
+        if self.field is not None:
+            out.update(self.field.compute())
         return out
 
     def reset(self) -> None:
         for m in (self.l1, self.dtw, self.jerk, self.jerk_gt, self.bones, self.feet, self.ard, self.ard_judge,
                   self.oracle, self.bowing, self.judge_notes,
-                  self.guide_notes):  # fmt: skip
+                  self.guide_notes, self.field):  # fmt: skip
             if m is not None:
                 m.reset()
