@@ -15,6 +15,10 @@ seed: 0
 # generated long-form as violin-generate makes it and read by the oracle (violin_lightning/whole_takes.py); ckpt is
 # then one M checkpoint, and takes sets the rows and the long-form joins.
 protocol: windows
+# table1: Table 1 (and its per-group and per-seed tables). field: also <out>_field, the measures music-to-motion
+# papers report (FID_k, FID_g, Div, Beat Align, PFC, foot skating, the violin papers' measures, sample
+# diversity; docs/measures.md), over the same rows.
+measures: table1
 takes:
   guides: [t, tracker, none, midi]   # one row per guide source (t: read by T; none: the paper's unguided M)
   mode: autoregressive               # or inpaint

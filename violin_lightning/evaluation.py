@@ -46,6 +46,17 @@ FLOAT_FORMAT = {"L1": ".4f", "DTW": ".4f", "Jerk": ".6f", "Jerk ×GT": ".2f", "A
                 "T note F1": ".3f", "bone std (mm)": ".2f", "bone std max (mm)": ".1f", "foot speed (mm/s)": ".1f",
                 "foot p95 (mm/s)": ".1f", "s/window": ".2f"}  # fmt: skip
 GROUP_COLUMNS = ["method", "metric", *REPORT_GROUPS]
+#: The ``measures=field`` table's columns (the measures music-to-motion papers report; docs/measures.md), with the
+#: ``test/*`` name each is read from; ``sample div`` comes from the rows' seed runs together.
+FIELD_KEYS = {"FID_k": "fid_k", "FID_k low": "fid_k_low", "FID_k high": "fid_k_high", "FID_g": "fid_g",
+              "FID_g low": "fid_g_low", "FID_g high": "fid_g_high", "Div_k": "div_k", "Div_g": "div_g",
+              "BAS (Bailando)": "bas_bailando", "BAS (FACT)": "bas_fact", "PFC": "pfc", "foot skating": "foot_skating",
+              "L1 body": "l1_part_body", "L1 right hand": "l1_part_right_hand", "L1 left hand": "l1_part_left_hand",
+              "L1 fingertips": "l1_part_fingertips", "PCK@0.1": "pck", "bone err (mm)": "bone_error_mm",
+              "bow-attack F1": "bow_attack_f1"}  # fmt: skip
+FIELD_COLUMNS = ["method", *FIELD_KEYS, "sample div (m)"]
+#: The real set of FID and Div: this many of the training split's seeded windows (fewer when it has fewer).
+FIELD_REFERENCE_WINDOWS = 512
 BASELINES = {"Mean pose": "mean", "Other take (GT)": "other_take", "Ground truth": "ground_truth"}
 
 
@@ -57,13 +68,51 @@ def _row(name: str, res: dict) -> tuple[dict, list[dict]]:
     return row, groups
 
 
-def _baseline_row(trainer, loader, name: str, kind: str, dm, device, base_kw: dict, guidance=None):
+def _baseline_row(trainer, loader, name: str, kind: str, dm, device, base_kw: dict, guidance=None, field=None):
     """The table row and group rows of a baseline (:class:`~violin_lightning.models.baselines.PoseBaseline`
-    ``kind``), snapped onto ``guidance`` when given."""
+    ``kind``), snapped onto ``guidance`` when given; with ``field`` (a list of field rows) also its field row."""
     from violin_lightning.models.baselines import PoseBaseline
 
     extra = {} if guidance is None else {"guidance": guidance}
-    return _row(name, _test(trainer, PoseBaseline(kind, dm.fps, dm.pitch_min, **extra, **base_kw).to(device), loader))
+    module = PoseBaseline(kind, dm.fps, dm.pitch_min, **extra, **base_kw)
+    scorer = _field_scorer(field, dm)
+    module.scorer.attach_field(scorer)
+    res = _test(trainer, module.to(device), loader)
+    if field is not None:
+        field.rows.append(_field_row(name, res, scorer))
+    return _row(name, res)
+
+
+class _Field:
+    """The ``measures=field`` table in the making: the real set's features and the rows so far."""
+
+    def __init__(self, real: dict, n_real: int) -> None:
+        self.real, self.n_real, self.rows = real, n_real, []
+
+
+def _field_reference(cfg: DictConfig, dm) -> _Field | None:
+    """With ``measures=field``: the real set of FID and Div, the features of the training split's first
+    :data:`FIELD_REFERENCE_WINDOWS` seeded windows (None otherwise)."""
+    if str(cfg.get("measures", "table1")) != "field":
+        return None
+    from violin_lightning.metrics.field_classes import reference_features
+
+    ds = dm.dataset("train")
+    n = min(FIELD_REFERENCE_WINDOWS, len(ds))
+    return _Field(reference_features((ds[i] for i in range(n)), dm.fps), n)
+
+
+def _field_scorer(field: _Field | None, dm):
+    if field is None:
+        return None
+    from violin_lightning.metrics.field_classes import FieldScorer
+
+    return FieldScorer(dm.fps, field.real)
+
+
+def _field_row(name: str, res: dict, scorer) -> dict:
+    return {"method": name, **{col: res.get(f"test/{k}") for col, k in FIELD_KEYS.items()},
+            "sample div (m)": scorer.sample_diversity()}  # fmt: skip
 
 
 def _test(trainer, module, loader) -> dict:
@@ -94,12 +143,13 @@ def evaluate(cfg: DictConfig) -> dict:
     smooths = {name: float(cfg.get("smooth", 0.0) if spec.get("smooth") is None else spec["smooth"])
                for name, spec in arms.items()}
     rows, group_rows, seed_rows = [], [], []
+    field = _field_reference(cfg, dm)
     for name, spec in arms.items():
         guidance = guidance_for(spec["guide"], dm.fps, dm.pitch_min, t, cfg.get("guide_context", "take"), dm)
         if spec["ckpt"] == "mean":  # the mean pose, snapped onto the guide: what the snap alone buys
             if guidance is None or guidance.mode != "snap":
                 raise InputError(f"ckpt: row {name!r}: 'mean' is the mean pose snapped onto a guide (guide.mode: snap)")
-            row, groups = _baseline_row(trainer, loader, name, "mean", dm, device, base_kw, guidance)
+            row, groups = _baseline_row(trainer, loader, name, "mean", dm, device, base_kw, guidance, field)
             rows.append(row)
             group_rows += groups
             continue
@@ -108,13 +158,13 @@ def evaluate(cfg: DictConfig) -> dict:
         m.set_audio_generator(a)
         m.set_judge(judge)
         m.guidance = guidance
-        settings = sampling | {"smooth": smooths[name]}
-        row, groups, per_seed_rows = _score_over_seeds(trainer, m, loader, name, seeds, settings, skeletons[name])
+        row, groups, per_seed_rows = _m_row(trainer, m, loader, name, seeds, sampling | {"smooth": smooths[name]},
+                                            skeletons[name], field, dm)  # fmt: skip
         rows.append(row)
         group_rows += groups
         seed_rows += per_seed_rows
     for name, kind in BASELINES.items():
-        row, groups = _baseline_row(trainer, loader, name, kind, dm, device, base_kw)
+        row, groups = _baseline_row(trainer, loader, name, kind, dm, device, base_kw, field=field)
         rows.append(row)
         group_rows += groups
     rows[-1]["L1"] = rows[-1]["DTW"] = None  # "–" as in the paper (identically 0)
@@ -126,7 +176,8 @@ def evaluate(cfg: DictConfig) -> dict:
         protocol["ranks"] = (f"{trainer.world_size} (DDP): each scored its shard of the windows, whole batches of "
                              f"{dm.eval_batch_size} dealt out in turn; s/window is rank 0's")  # fmt: skip
     md = _write_tables(Path(str(cfg.out)), rows, group_rows, seed_rows, protocol, split, len(seeds) > 1)
-    return {"rows": rows, "table": str(md)}
+    fields = {} if field is None else _write_field_table(Path(str(cfg.out)), field, protocol, split, seeds)
+    return {"rows": rows, "table": str(md), **fields}
 
 
 def _load_models(cfg: DictConfig, arms: dict, device) -> tuple[dict, object, object, Path, object]:
@@ -184,12 +235,26 @@ def _test_data(cfg: DictConfig, loaded: dict, trainer=None):
     return dm, split, ds, n_win, loader
 
 
+def _m_row(trainer, m, loader, name: str, seeds: list[int], sampling: dict, skeleton: str, field, dm):
+    """:func:`_score_over_seeds`, with the field's measures scored beside when ``field`` is given (its row added)."""
+    scorer, results = _field_scorer(field, dm), []
+    m.test_scorer.attach_field(scorer)
+    try:
+        out = _score_over_seeds(trainer, m, loader, name, seeds, sampling, skeleton, results)
+    finally:
+        m.test_scorer.attach_field(None)
+    if field is not None:
+        field.rows.append(_field_row(name, results[0], scorer))
+    return out
+
+
 def _score_over_seeds(
-    trainer, m, loader, name: str, seeds: list[int], sampling: dict, skeleton: str
+    trainer, m, loader, name: str, seeds: list[int], sampling: dict, skeleton: str, results: list | None = None
 ) -> tuple[dict, list[dict], list[dict]]:
     """One M row: ``(row, group rows, seed rows)``, the mean over ``seeds`` of M's test run with
     ``sampling`` and ``skeleton`` (each seed's row, and the spread over several, in the seed rows).
-    ``s/window``: this rank's sampling seconds over the windows of its shard, which it samples all."""
+    ``s/window``: this rank's sampling seconds over the windows of its shard, which it samples all.
+    ``results``: receives the mean over seeds of every ``test/*`` value."""
     per_seed, seed_rows = [], []
     n_local = len(loader.sampler)
     for seed in seeds:
@@ -199,6 +264,8 @@ def _score_over_seeds(
         seed_rows.append(_row(f"{name} (seed {seed})",
                               per_seed[-1])[0] | {"s/window": per_seed[-1]["test/s_per_window"]})
     mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
+    if results is not None:
+        results.append(mean)
     row, groups = _row(name, mean)
     if len(seeds) > 1:
         std = {k: float(np.std([r[k] for r in per_seed])) for k in per_seed[0]}
@@ -253,3 +320,28 @@ def _write_tables(
     print(format_table(rows, COLUMNS, float_format=FLOAT_FORMAT))
     print(f"table: {md} ({csv})")
     return md
+
+
+def _write_field_table(out: Path, field: _Field, protocol: dict, split: str, seeds: list[int]) -> dict:
+    """The ``measures=field`` table at ``<out>_field`` (Markdown and CSV, by the one table writer), printed:
+    ``{"field_rows", "field_table"}`` (its Markdown file)."""
+    from violin_lightning.metrics.table import format_table, write_table
+
+    protocol = protocol | {
+        "field_reference": f"FID and Div against the features of the training split's first {field.n_real} "
+                           "seeded windows, standardised by their mean and std; FID intervals: 95 % bootstrap "
+                           "(200 resamplings of both sets)",
+        "field_frame": "24 SMPL-like joints of our 73, in the window frame: the first frame's pelvis frame, y up the "
+                       "spine, root at the origin (docs/measures.md)",
+        "sample_diversity": f"over the {len(seeds)} seed(s) of each M row (– with one seed or a baseline)",
+    }  # fmt: skip
+    fmt = {c: ".3f" for c in FIELD_COLUMNS} | {c: ".4f" for c in FIELD_COLUMNS if c.startswith("L1")}
+    fmt |= {"PFC": ".4g", "sample div (m)": ".4f"}
+    md, csv = write_table(field.rows, out.with_name(out.name + "_field"), FIELD_COLUMNS, protocol,
+                          title=f"The field's measures ({split} split)", float_format=fmt,
+                          notes=["Formulas, variants and the fixes of the published code: docs/measures.md.",
+                                 "bow-attack F1 is SyncViolinist's (bow-hand velocity sign changes), not the "
+                                 "oracle's bowing F1 of Table 1."])  # fmt: skip
+    print(format_table(field.rows, FIELD_COLUMNS, float_format=fmt))
+    print(f"table: {md} ({csv})")
+    return {"field_rows": field.rows, "field_table": str(md)}

@@ -255,6 +255,9 @@ def check_evaluate(cfg: DictConfig) -> None:
     _number("smooth", cfg.get("smooth", 0.0), low=0)
     check_data(cfg.data)
     _choice("protocol", cfg.get("protocol", "windows"), ("windows", "takes"))
+    _choice("measures", cfg.get("measures", "table1"), ("table1", "field"))
+    if cfg.get("measures", "table1") == "field" and cfg.get("protocol", "windows") == "takes":
+        raise InputError("measures=field scores the test windows: it needs protocol=windows, got protocol=takes")
     if cfg.get("protocol", "windows") == "takes":
         _check_takes(cfg, seeds)
         return

@@ -11,7 +11,9 @@ another take, and the Ground truth. The table (Markdown + CSV + protocol JSON, b
 :func:`violin_lightning.metrics.table.write_table`) has the paper's Table 1 columns (L1, DTW, Jerk,
 ARD) and ours: ARD by a judge A (another seed), the oracle's note F1, onset F1, string accuracy and
 semitone error, and bowing F1. With several ``seeds`` each M row is the mean over seeds and
-``<out>_seeds`` lists every seed and the spread.
+``<out>_seeds`` lists every seed and the spread. ``measures=field`` adds ``<out>_field``, the measures
+music-to-motion papers report (FID_k, FID_g, Div, Beat Align, PFC, foot skating, the violin papers' measures and
+sample diversity; docs/measures.md), over the same rows.
 """
 
 from __future__ import annotations
@@ -48,9 +50,9 @@ def _run(cfg: DictConfig) -> dict:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="evaluate")
 def _hydra_main(cfg: DictConfig) -> None:
     out = Path(str(cfg.out))
-    # The tables this run writes (<out>, <out>_groups, <out>_seeds): removed again if it is stopped.
-    written = faults.OutputGuard(out.parent,
-                                 [f"{out.name}.*", f"{out.name}_groups.*", f"{out.name}_seeds.*"])  # fmt: skip
+    # The tables this run writes (<out>, <out>_groups, <out>_seeds, <out>_field): removed again if it is stopped.
+    written = faults.OutputGuard(out.parent, [f"{out.name}.*", f"{out.name}_groups.*", f"{out.name}_seeds.*",
+                                              f"{out.name}_field.*"])  # fmt: skip
     try:
         with faults.sigterm_raises():
             _run(cfg)
