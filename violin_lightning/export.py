@@ -316,11 +316,24 @@ def write_bvh(
         rest = default_rest(names)
     rest_b = None if rest is None else np.asarray(rest, dtype=np.float64) @ WORLD_TO_BVH.T
     offsets, local, root_pos = solve_bvh(X, parents, rest_b)
+    return write_bvh_skeleton(path, names, parents, offsets, local, root_pos, fps)
+
+
+def write_bvh_skeleton(
+    path: os.PathLike | str, names: Sequence[str], parents: Sequence[int], offsets: np.ndarray, local: np.ndarray,
+    root_pos: np.ndarray, fps: float,
+) -> Path:  # fmt: skip
+    """Write a solved hierarchy (``offsets [J,3]``, ``local [F,J,3,3]``, ``root_pos [F,3]``, in the file's
+    axes and units, as :func:`solve_bvh` returns them) as a BVH file at ``fps``. Returns the path."""
+    names = [str(n) for n in names]
+    parents = [int(p) for p in parents]
+    if fps <= 0:
+        raise ValueError(f"fps must be > 0, got {fps}")
     angles = np.rad2deg(np.unwrap(euler_zxy(local), axis=0))  # [F, J, 3], z x y
     order = _topological(parents)
     lines = _bvh_hierarchy(names, parents, offsets, order[0])
     # Channel order in the MOTION section = depth-first order of the hierarchy (as emitted).
-    Fr = X.shape[0]
+    Fr = local.shape[0]
     lines += ["MOTION", f"Frames: {Fr}", f"Frame Time: {1.0 / float(fps):.8f}"]
     cols = [root_pos] + [angles[:, i] for i in order]
     table = np.concatenate(cols, axis=1)
