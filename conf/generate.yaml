@@ -27,6 +27,13 @@ seed: 0
 device: auto
 video: true           # preview.mp4 (needs ffmpeg; otherwise preview.png)
 camera: side
+# The files written beside motion.npz (always written), docs/animation.md: bvh (motion.bvh), c3d and trc
+# (motion.c3d / motion.trc: the importer's marker set on the motion, with motion.wav, .mid and .json).
+formats: [npz, bvh]
+rig: null             # motion.bvh's skeleton: null (our 73 names, the playing rest posture), violin_lightning or
+                      # mixamo (retargeting-ready: the preset's names, units and axes, a T-pose rest)
+root: keep            # keep (the root as in motion.npz) or in_place (its travel over the floor taken off)
+export_fps: null      # frame rate of motion.bvh, .c3d and .trc (e.g. 24, 30, 60, 120); null: M's
 postfilter: false     # also store a seam-smoothed copy (x_local_smoothed) in motion.npz
 # The guide the motion follows (guided generation, docs/guided.md): t (T transcribes the audio),
 # tracker (pyin, no training), midi (the notes of guide_midi, a MIDI file aligned to the audio) or none

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from violin_lightning import checkpoints, export, geometry, render, validate
+from violin_lightning import animation, checkpoints, export, geometry, render, validate
 from violin_lightning.data.guide import stream as guide_stream
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.seams import seam_jerk, smooth_seams
@@ -49,7 +50,8 @@ def generate(
     blend: float = 0.0,
     camera: str = "side", bvh: bool = True, postfilter: bool = False, overwrite: bool = False, guide: str = "none",
     t_ckpt=None, guide_mode: str = "constrain", guide_rows: str = "hands", guide_midi=None, skeleton: str = "planted",
-    smooth: float = 0.0, inpaint_join: str = "fuse",
+    smooth: float = 0.0, inpaint_join: str = "fuse", formats=None, rig: str | None = None, root: str = "keep",
+    export_fps: float | None = None,
 ) -> dict:
     """Generate motion for ``audio_path`` with the M checkpoint ``ckpt`` into the folder ``out_dir``
     (options as in ``conf/generate.yaml``). Returns ``out_dir``, ``files``, ``n_frames``, ``duration_s``,
@@ -59,6 +61,9 @@ def generate(
     audio), "tracker", "midi" (the notes of ``guide_midi``, a MIDI file aligned to the audio) or "none"; the
     motion follows it (``guide_mode`` "constrain" or "snap", ``guide_rows``
     "contact" or "hands"; :mod:`violin_lightning.models.guidance`) and ``transcription.mid`` is written.
+    ``formats``: the files beside ``motion.npz`` (:data:`violin_lightning.animation.FORMATS`; default
+    ``motion.bvh`` when ``bvh``); ``rig``, ``root`` and ``export_fps``: the BVH's preset, the root's motion and the
+    frame rate of the BVH and marker files (:mod:`violin_lightning.animation`, ``docs/animation.md``).
     Bad input raises :class:`InputError`."""
     t_start, timings, messages = time.perf_counter(), {}, []
 
@@ -68,6 +73,8 @@ def generate(
 
     validate.check_generate_options(sampler, steps, eta, mode, overlap, performer, window, batch_windows, camera, seed,
                                     guide, guide_mode, guide_rows, skeleton, blend, smooth, inpaint_join)  # fmt: skip
+    formats = ("npz", "bvh") if formats is None and bvh else ("npz",) if formats is None else formats
+    formats = validate.check_animation_options(formats, rig, root, export_fps)
     audio_path, ckpt, out_dir = Path(audio_path), Path(ckpt), Path(out_dir)
     check_output_dir(out_dir, overwrite)
     t0 = time.perf_counter()
@@ -109,7 +116,8 @@ def generate(
                     audio_sample_rate=int(sr))  # fmt: skip
         if smoothed is not None:
             meta["x_local_smoothed"] = smoothed
-        files, world, bvh_err = _write_motion(tmp, x, spec.fps, meta, notes, guide != "none", audio_path, bvh, note)
+        files, world, bvh_err = _write_motion(tmp, x, spec.fps, meta, notes, guide != "none", audio_path, note,
+                                              _Animation(formats, rig, root, export_fps, audio, sr, int(performer)))
         timings["export"] = time.perf_counter() - t0
         n_notes = _preview_and_replay(tmp, files, timings, x, world, audio, sr, spec, video, camera, progress, a, how,
                                       int(seed), note)  # fmt: skip
@@ -176,24 +184,60 @@ def _sample_motion(
     return lf
 
 
-def _write_motion(
-    tmp: Path, x: np.ndarray, fps: float, meta: dict, notes, transcription: bool, audio_path: Path, bvh: bool, note
-):
+@dataclass
+class _Animation:
+    """What ``formats=`` asks for beyond ``motion.npz``, and what the marker recording needs."""
+
+    formats: tuple[str, ...]
+    rig: str | None
+    root: str
+    fps: float | None
+    audio: np.ndarray
+    sample_rate: int
+    performer: int
+
+
+def _write_motion(tmp: Path, x: np.ndarray, fps: float, meta: dict, notes, transcription: bool, audio_path: Path, note,
+                  anim: _Animation):  # fmt: skip
     """``(files, world, bvh_error)``: ``motion.npz``, ``transcription.mid`` (the guide's ``notes``,
-    when ``transcription``) and ``motion.bvh`` with its round-trip error (None without a BVH, or without bvhio
-    to read it back) in ``tmp``; ``world`` is the motion anchored in the world."""
+    when ``transcription``) and the files of ``anim.formats``: ``motion.bvh`` (with its round-trip error; None
+    without a BVH, or without bvhio to read it back), ``motion.c3d`` / ``motion.trc`` with their recording's
+    audio, MIDI and sidecar, in ``tmp``; ``world`` is the motion anchored in the world."""
     files = {"motion.npz": export.write_motion_npz(tmp / "motion.npz", x, fps, **meta)}
     if transcription:
         files["transcription.mid"] = export.write_notes_midi(tmp / "transcription.mid", notes, audio_path.stem)
     world = geometry.anchor_to_world(x)
     bvh_err = None
-    if bvh:
-        files["motion.bvh"] = export.write_bvh(tmp / "motion.bvh", world[0], fps)
+    if "bvh" in anim.formats:
+        bvh_err = _write_bvh(tmp, world[0], fps, anim, files, note)
+    markers = tuple(f for f in ("c3d", "trc") if f in anim.formats)
+    if markers:
+        joints, bow, violin = world
+        out_fps = fps if anim.fps is None else float(anim.fps)
+        if out_fps != fps:
+            joints, bow, violin = animation.resample_motion(joints, bow, violin, fps, out_fps)
+        joints, bow, violin = animation.place_root(joints, anim.root, bow, violin)
+        more = animation.write_markers(tmp, joints, bow, violin, out_fps, anim.audio, anim.sample_rate, notes, markers,
+                                       performer=str(anim.performer), piece=audio_path.stem)  # fmt: skip
+        files.update({p.name: p for p in more.values()})
+    return files, world, bvh_err
+
+
+def _write_bvh(tmp: Path, joints: np.ndarray, fps: float, anim: _Animation, files: dict, note):
+    """``motion.bvh``: :func:`violin_lightning.export.write_bvh`'s file (our names, the rest posture) unless a
+    ``rig``, ``root=in_place`` or another frame rate is asked for, then
+    :func:`violin_lightning.animation.write_rig_bvh`'s; returns the round-trip error of the former (None for the
+    latter)."""
+    path = tmp / "motion.bvh"
+    if anim.rig is None and anim.root == "keep" and anim.fps in (None, fps):
+        files["motion.bvh"] = export.write_bvh(path, joints, fps)
         try:
-            bvh_err = export.bvh_roundtrip_error(files["motion.bvh"], world[0])
+            return export.bvh_roundtrip_error(files["motion.bvh"], joints)
         except ImportError:
             note("bvhio is not installed: the BVH round trip is not checked")
-    return files, world, bvh_err
+            return None
+    files["motion.bvh"] = animation.write_rig_bvh(path, joints, fps, anim.rig, anim.root, anim.fps)
+    return None
 
 
 def _preview_and_replay(

@@ -383,6 +383,27 @@ def check_generate_options(sampler: str, steps: Any, eta: Any, mode: str, overla
     _choice("inpaint_join", inpaint_join, CHAIN_JOINS)
 
 
+def check_animation_options(formats: Any, rig: Any, root: Any, export_fps: Any) -> tuple[str, ...]:
+    """``violin-generate``'s writers (``formats``: a name or a list of names), the BVH's ``rig`` preset (or
+    None), ``root`` and ``export_fps`` (None: the motion's); returns the formats as a tuple, ``npz`` first."""
+    from violin_lightning.animation import FORMATS, RIGS, ROOTS
+
+    names = [formats] if isinstance(formats, str) else list(formats) if OmegaConf.is_list(formats) or isinstance(
+        formats, (list, tuple)) else None  # fmt: skip
+    if names is None:
+        raise InputError(f"formats must be a list of {', '.join(FORMATS)}; got {formats!r}")
+    for f in names:
+        if f not in FORMATS:
+            raise InputError(f"formats: unknown format {f!r}; the formats are {', '.join(FORMATS)}")
+    if rig is not None:
+        _choice("rig", rig, tuple(RIGS))
+    _choice("root", root, ROOTS)
+    _number("export_fps", export_fps, low=0, low_open=True, allow_none=True)
+    if export_fps is not None and ({"c3d", "trc"} & set(names)) and float(export_fps) != round(float(export_fps)):
+        raise InputError(f"export_fps must be a whole number of frames per second for C3D and TRC, got {export_fps!r}")
+    return ("npz", *dict.fromkeys(f for f in names if f != "npz"))
+
+
 def check_generate(cfg: DictConfig) -> None:
     """``violin-generate``: the audio file, the checkpoints, the options and the output folder."""
     if OmegaConf.is_missing(cfg, "audio") or not cfg.audio:
@@ -396,6 +417,8 @@ def check_generate(cfg: DictConfig) -> None:
                            cfg.batch_windows, cfg.camera, cfg.get("seed", 0), cfg.guide, cfg.guide_mode, cfg.guide_rows,
                            cfg.get("skeleton", "planted"), cfg.get("blend", 0), cfg.get("smooth", 0),
                            cfg.get("inpaint_join", "fuse"))  # fmt: skip
+    check_animation_options(cfg.get("formats", ["npz", "bvh"]), cfg.get("rig"), cfg.get("root", "keep"),
+                            cfg.get("export_fps"))
     if cfg.guide == "midi":
         if not cfg.get("guide_midi"):
             raise InputError("guide=midi needs guide_midi=<a MIDI file of the notes the audio plays>")

@@ -39,7 +39,8 @@ def _run(cfg) -> dict:
                     overwrite=bool(cfg.overwrite), guide=str(cfg.guide), t_ckpt=cfg.get("t_ckpt"),
                     guide_mode=str(cfg.guide_mode), guide_rows=str(cfg.guide_rows), guide_midi=cfg.get("guide_midi"),
                     skeleton=str(cfg.get("skeleton", "planted")), smooth=float(cfg.get("smooth", 0.0)),
-                    inpaint_join=str(cfg.get("inpaint_join", "fuse")))  # fmt: skip
+                    inpaint_join=str(cfg.get("inpaint_join", "fuse")), formats=cfg.get("formats"), rig=cfg.get("rig"),
+                    root=str(cfg.get("root", "keep")), export_fps=cfg.get("export_fps"))  # fmt: skip
 
 
 def main() -> None:
