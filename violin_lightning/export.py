@@ -6,7 +6,7 @@ origin in every frame): ``joints [F,73,3]``, ``bow [F,4,3]``, ``violin [F,4,3]``
 convention), ``fps``, ``joint_names``, ``parents`` and any metadata given. Metres throughout.
 
 **replay** (:func:`write_replay`): notes read back from motion as ``replay.mid`` and a sonified
-``replay.wav``.
+``replay.wav`` (:func:`replay_audio`, also the sound M's validation logs to TensorBoard).
 
 **BVH** (:func:`write_bvh`): one hierarchy from ``names``/``parents`` (default :mod:`skeleton`).
 
@@ -407,20 +407,49 @@ def write_notes_midi(path: os.PathLike | str, notes: np.ndarray, name: str = "no
     return Path(path)
 
 
+def replay_audio(
+    notes: np.ndarray, duration: float, fps: float, sample_rate: int = REPLAY_SAMPLE_RATE, seed: int = 0,
+    name: str = "replay",
+) -> np.ndarray:
+    """The sound of ``replay.wav``: notes ``[N, 4]`` (onset_s, offset_s, pitch, velocity) rendered by the
+    project's violin synthesiser at :data:`REPLAY_SAMPLE_RATE`, ``duration`` seconds long, float32 mono
+    ``[round(duration * sample_rate)]``. Another ``sample_rate`` (e.g. TensorBoard's media rate, which need
+    not be a whole multiple of ``fps``) is reached by polyphase resampling of that rendering."""
+    from violin_lightning.data.audio import render_violin
+    from violin_lightning.data.score import Score
+
+    sr = int(sample_rate)
+    if sr < 1:
+        raise ValueError(f"replay_audio: sample_rate must be >= 1, got {sample_rate}")
+    sc = Score.from_array(notes, name=name)
+    y = render_violin(sc, REPLAY_SAMPLE_RATE, seed=int(seed), duration=float(duration), fps=fps)
+    if sr == REPLAY_SAMPLE_RATE:
+        return y
+    from math import gcd
+
+    from scipy.signal import resample_poly
+
+    g = gcd(sr, REPLAY_SAMPLE_RATE)
+    z = resample_poly(y.astype(np.float64), sr // g, REPLAY_SAMPLE_RATE // g)
+    n = int(round(float(duration) * sr))
+    out = np.zeros(n, np.float32)
+    out[: min(n, len(z))] = np.clip(z[:n], -1.0, 1.0)
+    return out
+
+
 def write_replay(
     folder: os.PathLike | str, notes: np.ndarray, duration: float, fps: float, name: str = "replay", seed: int = 0
 ) -> dict[str, Path]:
     """``replay.wav`` and ``replay.mid`` in ``folder``: notes ``[N, 4]`` (onset_s, offset_s, pitch,
     velocity; e.g. what A reads from generated motion) as MIDI and sonified with the project's violin
-    synthesiser, ``duration`` seconds long. Returns ``{file name: path}``."""
+    synthesiser (:func:`replay_audio`), ``duration`` seconds long. Returns ``{file name: path}``."""
     import soundfile as sf
 
-    from violin_lightning.data.audio import render_violin
     from violin_lightning.data.score import Score
 
     folder = Path(folder)
     sc = Score.from_array(notes, name=name)
-    y = render_violin(sc, REPLAY_SAMPLE_RATE, seed=int(seed), duration=float(duration), fps=fps)
+    y = replay_audio(notes, duration, fps, REPLAY_SAMPLE_RATE, seed=seed, name=name)
     sf.write(str(folder / "replay.wav"), y, REPLAY_SAMPLE_RATE, subtype="PCM_16")
     sc.to_pretty_midi().write(str(folder / "replay.mid"))
     return {"replay.wav": folder / "replay.wav", "replay.mid": folder / "replay.mid"}
