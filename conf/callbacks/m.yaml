@@ -12,9 +12,14 @@ two_phase:
   lambda_ard: ${model.lambda_ard}
   reset_optimizer: false
   link: ${paths.runs_dir}/m/phase1-end.ckpt
-# Skeleton frames (ground truth vs sampled) and piano rolls (ground truth vs A(x̂0)) in TensorBoard.
+# Skeleton frames (ground truth vs sampled), piano rolls (ground truth vs A(x̂0)) and, with audio, one clip of what
+# the sampled motion plays (A's reading rendered by the replay writer) in TensorBoard. The rolls and the audio need
+# M to have A loaded.
 media:
   _target_: violin_lightning.callbacks.media.MotionMediaCallback
   every_n_val: 1
   n_frames: 4
   camera: side
+  audio: true
+  # null: A's media_sample_rate (conf/model/a.yaml).
+  audio_sample_rate: null
