@@ -353,7 +353,8 @@ def test_gap_fill_and_lowpass_against_references():
     truth = np.stack([0.01 * t, 1e-4 * t**2 - 3e-7 * t**3], -1)
     np.testing.assert_allclose(Q[50:60, 0, :2], truth[50:60], atol=1e-9)
     assert np.isnan(Q[100:130, 0]).all() and np.isnan(Q[0:3, 1]).all() and was[50:60, 0].all()
-    assert runs[0] == [(50, 60, True), (100, 130, False)] and runs[1] == [(0, 3, False)]
+    assert [r[:3] for r in runs[0]] == [(50, 60, True), (100, 130, False)]
+    assert [r[:3] for r in runs[1]] == [(0, 3, False)] and all(r[3] is None for r in runs[0] + runs[1])
     # The low-pass filters each run of present samples on its own (scipy's sosfiltfilt per run).
     rng = np.random.default_rng(0)
     X = rng.normal(size=(300, 1, 3))
@@ -466,3 +467,94 @@ def test_metres_written_as_millimetres_get_the_units_named_and_units_overrides_t
     assert res.report["marker_file"]["units"] == "m (given, over the file's mm)"
     a, b = Take.load(res.take_dir).joints, Take.load(ref.take_dir).joints
     np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_a_y_up_file_turned_about_x_faces_forward_detected_or_given(recording, take20, tmp_path):
+    """A TRC whose y is up and whose performer faces its -z (the z-up world turned about x): read with --up +y
+    alone it would face our -x. The heading is detected from the pelvis and turned onto +y by a multiple of
+    90 degrees, and --forward -z gives the same take; a file that faces +y already is not turned."""
+    md = mk.read_c3d(recording["c3d"])
+    x, y, z = np.moveaxis(md.points, -1, 0)
+    mk.write_trc(recording["trc"], list(md.labels), np.stack([x, z, -y], -1), md.fps, up="+z")  # file y up, -z ahead
+    ref = import_recording(recording["c3d"], tmp_path / "out", ImportOptions(use_static=False, offset_mocap=0.0))
+    assert ref.report["marker_file"]["forward"].startswith("+y (detected from the pelvis, 0 degrees off it; not turned")
+    want = Take.load(ref.take_dir)
+    for name, forward in (("detected", None), ("given", "-z")):
+        res = import_recording(recording["trc"], tmp_path / "out", ImportOptions(
+            name=name, up="+y", forward=forward, use_static=False, offset_mocap=0.0))  # fmt: skip
+        got = Take.load(res.take_dir)
+        assert res.report["marker_file"]["forward"].startswith("-z (detected" if forward is None else "-z (given")
+        np.testing.assert_allclose(got.joints, want.joints, atol=2e-6)  # the TRC's 0.1 micrometre rounding
+        np.testing.assert_allclose(got.violin, want.violin, atol=2e-5)
+        np.testing.assert_allclose(got.bow, want.bow, atol=2e-5)
+        forward_axis = geometry.pelvis_frame(got.joints.astype(np.float64))[:, :3, 1]
+        assert float(np.median(forward_axis[:, 1])) > 0.9  # faces +y
+    msg = _import_error(recording, tmp_path, fmt="trc", out="out_bad", up="+y", forward="+y", offset_mocap=0.0)
+    assert "forward axis '+y' lies along the up axis '+y'" in msg, msg
+
+
+def test_a_gap_fill_over_the_fill_error_bound_is_masked_not_passed_off_as_measured(tmp_path, take20):
+    """Two 12-frame gaps: the left knee's, where the leg is still, is filled within 0.1 mm; the right wrist's,
+    at the 12 frames where a cubic misses the truth most (a bow change), is estimated over 10 mm, left out, and
+    its take frames are widened to max_gap_frames + 1 so that the cache masks them instead of interpolating."""
+    from violin_lightning.data.importers import processing as pr
+
+    labels, P = sm.marker_positions(take20)
+    k, q = labels.index("RWRA"), labels.index("LKNE")
+    F, L = P.shape[0], 12
+    worst, s_fast = 0.0, 0
+    for s in range(60, F - 60, 3):  # where the fill of the true trajectory is worst
+        Q = P[:, k : k + 1].copy()
+        Q[s : s + L] = np.nan
+        err = np.linalg.norm(pr.fill_gaps(Q, L)[0][s : s + L, 0] - P[s : s + L, k], axis=-1).max()
+        worst, s_fast = max((worst, s_fast), (err, s))
+    assert worst > 0.05  # a cubic across it is over 50 mm off
+    s_still = 150 if abs(s_fast - 150) > 60 else 900
+    P[s_fast : s_fast + L, k] = np.nan
+    P[s_still : s_still + L, q] = np.nan
+    rec = tmp_path / "rec"
+    sm.write_recording(take20, rec, noise_mm=0.0, occluded_fraction=0.0, static=False)
+    mk.write_c3d(rec / f"{take20.name}.c3d", labels, P, 60.0)
+    res = import_recording(rec / f"{take20.name}.c3d", tmp_path / "out", ImportOptions(offset_mocap=0.0))
+    imp = Take.load(res.take_dir)
+    knee = sk.JOINT_INDEX["l_knee"]
+    assert np.abs(imp.joints[s_still : s_still + L, knee] - take20.joints[s_still : s_still + L, knee]).max() < 1e-4
+    bad = np.isnan(imp.joints).any((1, 2))
+    assert bad[s_fast : s_fast + L].all() and bad.sum() == L + 1  # widened by one frame, nothing else
+    _, _, _, valid, rep = cache.fill_gaps(imp.joints, imp.violin, imp.bow, 12)
+    assert (~valid).sum() == L + 1 and rep["masked_frames"] == L + 1 and rep["filled_frames"] == 0
+    fm = res.report["fills_masked"]
+    assert fm["runs"] == 1 and fm["markers"] == {"RWRA": 1} and fm["take_frames"] == L + 1
+    assert fm["worst_estimate_mm"] > 10 and "fills left out, estimated worse than 10 mm: 1 runs" in res.text
+    gaps = res.report["marker_gaps"]
+    assert gaps["LKNE"]["filled_runs"] == 1 and gaps["RWRA"]["filled_runs"] == 0
+    # With the bound raised past the estimate, the fill is made, as before (and is as far off as the cubic is).
+    loose = import_recording(rec / f"{take20.name}.c3d", tmp_path / "out", ImportOptions(
+        name="loose", offset_mocap=0.0, max_fill_error_mm=1e4))  # fmt: skip
+    assert loose.report["fills_masked"]["runs"] == 0 and not np.isnan(Take.load(loose.take_dir).joints).any()
+
+
+def test_fill_error_estimates_bound_the_fills_they_keep():
+    """The estimate against the truth on the synthetic violinist's markers, 12-frame gaps every 21 frames on
+    four markers (the bowing arm, the left hand, the knee), 1 mm noise: every fill kept at the 10 mm bound is
+    within 10 mm of the truth, and the still markers' fills are kept."""
+    from violin_lightning.data.importers import processing as pr
+
+    take = synthesize_take(generate_melody(21, 10.0, name="m21"), 3, 21, fps=60)
+    labels, P = sm.marker_positions(take)
+    Pn = P + np.random.default_rng(0).normal(scale=1e-3 / np.sqrt(3), size=P.shape)
+    F, L = P.shape[0], 12
+    kept = {}
+    for lab in ("RWRA", "RIN4", "LHB", "LKNE"):
+        k = labels.index(lab)
+        for s in range(30, F - 50, 21):
+            ok = np.ones(F, bool)
+            ok[s : s + L] = False
+            Q = Pn[:, k : k + 1].copy()
+            Q[s : s + L] = np.nan
+            true = np.linalg.norm(pr.fill_gaps(Q, L)[0][s : s + L, 0] - P[s : s + L, k], axis=-1).max()
+            est = pr.fill_error(Pn[:, k], ok, s, s + L, 60)
+            if est <= 0.01:
+                kept.setdefault(lab, []).append(true)
+    assert max(max(v) for v in kept.values()) < 0.01
+    assert len(kept["LKNE"]) == len(range(30, F - 50, 21))  # a still knee: every fill kept

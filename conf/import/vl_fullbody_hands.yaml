@@ -11,6 +11,7 @@ name: vl_fullbody_hands
 description: full body (Plug-in Gait-style labels, medial markers, spine pairs) + 23 markers per hand + 5 violin + 4 bow
 units: null   # C3D and TRC files declare their units; set this for files that do not
 up: null      # C3D declares its up axis (POINT:Y_SCREEN); TRC does not: set it here or pass --up
+forward: null # the file axis the performer faces; null: detected from the pelvis (or pass --forward)
 residual_threshold_mm: 4.0
 
 frames:

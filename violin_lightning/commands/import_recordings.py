@@ -83,12 +83,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--units", default=None,
                     help="length unit: mm, cm, m (over the file's own declaration, which is read otherwise)")
     ap.add_argument("--up", default=None, help="up axis for files that do not declare one: +z, +y, -y, ...")
+    ap.add_argument("--forward", default=None,
+                    help="the file axis the performer faces (+x, -z, ...), turned onto +y; default: the map's, "
+                         "else detected from the pelvis")  # fmt: skip
     ap.add_argument("--fps", type=int, default=60, help="frame rate of the take (default 60, the data config's)")
     ap.add_argument(
         "--max-gap-frames", type=int, default=12,
         help="marker gaps up to this many take frames are filled (default 12, as data.max_gap_frames); "
              "longer ones are masked",
     )  # fmt: skip
+    ap.add_argument("--max-fill-error-mm", type=float, default=10.0,
+                    help="a gap fill whose estimated error exceeds this is left out and its frames masked "
+                         "(default 10; docs/importer.md, step 4)")  # fmt: skip
     ap.add_argument("--lowpass-hz", type=float, default=0.0,
                     help="low-pass the markers at this cut-off (default 0: off)")
     ap.add_argument("--max-residual-mm", type=float, default=None,
@@ -132,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         validate.check_import(args)
-    except InputError as e:
+        _check_axes(args)
+    except (InputError, RecordingError) as e:
         print(f"violin-import: error: {e}", file=sys.stderr)
         return 2
     for opt in ("audio", "midi", "name", "instruments"):
@@ -143,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     opts = ImportOptions(
         marker_map=args.map, static=args.static, use_static=not args.no_static, audio=args.audio, midi=args.midi,
         performer=args.performer, piece=args.piece, name=args.name, units=args.units, up=args.up, fps=args.fps,
-        max_gap_frames=args.max_gap_frames, lowpass_hz=args.lowpass_hz, max_residual_mm=args.max_residual_mm,
+        forward=args.forward, max_gap_frames=args.max_gap_frames, max_fill_error_mm=args.max_fill_error_mm,
+        lowpass_hz=args.lowpass_hz, max_residual_mm=args.max_residual_mm,
         overwrite=args.overwrite, align=not args.no_align, max_offset_s=args.max_offset_s, offset_midi=args.offset_midi,
         drift_midi_ppm=args.drift_midi_ppm, offset_mocap=args.offset_mocap, drift_mocap_ppm=args.drift_mocap_ppm,
         bvh_map=args.bvh_map, instruments=args.instruments,
@@ -154,6 +162,18 @@ def main(argv: list[str] | None = None) -> int:
     if failed:
         return 2 if single else 1
     return 0
+
+
+def _check_axes(args) -> None:
+    """``--up`` and ``--forward`` name axes (``+z``, ``-y``, ...), and not the same one."""
+    from violin_lightning.data.importers.markers import parse_axis
+
+    up = parse_axis(args.up, "--up", "axis") if args.up else None
+    if args.forward:
+        i_f, _ = parse_axis(args.forward, "--forward", "axis")
+        if up is not None and i_f == up[0]:
+            raise RecordingError("--forward", f"{args.forward!r} lies along the up axis (--up {args.up}); "
+                                 "it must be horizontal")
 
 
 def _list_maps() -> int:

@@ -38,7 +38,7 @@ import yaml
 
 from violin_lightning import skeleton as sk
 from violin_lightning.data.importers.marker_map import MAP_DIR
-from violin_lightning.data.importers.markers import parse_axis, unit_scale
+from violin_lightning.data.importers.markers import axes_rotation, parse_axis, unit_scale
 from violin_lightning.errors import RecordingError
 
 DEFAULT_BVH_MAP = "bvh_violin_lightning"
@@ -186,22 +186,6 @@ def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
         ],
         -2,
     )
-
-
-def axes_rotation(up: str, forward: str | None, path) -> np.ndarray:
-    """Rotation ``R [3, 3]`` from the file's axes to ours (x right, y forward, z up)."""
-    from violin_lightning.data.importers.markers import up_rotation
-
-    if forward is None:
-        return up_rotation(up, path)
-    iu, su = parse_axis(up, path)
-    i_f, sf = parse_axis(forward, path)
-    ez = np.zeros(3)
-    ez[iu] = su
-    ey = np.zeros(3)
-    ey[i_f] = sf
-    ex = np.cross(ey, ez)
-    return np.stack([ex, ey, ez])
 
 
 def read_bvh(path: os.PathLike | str, bmap: BvhMap) -> BvhData:

@@ -6,6 +6,9 @@ format and the shipped marker set). Top-level keys:
 ``units``, ``up``
     Used when a marker file does not declare its units (``mm``, ``cm``, ``m``) or up axis
     (``+z``, ``+y``, ...). ``null`` means "the file must say".
+``forward``
+    The file axis the performer faces (``+x``, ``-z``, ...), turned onto our +y; ``null`` (the default):
+    detected from the pelvis (``recording.face_forward``). ``--forward`` wins over it.
 ``residual_threshold_mm``
     Rigid fits (violin, bow) whose RMS residual exceeds this are gaps in that frame (default 4).
 ``frames``
@@ -118,6 +121,7 @@ class MarkerMap:
     joints: dict[str, JointSpec]
     rigid: dict[str, RigidSpec]
     clap: tuple[str, str] | None = None  # sync.clap: two markers that meet at a clap
+    forward: str | None = None  # the file axis the performer faces; None: detected
 
     # --- loading ------------------------------------------------------------------------------
 
@@ -144,7 +148,8 @@ class MarkerMap:
         if raw.get("kind") == "bvh":
             raise RecordingError(path,
                                  "this is a BVH map (kind: bvh): give it with --bvh-map, and a marker map with --map")
-        known = {"name", "description", "units", "up", "residual_threshold_mm", "frames", "joints", "rigid", "sync"}
+        known = {"name", "description", "units", "up", "forward", "residual_threshold_mm", "frames", "joints", "rigid",
+                 "sync"}  # fmt: skip
         extra = sorted(set(raw) - known)
         if extra:
             raise RecordingError(path,
@@ -159,6 +164,13 @@ class MarkerMap:
             from violin_lightning.data.importers.markers import parse_axis
 
             parse_axis(up, path, "up axis in the map")
+        forward = raw.get("forward")
+        if forward is not None:
+            from violin_lightning.data.importers.markers import parse_axis
+
+            i_f, _ = parse_axis(forward, path, "forward axis in the map")
+            if up is not None and i_f == parse_axis(up, path)[0]:
+                raise RecordingError(path, f"forward axis {forward!r} lies along the up axis {up!r}")
         thr = raw.get("residual_threshold_mm", DEFAULT_RESIDUAL_MM)
         if not isinstance(thr, (int, float)) or isinstance(thr, bool) or not thr > 0:
             raise RecordingError(path, f"residual_threshold_mm must be a positive number of mm, got {thr!r}")
@@ -184,7 +196,7 @@ class MarkerMap:
         return cls(
             path=path, name=str(raw.get("name") or path.stem), description=str(raw.get("description") or ""),
             units=units, up=up, residual_threshold_mm=float(thr), frames=frames, joints=joints, rigid=rigid,
-            clap=clap,
+            clap=clap, forward=forward,
         )  # fmt: skip
 
     # --- what it needs -----------------------------------------------------------------------------

@@ -8,8 +8,10 @@ the file says about itself (units, up axis, first frame, subject, events, timeco
 ``POINT:Y_SCREEN``, the axis that points up on the viewer's screen; the TRC header's ``Units``),
 otherwise from the caller's defaults (the marker map's ``units:`` and ``up:``, or the command
 line). A file that says nothing, read with no default, is a :class:`RecordingError` naming the
-file and the missing declaration. The up axis is turned onto +z by a proper rotation; which way
-the performer faces does not matter (the model works in the violin's frame).
+file and the missing declaration. The up axis is turned onto +z by a proper rotation. The forward
+axis (the file axis the performer faces), where given (``--forward``, the map's ``forward:``), is turned
+onto +y with it (:func:`axes_rotation`); without it the next file axis after the up axis becomes our x,
+and the importer detects the heading from the pelvis markers (``recording.py``).
 
 **Missing markers.** C3D points with a negative residual (ezc3d gives them as NaN) and TRC fields
 that are empty or ``NaN`` are missing. A C3D with no points, a TRC whose header is not one, and a
@@ -51,6 +53,8 @@ class MarkerData:
     up: str  # the file's up axis, e.g. "+z" or "+y"
     units_from: str = "file"  # "file" or "default" (the map / command line)
     up_from: str = "file"
+    forward: str | None = None  # the file axis turned onto our +y (the way the performer faces); None: not set
+    forward_from: str = "not set"
     first_frame: int = 0
     subject: str | None = None
     events: list[tuple[str, float]] = field(default_factory=list)  # (label, seconds from the first frame)
@@ -117,20 +121,39 @@ def up_rotation(axis: str, path: os.PathLike | str) -> np.ndarray:
     return np.stack([ex, ey, ez])
 
 
-def _normalise_axis(axis: str, path) -> str:
+def axes_rotation(up: str, forward: str | None, path, what: str = "forward axis") -> np.ndarray:
+    """The proper rotation ``R [3, 3]`` from the file's axes to ours (x to the performer's right, y forward,
+    z up): ``up`` onto +z and ``forward`` onto +y (``forward`` None: :func:`up_rotation`). A forward axis
+    along the up axis is a :class:`RecordingError` naming ``what``."""
+    if forward is None:
+        return up_rotation(up, path)
+    iu, su = parse_axis(up, path)
+    i_f, sf = parse_axis(forward, path, what)
+    if i_f == iu:
+        raise RecordingError(path, f"{what} {forward!r} lies along the up axis {up!r}; it must be horizontal")
+    ez = np.zeros(3)
+    ez[iu] = su
+    ey = np.zeros(3)
+    ey[i_f] = sf
+    ex = np.cross(ey, ez)
+    return np.stack([ex, ey, ez])
+
+
+def normalise_axis(axis: str, path) -> str:
+    """``"Y"`` -> ``"+y"``."""
     i, s = parse_axis(axis, path)
     return ("+" if s > 0 else "-") + "xyz"[i]
 
 
-def to_world(points: np.ndarray, unit: str, up: str, path) -> np.ndarray:
-    """File coordinates ``[..., 3]`` in ``unit`` with ``up`` -> metres, z up (float64)."""
-    R = up_rotation(up, path)
+def to_world(points: np.ndarray, unit: str, up: str, path, forward: str | None = None) -> np.ndarray:
+    """File coordinates ``[..., 3]`` in ``unit`` with ``up`` (and ``forward``) -> metres, z up (float64)."""
+    R = axes_rotation(up, forward, path)
     return (np.asarray(points, np.float64) * unit_scale(unit, path)) @ R.T
 
 
-def from_world(points: np.ndarray, unit: str, up: str, path) -> np.ndarray:
+def from_world(points: np.ndarray, unit: str, up: str, path, forward: str | None = None) -> np.ndarray:
     """Inverse of :func:`to_world`."""
-    R = up_rotation(up, path)
+    R = axes_rotation(up, forward, path)
     return (np.asarray(points, np.float64) @ R) / unit_scale(unit, path)
 
 
@@ -172,9 +195,10 @@ def _first_str(v) -> str | None:
 
 
 def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None = None,
-             force_units: bool = False) -> MarkerData:  # fmt: skip
+             force_units: bool = False, forward: str | None = None) -> MarkerData:  # fmt: skip
     """Read a C3D file's points (see the module doc for units, axes and missing markers); ``force_units``:
-    ``units`` over the unit the file declares (a file written in metres that says millimetres)."""
+    ``units`` over the unit the file declares (a file written in metres that says millimetres); ``forward``:
+    the file axis the performer faces, turned onto our +y."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, "marker file does not exist")
@@ -204,7 +228,7 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
     if res is not None and np.size(res):
         bad = np.transpose(np.asarray(res)[0], (1, 0)) < 0
         xyz = np.where(bad[..., None], np.nan, xyz)
-    world = to_world(xyz, unit, up_axis, path)
+    world = to_world(xyz, unit, up_axis, path, forward)
     first = int(c["header"]["points"]["first_frame"])
     events = _c3d_events(params, first, fps)
     timecode = _first_str(_param(params, "TIMECODE", "START"))
@@ -212,8 +236,9 @@ def read_c3d(path: os.PathLike | str, units: str | None = None, up: str | None =
     tc_sub = _param(params, "TIMECODE", "SUBFRAME")
     subject = _first_str(_param(params, "SUBJECTS", "NAMES"))
     return MarkerData(
-        path=path, labels=labels, points=world, fps=fps, units=unit, up=_normalise_axis(up_axis, path),
+        path=path, labels=labels, points=world, fps=fps, units=unit, up=normalise_axis(up_axis, path),
         units_from=units_from, up_from=up_from, first_frame=first, subject=subject, events=events,
+        forward=normalise_axis(forward, path) if forward else None, forward_from="given" if forward else "not set",
         timecode=timecode,
         timecode_rate=float(np.ravel(tc_rate)[0]) if tc_rate is not None and np.size(tc_rate) else 30.0,
         timecode_subframe=float(np.ravel(tc_sub)[0]) if tc_sub is not None and np.size(tc_sub) else 0.0,
@@ -363,9 +388,9 @@ def _trc_rows(path: Path, lines: list[str], n_markers: int) -> np.ndarray:
 
 
 def read_trc(path: os.PathLike | str, units: str | None = None, up: str | None = None,
-             force_units: bool = False) -> MarkerData:  # fmt: skip
-    """Read a TRC file (OpenSim / Motive text markers; see the module doc; ``force_units`` as for
-    :func:`read_c3d`)."""
+             force_units: bool = False, forward: str | None = None) -> MarkerData:  # fmt: skip
+    """Read a TRC file (OpenSim / Motive text markers; see the module doc; ``force_units`` and ``forward`` as
+    for :func:`read_c3d`)."""
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, "marker file does not exist")
@@ -409,8 +434,9 @@ def read_trc(path: os.PathLike | str, units: str | None = None, up: str | None =
     up_axis, up_from = _resolve(None, up, path, "up axis", "up")
     first = int(arr[0, 0]) if np.isfinite(arr[0, 0]) else 1
     return MarkerData(
-        path=path, labels=labels, points=to_world(xyz, unit, up_axis, path), fps=fps, units=unit,
-        up=_normalise_axis(up_axis, path), units_from=units_from, up_from=up_from, first_frame=first - 1,
+        path=path, labels=labels, points=to_world(xyz, unit, up_axis, path, forward), fps=fps, units=unit,
+        up=normalise_axis(up_axis, path), units_from=units_from, up_from=up_from, first_frame=first - 1,
+        forward=normalise_axis(forward, path) if forward else None, forward_from="given" if forward else "not set",
     )  # fmt: skip
 
 
@@ -442,14 +468,14 @@ def write_trc(path: os.PathLike | str, labels: list[str], points: np.ndarray, fp
 
 
 def read_markers(path: os.PathLike | str, units: str | None = None, up: str | None = None,
-                 force_units: bool = False) -> MarkerData:  # fmt: skip
+                 force_units: bool = False, forward: str | None = None) -> MarkerData:  # fmt: skip
     """:func:`read_c3d` or :func:`read_trc` by the file's suffix."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".c3d":
-        return read_c3d(path, units, up, force_units)
+        return read_c3d(path, units, up, force_units, forward)
     if suffix == ".trc":
-        return read_trc(path, units, up, force_units)
+        return read_trc(path, units, up, force_units, forward)
     raise RecordingError(path, f"unknown marker file type {suffix!r} (known: .c3d, .trc)")
 
 

@@ -60,8 +60,10 @@ class ImportOptions:
     name: str | None = None  # the take's folder name (default: the marker file's stem)
     units: str | None = None  # overrides the file's declared unit and the map's
     up: str | None = None
+    forward: str | None = None  # the file axis the performer faces (over the map's); None: detected
     fps: int = 60
     max_gap_frames: int = 12
+    max_fill_error_mm: float = pr.MAX_FILL_ERROR_MM  # gap fills estimated worse than this are masked
     lowpass_hz: float = 0.0
     max_residual_mm: float | None = None  # None: the map's residual_threshold_mm
     overwrite: bool = False
@@ -201,10 +203,13 @@ def solve_motion(
     lowpass_hz: float = 0.0,
     max_residual_mm: float | None = None,
     body: bool = True,
+    max_fill_error_mm: float | None = pr.MAX_FILL_ERROR_MM,
 ) -> Motion:
     """Joints and poses on the take's grid. ``source_frames [F]``: the (fractional) marker frame of
     each take frame (default: the same clock, resampled from the file's rate to ``fps``).
-    ``body=False``: only the violin and bow (the joints come from elsewhere, e.g. a BVH)."""
+    ``body=False``: only the violin and bow (the joints come from elsewhere, e.g. a BVH).
+    ``max_fill_error_mm``: gap fills estimated worse than this are left out and their take frames
+    masked (:func:`_mask_unfilled`); None: every gap of up to ``max_gap_frames`` is filled."""
     path = md.path
     used, P = _used_markers(md, mmap, body)
     ratio = md.fps / fps
@@ -214,7 +219,9 @@ def solve_motion(
     for j in sk.JOINTS if body else ():
         joint_labels.update(mmap.joint_labels(j))
     fill_cols = np.array([lab in joint_labels for lab in used])
-    P, filled, gap_runs = pr.fill_gaps(P, max_gap_src, columns=fill_cols)
+    max_err = None if max_fill_error_mm is None else max_fill_error_mm * 1e-3
+    P, filled, gap_runs = pr.fill_gaps(P, max_gap_src, columns=fill_cols, max_error=max_err,
+                                       reach=int(round(pr.FILL_PROBE_S * md.fps)))  # fmt: skip
     if lowpass_hz and lowpass_hz > 0:
         try:
             P = pr.lowpass(P, md.fps, lowpass_hz)
@@ -225,6 +232,7 @@ def solve_motion(
         source_frames = np.arange(n) * ratio
     F = len(source_frames)
     Q = pr.sample_at(P, source_frames)
+    masked = _mask_unfilled(Q, gap_runs, len(P), source_frames, max_gap_frames)
     pts = {lab: Q[:, k] for k, lab in enumerate(used)}
     joints = _solve_joints_on_grid(mmap, pts, F, path) if body else np.full((F, sk.J, 3), np.nan)
     threshold = (max_residual_mm if max_residual_mm is not None else mmap.residual_threshold_mm) * 1e-3
@@ -238,11 +246,89 @@ def solve_motion(
         "markers_used": len(used),
         "marker_gaps": _marker_gap_report(mmap, used, gap_runs, joint_labels),
         "marker_gap_frames_filled": int(filled.sum()),
+        "fills_masked": _fills_masked_report(gap_runs, used, masked, max_fill_error_mm),
         "rigid": rigid_rep,
         "joint_gap_frames": {j: n for j, n in joint_gaps.items() if n},
     }
     return Motion(joints=joints, violin=poses["violin"], bow=poses["bow"], fps=int(fps), report=report,
                   residuals=residuals)
+
+
+def _mask_unfilled(Q: np.ndarray, gap_runs: list, n_src: int, source_frames: np.ndarray,
+                   max_gap_frames: int) -> np.ndarray:  # fmt: skip
+    """Mask, in the markers sampled on the take's grid ``Q [F, M, 3]``, the take frames of every gap left
+    unfilled for its fill error (``gap_runs`` over ``n_src`` file frames, :func:`~.processing.fill_gaps`): an
+    interior run of them
+    shorter than ``max_gap_frames + 1`` is widened to that length about its centre (NaN), since the cache
+    interpolates shorter runs and would pass the gap off as measured. Returns the take frames masked ``[F]``."""
+    F = Q.shape[0]
+    out = np.zeros(F, bool)
+    for k, rs in enumerate(gap_runs):
+        left = [(s, e) for s, e, filled, err in rs if err is not None and not filled]
+        if not left:
+            continue
+        flag = np.zeros(n_src, np.float64)
+        for s, e in left:
+            flag[s:e] = 1.0
+        near = pr.sample_at(flag[:, None], source_frames)[:, 0] > 0  # take frames that touch the gap
+        for s, e in pr.runs(near):
+            if 0 < s and e < F and e - s <= max_gap_frames:
+                s = int(np.clip(s - (max_gap_frames + 1 - (e - s)) // 2, 0, F - max_gap_frames - 1))
+                e = s + max_gap_frames + 1
+            Q[s:e, k] = np.nan
+            out[s:e] = True
+    return out
+
+
+def _fills_masked_report(gap_runs: list, used: list[str], masked: np.ndarray, bound_mm: float | None) -> dict:
+    """The report's fills left out for their estimated error: runs, file frames, the take frames masked,
+    the bound and the markers with the most."""
+    left = [(used[k], e - s, err) for k, rs in enumerate(gap_runs) for s, e, f, err in rs if err is not None and not f]
+    per: dict[str, int] = {}
+    for lab, _, _ in left:
+        per[lab] = per.get(lab, 0) + 1
+    finite = [err for *_, err in left if np.isfinite(err)]
+    return {
+        "max_fill_error_mm": bound_mm, "runs": len(left), "file_frames": int(sum(n for _, n, _ in left)),
+        "take_frames": int(masked.sum()), "untestable_runs": len(left) - len(finite),
+        "worst_estimate_mm": _r(max(finite) * 1e3, 1) if finite else None,
+        "markers": dict(sorted(per.items(), key=lambda kv: -kv[1])[:8]),
+    }  # fmt: skip
+
+
+def face_forward(motion: Motion, md: MarkerData) -> None:
+    """Turn a marker recording whose forward axis was not given so that the performer faces our +y.
+    The heading is the mean direction of the pelvis frame's forward axis (``geometry.pelvis_frame``: the
+    spine's up crossed with the left-to-right hip axis) over the frames that have it; the turn is the
+    multiple of 90 degrees about z that brings it nearest +y, so that a file axis becomes +y exactly and a
+    file that faces +y already is left as it is. Sets ``md.forward`` (the file axis now +y) and
+    ``md.forward_from``."""
+    from violin_lightning import geometry
+    from violin_lightning.data.importers.markers import axes_rotation
+
+    with np.errstate(invalid="ignore", divide="ignore"):
+        y = geometry.pelvis_frame(np.asarray(motion.joints, np.float64))[:, :3, 1][:, :2]
+        y = y / np.linalg.norm(y, axis=-1, keepdims=True)
+    ok = np.isfinite(y).all(-1)
+    if not ok.any():
+        md.forward_from = "not detected (no frame has the pelvis and the hips)"
+        return
+    v = y[ok].mean(0)
+    turn = 90.0 - float(np.degrees(np.arctan2(v[1], v[0])))  # degrees about z that bring it onto +y
+    k = int(np.round(turn / 90.0)) % 4
+    off = abs((turn - 90.0 * k + 180.0) % 360.0 - 180.0)
+    c, s_ = [1, 0, -1, 0][k], [0, 1, 0, -1][k]
+    Rz = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]], np.float64)
+    if k:
+        motion.joints = motion.joints @ Rz.T
+        for pose in (motion.violin, motion.bow):
+            pose[:, :3] = np.einsum("ij,fjk->fik", Rz, pose[:, :3])
+            pose[:, 3] = pose[:, 3] @ Rz.T
+    f = axes_rotation(md.up, None, md.path).T @ (Rz.T @ np.array([0.0, 1.0, 0.0]))  # the file axis now +y
+    i = int(np.argmax(np.abs(f)))
+    md.forward = ("+" if f[i] > 0 else "-") + "xyz"[i]
+    md.forward_from = (f"detected from the pelvis, {off:.0f} degrees off it" + ("" if k else "; not turned")
+                       + ("" if off <= 30 else "; the performer faces between two axes: give --forward"))  # fmt: skip
 
 
 def _used_markers(md: MarkerData, mmap: MarkerMap, body: bool) -> tuple[list[str], np.ndarray]:
@@ -378,8 +464,8 @@ def _marker_gap_report(mmap: MarkerMap, used: list[str], gap_runs: list, joint_l
         rs = gap_runs[k]
         if rs:
             per_marker[lab] = {
-                "runs": len(rs), "frames": int(sum(e - s for s, e, _ in rs)),
-                "filled_runs": int(sum(f for *_, f in rs)), "longest": int(max(e - s for s, e, _ in rs)),
+                "runs": len(rs), "frames": int(sum(e - s for s, e, *_ in rs)),
+                "filled_runs": int(sum(f for _, _, f, _ in rs)), "longest": int(max(e - s for s, e, *_ in rs)),
             }  # fmt: skip
             if lab in rigid_of and lab not in joint_labels:
                 per_marker[lab]["rigid"] = rigid_of[lab]
@@ -685,10 +771,11 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
     audio_path = _companion(markers_path, opts.audio, AUDIO_SUFFIXES, "audio", "audio")
     midi_path = _companion(markers_path, opts.midi, MIDI_SUFFIXES, "MIDI", "midi")
     side = _sidecar(markers_path)
-    md, bvh_data, bmap = _read_mocap(markers_path, opts, units, up)
+    md, bvh_data, bmap = _read_mocap(markers_path, opts, units, up, mmap.forward)
     performer, piece = _performer_and_piece(markers_path, opts, side, md)
     static_path = _static_path(markers_path, opts)
-    static = read_markers(static_path, units, up, force_units=opts.units is not None) if static_path else None
+    static = read_markers(static_path, units, up, force_units=opts.units is not None,
+                          forward=md.forward) if static_path else None  # fmt: skip
     templates, tpl_rep = rigid_templates(mmap, static)
     mmap.check_labels(md.labels, md.path, rigid_only=is_bvh)
     audio, sr = read_audio(audio_path)
@@ -707,10 +794,12 @@ def import_recording(markers_path: os.PathLike | str, out_dir: os.PathLike | str
     t_mocap = mocap_fit.from_audio(t0 + np.arange(n_take) / opts.fps)  # the mocap time of each take frame
     motion = solve_motion(
         md, mmap, templates, opts.fps, t_mocap * md.fps, opts.max_gap_frames, opts.lowpass_hz, opts.max_residual_mm,
-        body=not is_bvh,
+        body=not is_bvh, max_fill_error_mm=opts.max_fill_error_mm,
     )  # fmt: skip
     if is_bvh:
         _put_bvh_joints(motion, bmap, bvh_data, t_mocap, markers_path, md)
+    elif md.forward is None:
+        face_forward(motion, md)
     t_end = n_take / opts.fps
     audio_take = audio[s0 : s0 + int(round(t_end * sr))]
     midi_take, midi_rep = _take_midi(midi, midi_fit, t0, t_end, midi_path)
@@ -774,7 +863,8 @@ def _sources_report(
         "map": str(mmap.path),
         "marker_file": {"file": str(md.path), "frames": md.n_frames, "fps": md.fps,
                         "units": f"{md.units} ({md.units_from})",
-                        "up": f"{md.up} ({md.up_from})", "labels": len(md.labels)},  # fmt: skip
+                        "up": f"{md.up} ({md.up_from})", "forward": f"{md.forward} ({md.forward_from})",
+                        "labels": len(md.labels)},  # fmt: skip
         "static": str(static_path) if static_path else None,
         "templates": tpl_rep,
         "audio": {"file": str(audio_path), "seconds": _r(n_audio / sr), "sample_rate": sr,
@@ -782,17 +872,19 @@ def _sources_report(
     }
 
 
-def _read_mocap(markers_path: Path, opts: ImportOptions, units: str, up: str):
+def _read_mocap(markers_path: Path, opts: ImportOptions, units: str, up: str, mmap_forward: str | None = None):
     """``(markers, bvh, bvh_map)``: the marker file, or for a BVH the instruments' markers, the BVH
-    and its map (None for a marker recording)."""
+    and its map (None for a marker recording); ``--forward`` (else the marker map's ``forward``) turns the
+    markers' heading."""
+    forward = opts.forward or mmap_forward
     if markers_path.suffix.lower() != ".bvh":
-        return read_markers(markers_path, units, up, force_units=opts.units is not None), None, None
+        return read_markers(markers_path, units, up, force_units=opts.units is not None, forward=forward), None, None
     from violin_lightning.data.importers import bvh as bvh_mod
 
     bmap = bvh_mod.BvhMap.load(opts.bvh_map)
     bvh_data = bvh_mod.read_bvh(markers_path, bmap)
     inst = _instruments_path(markers_path, opts)
-    return read_markers(inst, units, up, force_units=opts.units is not None), bvh_data, bmap
+    return read_markers(inst, units, up, force_units=opts.units is not None, forward=forward), bvh_data, bmap
 
 
 def _performer_and_piece(markers_path: Path, opts: ImportOptions, side: dict, md: MarkerData) -> tuple[str, str]:
@@ -886,7 +978,7 @@ def format_report(rep: dict, take_dir: Path) -> str:
                      f"from {b['instruments']}")
     lines += [
         f"  markers: {mf['labels']} labels ({rep['markers_used']} used), {mf['frames']} frames at {mf['fps']:g} fps, "
-        f"units {mf['units']}, up {mf['up']}",
+        f"units {mf['units']}, up {mf['up']}, forward {mf.get('forward', 'not set')}",
         f"  take: {rep['fps']} fps; low-pass {'off' if not rep['lowpass_hz'] else str(rep['lowpass_hz']) + ' Hz'}",
         f"  audio: {rep['audio']['file']} ({rep['audio']['seconds']} s at {rep['audio']['sample_rate']} Hz"
         + (f", {rep['audio']['trimmed_s']} s trimmed)" if rep["audio"]["trimmed_s"] > 0 else ")"),
@@ -911,6 +1003,14 @@ def format_report(rep: dict, take_dir: Path) -> str:
             f"{r['frames_with_a_missing_marker']} frames fitted with a marker missing"
         )
     lines += _marker_gap_lines(rep["marker_gaps"], rep.get("marker_gap_frames_filled", 0))
+    fm = rep.get("fills_masked") or {}
+    if fm.get("runs"):
+        lines.append(
+            f"  fills left out, estimated worse than {fm['max_fill_error_mm']:g} mm: {fm['runs']} runs "
+            f"({fm['file_frames']} file frames; {fm['untestable_runs']} with no measured run near to test on; worst "
+            f"estimate {fm['worst_estimate_mm']} mm), masked in {fm['take_frames']} take frames: "
+            + ", ".join(f"{lab} {n}" for lab, n in fm["markers"].items()))
+
     jg = rep["joint_gap_frames"]
     if jg:
         shown = ", ".join(f"{j} {n}" for j, n in sorted(jg.items(), key=lambda kv: -kv[1])[:12])
