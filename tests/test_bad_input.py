@@ -241,6 +241,12 @@ CASES: list[Case] = [
          "a negative gap length", "--max-gap-frames must be >= 0, got -1"),
     Case("violin-import", ("{recording}", "--out", "{tmp}/imported", "--fps", "0"), "a zero frame rate",
          "--fps must be >= 1, got 0"),
+    Case("violin-import", ("{recording}", "--out", "{tmp}/imported", "--max-fill-error-mm", "0"),
+         "no fill error allowed", "--max-fill-error-mm must be > 0, got 0"),
+    Case("violin-import", ("{recording}", "--out", "{tmp}/imported", "--forward", "+w"), "a forward axis that is none",
+         "--forward: bad axis '+w'"),
+    Case("violin-import", ("{recording}", "--out", "{tmp}/imported", "--up", "+y", "--forward=-y"),
+         "a forward axis along the up axis", "--forward: '-y' lies along the up axis (--up +y)"),
     # synth
     Case("violin-synth", ("{tmp}/synth", "--pieces", "0"), "no pieces", "--pieces must be >= 1, got 0"),
     Case("violin-synth", ("{tmp}/synth", "--fps", "0"), "a zero frame rate", "--fps must be >= 1, got 0"),
@@ -507,6 +513,59 @@ def test_recordings_outside_the_trained_ranges_are_fixed_or_reported_with_a_warn
         check_recording(y, 11025, "f.wav")
 
 
+@pytest.fixture(scope="module")
+def two_pieces(tmp_path_factory):
+    """The synthetic violinist's audio of one 12 s piece, its MIDI, and the MIDI of another piece as long."""
+    from violin_lightning.data.score.melody import generate_melody
+    from violin_lightning.data.synthetic import synthesize_take
+
+    tmp = tmp_path_factory.mktemp("two pieces")
+    takes = [synthesize_take(generate_melody(seed, 12.0, name=f"m{seed}"), 0, seed, fps=30) for seed in (5, 6)]
+    sf.write(tmp / "piece.wav", takes[0].audio, takes[0].sample_rate)
+    for name, take in zip(("piece.mid", "other.mid"), takes):
+        take.midi.write(str(tmp / name))
+    return {"audio": tmp / "piece.wav", "midi": tmp / "piece.mid", "other": tmp / "other.mid",
+            "n_frames": takes[0].n_frames, "sr": takes[0].sample_rate, "y": takes[0].audio}  # fmt: skip
+
+
+def test_a_guide_midi_of_another_piece_is_named_with_the_onset_correlation(two_pieces, m_ckpt, tmp_path, monkeypatch):
+    """A MIDI of another piece as long as the audio: every note can be played, so only the onsets tell, and
+    violin-generate names the notes dropped and the correlation of the MIDI's onsets with the audio's. The
+    recording's own MIDI is silent, in the guide and through violin-generate."""
+    import warnings
+
+    import pretty_midi
+
+    from violin_lightning.commands import generate
+    from violin_lightning.data.features import notes_array
+    from violin_lightning.data.guide import MIN_ONSET_CORRELATION, onset_correlation
+    from violin_lightning.models.guidance import guide_for_audio
+
+    p = two_pieces
+    own = onset_correlation(notes_array(pretty_midi.PrettyMIDI(str(p["midi"])))[:, 0], p["y"], p["sr"],
+                            p["n_frames"] / 30)  # fmt: skip
+    other = onset_correlation(notes_array(pretty_midi.PrettyMIDI(str(p["other"])))[:, 0], p["y"], p["sr"],
+                              p["n_frames"] / 30)  # fmt: skip
+    assert own >= MIN_ONSET_CORRELATION + 0.1 and other <= MIN_ONSET_CORRELATION - 0.1, (own, other)
+    args = ("midi", p["y"], p["sr"], None, 30.0, None)
+    with pytest.warns(UserWarning, match=r"guide_midi: .*other\.mid: all \d+ of its notes can be played over the "
+                                         r"audio's 1\d\.\d s \(0 dropped\), but its onsets correlate -?0\.\d\d with "
+                                         r"the audio's \(librosa's onset detector; under 0\.3") as w:
+        guide_for_audio(*args, midi=p["other"], n_frames=p["n_frames"])
+    assert len(w) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        guide_for_audio(*args, midi=p["midi"], n_frames=p["n_frames"])
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    for midi, warned in ((p["other"], True), (p["midi"], False)):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            generate.generate(p["audio"], m_ckpt, tmp_path / midi.stem, steps=2, video=False, progress=False,
+                              guide="midi", guide_midi=midi)  # fmt: skip
+        named = [str(c.message) for c in caught if "onsets correlate" in str(c.message)]
+        assert len(named) == int(warned) and (tmp_path / midi.stem / "motion.npz").is_file(), named
+
+
 def test_a_guide_midi_that_does_not_fit_the_audio_is_a_warning(tmp_path):
     """A MIDI file of another (longer) piece: the notes past the audio's end are dropped, and the user
     is told how many, not only in the repairs of the guide."""
@@ -519,7 +578,8 @@ def test_a_guide_midi_that_does_not_fit_the_audio_is_a_warning(tmp_path):
     inst.notes = [pretty_midi.Note(80, 67 + i % 5, 0.5 * i, 0.5 * i + 0.4) for i in range(40)]  # 20 s of notes
     pm.instruments.append(inst)
     pm.write(str(tmp_path / "other.mid"))
-    with pytest.warns(UserWarning, match=r"only \d+ of its 40 notes can be played over the audio's 4\.0 s"):
+    with pytest.warns(UserWarning, match=r"only \d+ of its 40 notes can be played over the audio's 4\.0 s \(\d+ "
+                                         r"dropped\)"):
         guide, notes, _ = guide_for_audio("midi", None, 24000, None, 30.0, None, midi=tmp_path / "other.mid",
                                           n_frames=120)
     assert 0 < len(notes) < 10
@@ -583,6 +643,36 @@ def render_table() -> str:
         "onsets, with 10 notes of slack | named (`test_a_reading_that_does_not_match_the_audio_is_named`) |",
         "| a guide MIDI of which under 90 % of the notes can be played over the audio | named, with the count "
         "(`test_a_guide_midi_that_does_not_fit_the_audio_is_a_warning`) |",
+        "| a guide MIDI whose onsets correlate under 0.3 with the audio's (each a train of 50 ms Gaussians; "
+        "librosa's onset detector on the audio): a MIDI of another piece | named, with the notes dropped and the "
+        "correlation; the recording's own MIDI is not "
+        "(`test_a_guide_midi_of_another_piece_is_named_with_the_onset_correlation`) |",
+        "",
+        "## Recordings that `violin-import` reads with a warning, or refuses",
+        "",
+        "The importer's checks of what a marker file says about itself (`docs/importer.md`); each is a test in",
+        "`tests/test_import.py`:",
+        "",
+        "| the recording | what is done |",
+        "|---|---|",
+        "| a TRC or C3D that holds fewer frames than its header declares (cut at a row, or to 85 % of its bytes) | "
+        "read with a warning giving both lengths "
+        "(`test_a_marker_file_cut_short_is_read_with_a_warning_that_names_both_lengths`) |",
+        "| an instrument marker missing in every frame | the pose fitted on the others, with a warning bounding its "
+        "rotation error per mm of noise; refused where they lie on a line (the bow without `BFRG`) "
+        "(`test_an_instrument_marker_missing_in_every_frame`) |",
+        "| numbers in metres under a header that says millimetres | refused, the message naming `--units m` (the "
+        "instruments fit their templates at that factor); `--units` wins over the file's unit "
+        "(`test_metres_written_as_millimetres_get_the_units_named_and_units_overrides_the_file`) |",
+        "| a file whose performer faces another way than the file axis that becomes our +y (a y-up file turned "
+        "about x came in turned 90 degrees) | the heading detected from the pelvis and turned onto +y by a multiple "
+        "of 90 degrees, or `--forward` (the map's `forward:`) given; a forward axis along the up axis is refused "
+        "(`test_a_y_up_file_turned_about_x_faces_forward_detected_or_given`) |",
+        "| a gap fill estimated worse than `--max-fill-error-mm` (10 mm; a cubic across a bow change) | left out, "
+        "its take frames masked (widened to `--max-gap-frames` + 1 so that the cache does not interpolate them) "
+        "and counted in the report "
+        "(`test_a_gap_fill_over_the_fill_error_bound_is_masked_not_passed_off_as_measured`, "
+        "`test_fill_error_estimates_bound_the_fills_they_keep`) |",
         "",
     ])  # fmt: skip
 

@@ -335,3 +335,71 @@ def training_arrays(notes: np.ndarray, n_frames: int, fps: float) -> tuple[np.nd
     sigma = np.where(g.strings[:, 1] >= 0, g.strings[:, 0] + 0.5, g.strings[:, 0]).astype(np.float64)
     points[on, 1] = contact_of(sigma[on], g.beta[on])
     return g.features(), points
+
+
+# --- does a guide MIDI fit the audio? -------------------------------------------------------------------
+
+#: A guide MIDI of which fewer than this share of the notes can be played over the audio is named.
+MIN_PLAYED_SHARE = 0.9
+#: A guide MIDI whose onsets correlate less than this with the audio's (:func:`onset_correlation`) is
+#: named: on four of the synthetic violinist's 12 s takes a take's own MIDI gave 0.65 to 0.77 and the
+#: other three pieces' MIDI -0.19 to 0.18 (``tests/test_bad_input.py`` holds one pair).
+MIN_ONSET_CORRELATION = 0.3
+#: The width (s) of the Gaussian each onset becomes in :func:`onset_correlation`: the detector's timing
+#: spread on bowed notes, and a frame or two of misalignment, are inside it.
+ONSET_SIGMA_S = 0.05
+#: Audio quieter than this RMS (dBFS) has no onsets to compare with.
+SOUNDING_DBFS = -50.0
+
+
+def onset_correlation(onsets_s: np.ndarray, audio: np.ndarray, sr: int, duration_s: float) -> float | None:
+    """The Pearson correlation of the onsets ``onsets_s`` (a MIDI's note starts, s) and the audio's (librosa's
+    onset detector on ``audio`` ``[S]`` or ``[S, C]`` at ``sr`` Hz), each a train of Gaussians of
+    :data:`ONSET_SIGMA_S` on a 100 Hz grid over ``[0, duration_s)``, at zero lag (the MIDI is meant to be
+    aligned to the audio). None where it is not defined: audio that does not sound (under
+    :data:`SOUNDING_DBFS`), or no onset of either inside the span."""
+    import librosa
+    from scipy.ndimage import gaussian_filter1d
+
+    y = np.asarray(audio, np.float32)
+    y = y.mean(axis=1) if y.ndim == 2 else y
+    rms = float(np.sqrt(np.mean(np.square(y, dtype=np.float64)))) if y.size else 0.0
+    if rms < 10 ** (SOUNDING_DBFS / 20):
+        return None
+    heard = librosa.onset.onset_detect(y=y, sr=sr, units="time")
+    rate = 100.0
+    n = max(int(np.ceil(duration_s * rate)), 1)
+    trains = []
+    for t in (np.asarray(onsets_s, np.float64), np.asarray(heard, np.float64)):
+        k = np.round(t[(t >= 0) & (t < duration_s)] * rate).astype(np.int64)
+        if not len(k):
+            return None
+        x = np.bincount(np.clip(k, 0, n - 1), minlength=n).astype(np.float64)
+        trains.append(gaussian_filter1d(x, ONSET_SIGMA_S * rate, mode="constant"))
+    a, b = trains
+    a, b = a - a.mean(), b - b.mean()
+    den = float(np.sqrt((a @ a) * (b @ b)))
+    return float(a @ b / den) if den > 0 else None
+
+
+def guide_midi_mismatch(notes: np.ndarray, played: int, duration_s: float, audio: np.ndarray | None = None,
+                        sr: int | None = None) -> str | None:  # fmt: skip
+    """Why a guide MIDI's ``notes [N, 4]``, of which the guide plays ``played`` over the audio's ``duration_s``,
+    look like another recording's, or None: under :data:`MIN_PLAYED_SHARE` of them played, or (given the
+    ``audio`` at ``sr`` Hz) onsets that correlate under :data:`MIN_ONSET_CORRELATION` with the audio's. The
+    reason names both: the notes dropped and the correlation."""
+    n = len(notes)
+    corr = onset_correlation(notes[:, 0], audio, int(sr), duration_s) if audio is not None and n else None
+    few = played < MIN_PLAYED_SHARE * n
+    if not few and (corr is None or corr >= MIN_ONSET_CORRELATION):
+        return None
+    if few:
+        count = f"only {played} of its {n} notes"
+    else:
+        count = f"all {n} of its notes" if played == n else f"{played} of its {n} notes"
+    why = f"{count} can be played over the audio's {duration_s:.1f} s ({n - played} dropped)"
+    if corr is not None:
+        why += (f"{'; ' if few else ', but '}its onsets correlate {corr:.2f} with the audio's (librosa's onset "
+                f"detector; under {MIN_ONSET_CORRELATION:g} the notes are not the ones the audio plays, or not "
+                "aligned to it)")
+    return why

@@ -248,7 +248,7 @@ def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray | N
     covers the frames of ``mel [F, n_mels]`` (or ``n_frames`` of them when no mel is given, as the
     tracker and a MIDI file need none). A transcription without a playable note gives no guide
     (unguided motion) and says so."""
-    from violin_lightning.data.guide import guide_from_notes
+    from violin_lightning.data.guide import guide_from_notes, guide_midi_mismatch
 
     F = len(mel) if mel is not None else int(n_frames)
     if source == "none":
@@ -263,11 +263,11 @@ def guide_for_audio(source: str, audio: np.ndarray, sr: int, mel: np.ndarray | N
     if guide is None:
         return None, notes, f"the transcription by {how} holds no playable note: generating unguided motion"
     fixed = f"; repaired: {guide.repairs}" if guide.repairs else ""
-    if source == "midi" and len(guide.notes) < 0.9 * len(notes):
+    if source == "midi" and (why := guide_midi_mismatch(notes, len(guide.notes), F / fps, audio, sr)):
         import warnings
 
-        warnings.warn(f"guide_midi: {midi}: only {len(guide.notes)} of its {len(notes)} notes can be played over the "
-                      f"audio's {F / fps:.1f} s ({guide.repairs}); is it the MIDI of this recording, aligned to it?",
-                      stacklevel=2)  # fmt: skip
+        rep = f" (repaired: {guide.repairs})" if guide.repairs else ""
+        warnings.warn(f"guide_midi: {midi}: {why}{rep}; is it the MIDI of this recording, aligned to it?",
+                      stacklevel=2)
     return (guide, guide.notes,
             f"guided by {'the transcription of ' if source != 'midi' else ''}{how}: {len(guide.notes)} notes{fixed}")
