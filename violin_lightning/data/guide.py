@@ -343,7 +343,8 @@ def training_arrays(notes: np.ndarray, n_frames: int, fps: float) -> tuple[np.nd
 MIN_PLAYED_SHARE = 0.9
 #: A guide MIDI whose onsets correlate less than this with the audio's (:func:`onset_correlation`) is
 #: named: on four of the synthetic violinist's 12 s takes a take's own MIDI gave 0.65 to 0.77 and the
-#: other three pieces' MIDI -0.19 to 0.18 (``tests/test_bad_input.py`` holds one pair).
+#: other three pieces' MIDI -0.19 to 0.18 (``tests/test_bad_input.py`` holds one pair). Short audio has
+#: fewer onsets to tell them apart: on 8 s takes the own MIDI gave 0.55 to 0.72, and one other piece 0.31.
 MIN_ONSET_CORRELATION = 0.3
 #: The width (s) of the Gaussian each onset becomes in :func:`onset_correlation`: the detector's timing
 #: spread on bowed notes, and a frame or two of misalignment, are inside it.
