@@ -4,3 +4,7 @@ Each command composes a config (or parses its flags), checks it with :mod:`violi
 code, which :func:`~violin_lightning.generation.generate` and :func:`~violin_lightning.evaluation.evaluate`
 call too), and calls one library function. Nothing outside this package imports it.
 """
+
+from violin_lightning import threads
+
+threads.configure()  # before any command imports torch: OpenMP reads its wait policy once, as it loads

@@ -1,0 +1,37 @@
+"""The CPU thread policy of the console scripts, set before torch starts its thread pool.
+
+torch's CPU pool is OpenMP's (``libgomp`` in the Linux wheels; MKL runs on the same runtime). OpenMP reads
+its settings once, when the runtime loads with torch, so they are decided here, in the environment, when
+a console script starts (``violin_lightning.commands`` calls :func:`configure` before any command imports
+torch), and a process that imported torch before that keeps its own.
+
+- **Wait policy: passive.** By default OpenMP's idle threads spin at the end of every parallel region
+  before they sleep. On cores another process also uses, a spinning thread takes the core that the
+  region's last thread, or the other process, needs; generation then crawled (``docs/benchmarks.md``,
+  "Shared cores"). ``OMP_WAIT_POLICY=PASSIVE`` puts them to sleep at once. It changes no number: the same
+  threads split the same work.
+- **Threads: torch's own count** (one per core), as before. The count changes the rounding of every
+  reduction (docs/results.md), so it is not chosen from the load of the moment: the same command on the
+  same machine gives the same digits whether or not another process runs beside it.
+
+Either is overridden by setting it: ``OMP_WAIT_POLICY=ACTIVE`` (spinning, as before), ``OMP_NUM_THREADS=N``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import MutableMapping
+
+#: What :func:`configure` sets where the environment does not already say.
+DEFAULTS = {"OMP_WAIT_POLICY": "PASSIVE"}
+
+
+def configure(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
+    """Set :data:`DEFAULTS` in ``environ`` (default ``os.environ``) where they are not set; returns what it
+    set. Takes effect in a process that has not imported torch yet, and in every process it starts."""
+    env = os.environ if environ is None else environ
+    done = {}
+    for key, value in DEFAULTS.items():
+        if not env.get(key):
+            env[key] = done[key] = value
+    return done
