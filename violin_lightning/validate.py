@@ -593,7 +593,7 @@ def check_prepare(args: Any) -> None:
     _number("--pitch-min", args.pitch_min, integer=True, low=0, high=127)
     _number("--pitch-max", args.pitch_max, integer=True, low=args.pitch_min, high=127)
     _number("--max-gap-frames", args.max_gap_frames, integer=True, low=0)
-    _number("--max-fill-error-mm", getattr(args, "max_fill_error_mm", 10.0), low=0, low_open=True)
+    _number("--max-fill-error-mm", getattr(args, "max_fill_error_mm", None), low=0, low_open=True, allow_none=True)
     _number("--workers", args.workers, integer=True, low=1)
     for k in ("val_fraction", "test_fraction"):
         _number(f"--{k.replace('_', '-')}", getattr(args, k), low=0, high=1, high_open=True)
@@ -647,7 +647,7 @@ def check_import(args: Any) -> None:
     _writable_dir("--out", out)
     _number("--fps", args.fps, integer=True, low=1)
     _number("--max-gap-frames", args.max_gap_frames, integer=True, low=0)
-    _number("--max-fill-error-mm", getattr(args, "max_fill_error_mm", 10.0), low=0, low_open=True)
+    _number("--max-fill-error-mm", getattr(args, "max_fill_error_mm", None), low=0, low_open=True, allow_none=True)
     _number("--lowpass-hz", args.lowpass_hz, low=0)
     _number("--max-residual-mm", args.max_residual_mm, low=0, low_open=True, allow_none=True)
     _number("--max-offset-s", args.max_offset_s, low=0)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from violin_lightning.data.importers.marker_map import MAP_DIR
 from violin_lightning.data.importers.markers import MARKER_SUFFIXES
+from violin_lightning.data.importers.processing import MAX_FILL_ERROR_MM
 from violin_lightning.errors import RecordingError, RecordingWarning
 
 INPUT_SUFFIXES = (*MARKER_SUFFIXES, ".bvh")
@@ -92,9 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="marker gaps up to this many take frames are filled (default 12, as data.max_gap_frames); "
              "longer ones are masked",
     )  # fmt: skip
-    ap.add_argument("--max-fill-error-mm", type=float, default=10.0,
-                    help="a gap fill whose estimated error exceeds this is left out and its frames masked "
-                         "(default 10; docs/importer.md, step 4)")  # fmt: skip
+    ap.add_argument("--max-fill-error-mm", type=float, default=MAX_FILL_ERROR_MM,
+                    help=f"a gap fill whose estimated error exceeds this is left out and its frames masked "
+                         f"(default {MAX_FILL_ERROR_MM:g}; docs/importer.md, step 4)")  # fmt: skip
     ap.add_argument("--lowpass-hz", type=float, default=0.0,
                     help="low-pass the markers at this cut-off (default 0: off)")
     ap.add_argument("--max-residual-mm", type=float, default=None,
