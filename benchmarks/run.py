@@ -17,7 +17,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 #: Arguments for benchmarks that need an input; a benchmark whose input is missing is skipped.
 DEFAULT_ARGS = {"bench_generate": ["--ckpt", "runs/m/latest.ckpt", "--a-ckpt", "runs/a/latest.ckpt"]}
-NEEDS = {"bench_generate": ["runs/m/latest.ckpt"]}
+NEEDS = {"bench_generate": ["runs/m/latest.ckpt"],
+         "bench_shared_cores": ["runs/m/latest.ckpt", "runs/t/latest.ckpt"]}
 
 
 def main(argv: list[str] | None = None) -> int:

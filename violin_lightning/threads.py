@@ -6,10 +6,11 @@ a console script starts (``violin_lightning.commands`` calls :func:`configure` b
 torch), and a process that imported torch before that keeps its own.
 
 - **Wait policy: passive.** By default OpenMP's idle threads spin at the end of every parallel region
-  before they sleep. On cores another process also uses, a spinning thread takes the core that the
-  region's last thread, or the other process, needs; generation then crawled (``docs/benchmarks.md``,
-  "Shared cores"). ``OMP_WAIT_POLICY=PASSIVE`` puts them to sleep at once. It changes no number: the same
-  threads split the same work.
+  before they sleep. On cores another process also uses, the spinning takes the cores that process
+  needs. ``OMP_WAIT_POLICY=PASSIVE`` puts them to sleep at once. It changes no number: the same threads
+  split the same work. Measured (``docs/benchmarks.md``, "Shared cores"): 60 s of audio beside one busy
+  process took 44.5 s before and 28.4 s after, and 25.7 s and 32.8 s on idle cores (small checkpoints,
+  whose short parallel regions do not repay waking a thread).
 - **Threads: torch's own count** (one per core), as before. The count changes the rounding of every
   reduction (docs/results.md), so it is not chosen from the load of the moment: the same command on the
   same machine gives the same digits whether or not another process runs beside it.
