@@ -16,20 +16,37 @@ torch), and a process that imported torch before that keeps its own.
   same machine gives the same digits whether or not another process runs beside it.
 
 Either is overridden by setting it: ``OMP_WAIT_POLICY=ACTIVE`` (spinning, as before), ``OMP_NUM_THREADS=N``.
+
+**Which commands.** The passive policy is for the commands a user runs beside other work, on audio of any length:
+``violin-generate``, ``violin-evaluate`` and ``violin-transcribe`` (:data:`SHARED_CORE_COMMANDS`, by the name the
+process was started as, console script or ``python -m`` module). Training keeps OpenMP's default: its many short
+parallel regions are where waking a sleeping thread costs most, and the demo's 30-minute budget is measured on
+idle cores. The policy is set in the environment, so the processes a command starts inherit it.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import MutableMapping
+from pathlib import Path
 
 #: What :func:`configure` sets where the environment does not already say.
 DEFAULTS = {"OMP_WAIT_POLICY": "PASSIVE"}
 
 
-def configure(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
-    """Set :data:`DEFAULTS` in ``environ`` (default ``os.environ``) where they are not set; returns what it
-    set. Takes effect in a process that has not imported torch yet, and in every process it starts."""
+#: The commands that set :data:`DEFAULTS`: their console scripts, and their modules run with ``python -m``.
+SHARED_CORE_COMMANDS = frozenset({"violin-generate", "violin-evaluate", "violin-transcribe",
+                                  "generate.py", "evaluate.py", "transcribe.py"})  # fmt: skip
+
+
+def configure(environ: MutableMapping[str, str] | None = None, program: str | None = None) -> dict[str, str]:
+    """Set :data:`DEFAULTS` in ``environ`` (default ``os.environ``) where they are not set, when ``program``
+    (default ``sys.argv[0]``) is one of :data:`SHARED_CORE_COMMANDS`; returns what it set. Takes effect in a process
+    that has not imported torch yet, and in every process it starts."""
+    name = Path(sys.argv[0] if program is None else program).name
+    if name not in SHARED_CORE_COMMANDS:
+        return {}
     env = os.environ if environ is None else environ
     done = {}
     for key, value in DEFAULTS.items():
