@@ -20,26 +20,25 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 from violin_lightning.commands.cli import say_error
 from violin_lightning.errors import InputError
 from violin_lightning.metrics.doc_tables import fill_tables, find_blocks
+from violin_lightning.utils import atomic_write
 
 PROG = "violin-results"
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, path.stat().st_mode & 0o777)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def _write_doc(path: Path, text: str) -> None:
+    """Replace ``path`` with ``text`` atomically, keeping its permissions."""
+    mode = path.stat().st_mode & 0o777
+
+    def write(tmp: str) -> None:
+        Path(tmp).write_text(text, encoding="utf-8")
+        os.chmod(tmp, mode)
+
+    atomic_write(path, write)
 
 
 def _changed_tables(old: str, new: str, name: str) -> list[str]:
@@ -74,7 +73,7 @@ def regenerate(docs: list[Path], runs: Path, check: bool = False, partial: bool 
         if check:
             status = max(status, int(bool(changed)))
         elif new != old:
-            _write_atomic(doc, new)
+            _write_doc(doc, new)
     return status
 
 
